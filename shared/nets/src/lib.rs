@@ -1,0 +1,15 @@
+//! rtexpo's networks (burn): the flow-matching chunk policy with its sampling modes,
+//! normalization and checkpoints, prefix-conditioned BC, and the REDQ critic ensemble.
+//! The compute device is chosen in [`device`].
+
+pub mod bc;
+pub mod checkpoint;
+pub mod critic;
+pub mod device;
+pub mod flow;
+pub mod normalize;
+pub mod policy;
+
+pub use flow::{FlowConfig, FlowModel};
+pub use normalize::{Normalizer, Stats};
+pub use policy::{BasePolicy, ChunkRequest, Chunks, GuidedRequest};

@@ -1,0 +1,272 @@
+//! The base policy: the flow model with its normalization, and its three sampling modes.
+//!
+//! Flow convention (paper, eq. BC): `A^tau = tau * A + (1 - tau) * eps`, `tau = 1` is clean data,
+//! the model's `v` estimates `eps - A`. Sampling integrates from `tau = 0` (noise) to `tau = 1`
+//! with Euler steps `A <- A - dtau * v`.
+//!
+//! - **prefix** (training-time RTC): the `d` in-flight actions are written into positions
+//!   `[0, d)` at flow time 1 before every step; the returned chunk holds them exactly.
+//!   `d = 0` is naive sampling (no prefix).
+//! - **guided** (inference-time RTC, Black et al. 2025): no conditioning input; every step is
+//!   pulled toward the previous chunk by a vector-Jacobian product through the model, with
+//!   per-position weights (1 on the prefix, decaying to 0 over the overlap).
+
+use burn::prelude::*;
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use crate::flow::{FlowConfig, FlowModel};
+use crate::normalize::Normalizer;
+
+/// Largest guidance weight of guided inpainting (beta in Black et al. 2025).
+pub const GUIDANCE_MAX_WEIGHT: f32 = 5.0;
+
+/// One observation's request for `n` candidate chunks under prefix conditioning.
+#[derive(Debug, Clone, Copy)]
+pub struct ChunkRequest<'a> {
+    /// Raw policy observation (`obs_dim`).
+    pub obs: &'a [f32],
+    /// Raw in-flight actions, `d * action_dim` values (empty for naive sampling).
+    pub prefix: &'a [f32],
+    /// Number of candidates.
+    pub n: usize,
+    /// Optional initial noise in normalized action space, `n * H * action_dim` values; fresh
+    /// standard normal noise when `None`.
+    pub noise: Option<&'a [f32]>,
+}
+
+/// One observation's request under guided inpainting.
+#[derive(Debug, Clone, Copy)]
+pub struct GuidedRequest<'a> {
+    pub obs: &'a [f32],
+    /// Raw actions of the previous chunk aligned with the new chunk's positions `[0, len)`
+    /// (`len * action_dim` values, `len <= H`): the actions still to come from it.
+    pub previous: &'a [f32],
+    /// Number of in-flight actions (weight 1).
+    pub d: usize,
+    pub n: usize,
+    pub noise: Option<&'a [f32]>,
+}
+
+/// Candidate chunks for one request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chunks {
+    /// Raw actions, `n * H * action_dim` values (candidate-major).
+    pub actions: Vec<f32>,
+    /// The initial noise each candidate was integrated from (normalized action space).
+    pub noise: Vec<f32>,
+}
+
+/// The flow policy and everything needed to use it on raw observations and actions.
+#[derive(Debug, Clone)]
+pub struct BasePolicy {
+    pub config: FlowConfig,
+    pub norm: Normalizer,
+    pub model: FlowModel,
+    /// Euler steps used by sampling.
+    pub flow_steps: usize,
+}
+
+/// Prefix weights of guided inpainting for a chunk of `horizon` positions: 1 for `i < d`,
+/// `c (e^c - 1) / (e - 1)` with `c = (len - i) / (len - d + 1)` for `d <= i < len`, 0 after.
+pub fn guidance_weights(horizon: usize, d: usize, len: usize) -> Vec<f32> {
+    (0..horizon)
+        .map(|i| {
+            if i < d {
+                1.0
+            } else if i < len {
+                let c = (len - i) as f32 / (len - d + 1) as f32;
+                c * (c.exp() - 1.0) / (std::f32::consts::E - 1.0)
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// Guidance weight at flow time `tau`: `min(((1-t)/t)(t^2+(1-t)^2)/(1-t)^2, beta)`.
+pub fn guidance_strength(tau: f32) -> f32 {
+    if tau <= 0.0 {
+        return GUIDANCE_MAX_WEIGHT;
+    }
+    let one_minus = 1.0 - tau;
+    let r2 = one_minus * one_minus / (tau * tau + one_minus * one_minus);
+    (one_minus / (tau * r2)).min(GUIDANCE_MAX_WEIGHT)
+}
+
+fn fresh_noise(len: usize, rng: &mut impl Rng) -> Vec<f32> {
+    (0..len).map(|_| rng.sample(StandardNormal)).collect()
+}
+
+impl BasePolicy {
+    pub fn horizon(&self) -> usize {
+        self.config.horizon
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.config.action_dim
+    }
+
+    pub fn device(&self) -> Device {
+        self.model.devices()[0].clone()
+    }
+
+    /// Values in one chunk.
+    pub fn chunk_len(&self) -> usize {
+        self.config.horizon * self.config.action_dim
+    }
+
+    fn check_obs(&self, obs: &[f32]) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            obs.len() == self.config.obs_dim,
+            "observation has {} values, the policy expects {}",
+            obs.len(),
+            self.config.obs_dim
+        );
+        Ok(())
+    }
+
+    fn check_noise(&self, noise: Option<&[f32]>, n: usize) -> anyhow::Result<()> {
+        if let Some(noise) = noise {
+            anyhow::ensure!(
+                noise.len() == n * self.chunk_len(),
+                "noise has {} values, expected n x H x A = {}",
+                noise.len(),
+                n * self.chunk_len()
+            );
+        }
+        Ok(())
+    }
+
+    /// Normalized observations `[R, O]` of several requests.
+    fn obs_tensor<'a>(&self, obs: impl Iterator<Item = &'a [f32]>, device: &Device) -> Tensor<2> {
+        let mut rows: Vec<f32> = obs.flat_map(|o| o.iter().copied()).collect();
+        let r = rows.len() / self.config.obs_dim;
+        self.norm.obs(&mut rows);
+        Tensor::from_data(TensorData::new(rows, [r, self.config.obs_dim]), device)
+    }
+
+    /// Prefix-conditioned sampling (training-time RTC) of several requests in one batched call:
+    /// each observation is encoded once and shared by its candidates and all Euler steps.
+    pub fn sample(
+        &self,
+        requests: &[ChunkRequest],
+        rng: &mut impl Rng,
+    ) -> anyhow::Result<Vec<Chunks>> {
+        let (h, a) = (self.config.horizon, self.config.action_dim);
+        let mut row_of = Vec::new(); // request index of every candidate row
+        let mut prefix = Vec::new(); // [B, H, A] normalized prefix (0 beyond d)
+        let mut mask = Vec::new(); // [B, H]
+        let mut noise = Vec::new();
+        for (r, req) in requests.iter().enumerate() {
+            self.check_obs(req.obs)?;
+            self.check_noise(req.noise, req.n)?;
+            anyhow::ensure!(
+                req.prefix.len() % a == 0 && req.prefix.len() <= h * a,
+                "prefix has {} values: not a whole number of actions (A = {a}) up to H = {h}",
+                req.prefix.len()
+            );
+            let d = req.prefix.len() / a;
+            let mut p = req.prefix.to_vec();
+            self.norm.action.normalize(&mut p);
+            p.resize(h * a, 0.0);
+            for _ in 0..req.n {
+                row_of.push(r as i64);
+                prefix.extend_from_slice(&p);
+                mask.extend((0..h).map(|i| if i < d { 1.0f32 } else { 0.0 }));
+            }
+            match req.noise {
+                Some(given) => noise.extend_from_slice(given),
+                None => noise.extend(fresh_noise(req.n * h * a, rng)),
+            }
+        }
+        let b = row_of.len();
+        if b == 0 {
+            return Ok(requests.iter().map(|_| Chunks { actions: vec![], noise: vec![] }).collect());
+        }
+        let device = self.device();
+        let obs = self.obs_tensor(requests.iter().map(|r| r.obs), &device);
+        let rows = Tensor::<1, Int>::from_data(TensorData::new(row_of, [b]), &device);
+        let obs_emb = self.model.encode_obs(obs).select(0, rows);
+        let prefix = Tensor::<3>::from_data(TensorData::new(prefix, [b, h, a]), &device);
+        let mask = Tensor::<3>::from_data(TensorData::new(mask, [b, h, 1]), &device);
+        let keep = mask.clone().neg().add_scalar(1.0);
+        let clean_prefix = prefix * mask.clone();
+        let mut x = Tensor::<3>::from_data(TensorData::new(noise.clone(), [b, h, a]), &device);
+        let dt = 1.0 / self.flow_steps as f32;
+        for k in 0..self.flow_steps {
+            x = x * keep.clone() + clean_prefix.clone();
+            let tau = Tensor::<1>::full([b], k as f32 * dt, &device);
+            let v = self.model.forward(obs_emb.clone(), x.clone(), tau, mask.clone());
+            x = x - v * dt;
+        }
+        let mut out: Vec<f32> = x.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
+        self.norm.action.denormalize(&mut out);
+        // Split per request; the prefix positions hold the caller's actions exactly.
+        let mut chunks = Vec::with_capacity(requests.len());
+        let (mut offset, len) = (0, h * a);
+        for req in requests {
+            let mut actions = out[offset..offset + req.n * len].to_vec();
+            for cand in actions.chunks_mut(len) {
+                cand[..req.prefix.len()].copy_from_slice(req.prefix);
+            }
+            chunks.push(Chunks {
+                actions,
+                noise: noise[offset..offset + req.n * len].to_vec(),
+            });
+            offset += req.n * len;
+        }
+        Ok(chunks)
+    }
+
+    /// Guided inpainting (inference-time RTC).
+    pub fn sample_guided(&self, req: &GuidedRequest, rng: &mut impl Rng) -> anyhow::Result<Chunks> {
+        let (h, a, n) = (self.config.horizon, self.config.action_dim, req.n);
+        self.check_obs(req.obs)?;
+        self.check_noise(req.noise, n)?;
+        anyhow::ensure!(
+            req.previous.len() % a == 0 && req.previous.len() <= h * a,
+            "previous chunk has {} values: not a whole number of actions up to H",
+            req.previous.len()
+        );
+        let len = req.previous.len() / a;
+        anyhow::ensure!(req.d <= len, "guided: d = {} exceeds the {len} previous actions", req.d);
+        let device = self.device();
+        let noise = match req.noise {
+            Some(given) => given.to_vec(),
+            None => fresh_noise(n * h * a, rng),
+        };
+        let mut target = req.previous.to_vec();
+        self.norm.action.normalize(&mut target);
+        target.resize(h * a, 0.0);
+        let target = Tensor::<3>::from_data(TensorData::new(target, [1, h, a]), &device);
+        let weights = guidance_weights(h, req.d, len);
+        let weights = Tensor::<3>::from_data(TensorData::new(weights, [1, h, 1]), &device);
+        let obs = self.obs_tensor(std::iter::once(req.obs), &device);
+        let obs_emb = self.model.encode_obs(obs).repeat_dim(0, n);
+        let no_prefix = Tensor::<3>::zeros([n, h, 1], &device);
+        let mut x = Tensor::<3>::from_data(TensorData::new(noise.clone(), [n, h, a]), &device);
+        let dt = 1.0 / self.flow_steps as f32;
+        for k in 0..self.flow_steps {
+            let tau = k as f32 * dt;
+            let x_ad = x.clone().autodiff().require_grad();
+            let tau_t = Tensor::<1>::full([n], tau, &device);
+            let v = self.model.forward(obs_emb.clone(), x_ad.clone(), tau_t, no_prefix.clone());
+            // Predicted clean chunk f(x) = x - (1 - tau) v, and its weighted error to the target.
+            let predicted = x_ad.clone() - v.clone() * (1.0 - tau);
+            let err = target.clone() - predicted;
+            let loss = (err.clone() * err * weights.clone()).sum() * 0.5;
+            let grads = loss.backward();
+            // g = e^T W df/dx = -d loss / dx
+            let g = x_ad
+                .grad(&grads)
+                .ok_or_else(|| anyhow::anyhow!("guided: no gradient for the chunk"))?
+                .neg();
+            let v = v.without_autodiff();
+            x = x + (v.neg() + g * guidance_strength(tau)) * dt;
+        }
+        let mut actions: Vec<f32> = x.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
+        self.norm.action.denormalize(&mut actions);
+        Ok(Chunks { actions, noise })
+    }
+}
