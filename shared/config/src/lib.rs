@@ -1,1 +1,207 @@
+//! Per-task configuration. Every value has the paper's number as its default (appendix tables
+//! "Shared optimization hyperparameters", "Task-specific hyperparameters"); a task's TOML file
+//! in `deploy/config/` is embedded in the binaries and may be replaced with `--config FILE`.
+//! Unknown or ill-typed fields are refused with one line naming the file, line and field.
 
+use std::path::Path;
+
+use anyhow::{Result, anyhow, ensure};
+use rtexpo_nets::FlowConfig;
+use rtexpo_nets::bc::BcConfig;
+use serde::{Deserialize, Serialize};
+
+/// The embedded default configurations, by task name.
+const EMBEDDED: &[(&str, &str)] = &[(
+    "ball_balance",
+    include_str!("../../../deploy/config/ball_balance.toml"),
+)];
+
+/// Chunking and latency.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChunkConfig {
+    /// Chunk horizon H (actions per sampled chunk).
+    pub horizon: usize,
+    /// Execution horizon C (actions executed per chunk; replan every C steps).
+    pub exec_horizon: usize,
+    /// Deployment inference delay d in control steps.
+    pub delay: usize,
+    /// Largest prefix length d_max sampled in pretraining (d ~ U{0..d_max}).
+    pub max_prefix: usize,
+    /// Euler steps when sampling.
+    pub flow_steps: usize,
+}
+
+impl Default for ChunkConfig {
+    fn default() -> Self {
+        Self { horizon: 16, exec_horizon: 8, delay: 5, max_prefix: 5, flow_steps: 10 }
+    }
+}
+
+/// Sizes of the flow model (the RTC Kinetix mixer).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    pub channel_dim: usize,
+    pub channel_hidden_dim: usize,
+    pub token_hidden_dim: usize,
+    pub num_blocks: usize,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self { channel_dim: 256, channel_hidden_dim: 512, token_hidden_dim: 64, num_blocks: 4 }
+    }
+}
+
+/// Demonstration collection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemosConfig {
+    pub episodes: usize,
+    /// Seed of the first episode (episode i uses seed + i).
+    pub seed: u64,
+}
+
+impl Default for DemosConfig {
+    fn default() -> Self {
+        Self { episodes: 200, seed: 0 }
+    }
+}
+
+/// Offline pretraining of the base policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PretrainConfig {
+    pub steps: usize,
+    pub batch_size: usize,
+    /// Train only on successful demonstrations.
+    pub success_only: bool,
+    pub seed: u64,
+    /// AdamW settings (`[pretrain.optimizer]`).
+    pub optimizer: BcConfig,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        Self { steps: 5000, batch_size: 128, success_only: true, seed: 0, optimizer: BcConfig::default() }
+    }
+}
+
+/// Evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    pub episodes: usize,
+    /// Seed of the first evaluation episode (disjoint from the demonstration seeds).
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { episodes: 100, seed: 1_000_000 }
+    }
+}
+
+/// Everything configurable about one task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    pub task: String,
+    #[serde(default)]
+    pub chunk: ChunkConfig,
+    #[serde(default)]
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub demos: DemosConfig,
+    #[serde(default)]
+    pub pretrain: PretrainConfig,
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+impl TaskConfig {
+    /// The flow model's config for a task with these sizes.
+    pub fn flow(&self, obs_dim: usize, action_dim: usize) -> FlowConfig {
+        FlowConfig {
+            obs_dim,
+            action_dim,
+            horizon: self.chunk.horizon,
+            channel_dim: self.model.channel_dim,
+            channel_hidden_dim: self.model.channel_hidden_dim,
+            token_hidden_dim: self.model.token_hidden_dim,
+            num_blocks: self.model.num_blocks,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let c = &self.chunk;
+        ensure!(c.horizon > 0 && c.exec_horizon > 0 && c.flow_steps > 0, "chunk: horizon, exec_horizon and flow_steps must be > 0");
+        ensure!(c.delay <= c.exec_horizon, "chunk: delay ({}) must not exceed exec_horizon ({})", c.delay, c.exec_horizon);
+        ensure!(c.delay + c.exec_horizon <= c.horizon, "chunk: delay + exec_horizon must fit in horizon ({})", c.horizon);
+        ensure!(c.max_prefix < c.horizon, "chunk: max_prefix must be < horizon");
+        ensure!(self.pretrain.batch_size > 0, "pretrain: batch_size must be > 0");
+        Ok(())
+    }
+}
+
+/// Parses a config from TOML text; `origin` names it in errors.
+pub fn parse(text: &str, origin: &str) -> Result<TaskConfig> {
+    let config: TaskConfig = toml::from_str(text).map_err(|e| {
+        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let message = e.message().replace('\n', " ");
+        match line {
+            Some(line) => anyhow!("config {origin}:{line}: {message}"),
+            None => anyhow!("config {origin}: {message}"),
+        }
+    })?;
+    config.validate().map_err(|e| anyhow!("config {origin}: {e}"))?;
+    Ok(config)
+}
+
+/// The task's configuration: `path` if given, else the embedded default of `task`.
+pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
+    let config = match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|e| anyhow!("config {}: cannot read: {e}", path.display()))?;
+            parse(&text, &path.display().to_string())?
+        }
+        None => match EMBEDDED.iter().find(|(name, _)| *name == task) {
+            Some((name, text)) => parse(text, &format!("(embedded {name}.toml)"))?,
+            None => TaskConfig {
+                task: task.to_string(),
+                chunk: ChunkConfig::default(),
+                model: ModelConfig::default(),
+                demos: DemosConfig::default(),
+                pretrain: PretrainConfig::default(),
+                eval: EvalConfig::default(),
+            },
+        },
+    };
+    ensure!(config.task == task, "config is for task '{}', not '{task}'", config.task);
+    Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_parses() {
+        let c = load("ball_balance", None).unwrap();
+        assert_eq!((c.chunk.horizon, c.chunk.exec_horizon, c.chunk.delay), (16, 8, 5));
+    }
+
+    #[test]
+    fn malformed_config_is_one_line_naming_file_line_and_field() {
+        let text = "task = \"ball_balance\"\n[chunk]\nhorizon = 16\nexec_horizn = 8\n";
+        let err = parse(text, "my.toml").unwrap_err().to_string();
+        assert!(err.starts_with("config my.toml:4:"), "{err}");
+        assert!(err.contains("exec_horizn"), "{err}");
+        assert!(!err.contains('\n'), "{err}");
+        let err = parse("task = \"ball_balance\"\n[pretrain]\nsteps = \"many\"\n", "x.toml").unwrap_err().to_string();
+        assert!(err.contains("x.toml:3") && !err.contains('\n'), "{err}");
+        let err = parse("task = \"ball_balance\"\n[chunk]\ndelay = 9\n", "y.toml").unwrap_err().to_string();
+        assert!(err.contains("delay (9) must not exceed"), "{err}");
+    }
+}

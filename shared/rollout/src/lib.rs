@@ -1,1 +1,14 @@
+//! Running tasks under chunked execution, and the episode files every process reads.
+//!
+//! - [`schedule`]: the chunk-delay timeline (when to request the next chunk, what its prefix is,
+//!   when it takes over) and [`schedule::run_episode`], used by `eval` and by the actors.
+//! - [`source`]: chunk sources: the base policy in one of the three execution modes.
+//! - [`episodes`]: recorded episodes (demonstrations) as MCAP files.
 
+pub mod episodes;
+pub mod schedule;
+pub mod source;
+pub mod stepwise;
+
+pub use schedule::{ChunkDelay, ChunkSource, EpisodeOutcome, NextChunk, run_episode};
+pub use source::{ExecMode, PolicySource};

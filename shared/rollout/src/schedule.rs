@@ -1,0 +1,145 @@
+//! The chunk-delay latency condition (paper appendix, "Latency Model").
+//!
+//! A chunk is sampled at time `t_k` from the observation `s_{t_k}`; its positions `[0, d)` are
+//! the `d` actions still in flight from the previous chunk (the prefix) and its window
+//! `[d, d + C)` executes at times `t_k + d .. t_k + d + C`. The next request is made when `d`
+//! steps of the window remain, so every chunk acts on an observation `d` steps old. The first
+//! chunk of an episode has `d = 0` (nothing is in flight yet) and executes `[0, C)`.
+//!
+//! Here the condition runs lock-step: the simulation waits while a chunk is computed, so it is
+//! faster than real time and exactly reproducible.
+
+use anyhow::{Result, ensure};
+use rtexpo_tasks::{Observation, Task};
+
+/// Delay and execution horizon of the chunk-delay condition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChunkDelay {
+    /// Inference delay `d` in control steps.
+    pub delay: usize,
+    /// Execution horizon `C`: actions executed per chunk.
+    pub exec_horizon: usize,
+}
+
+impl ChunkDelay {
+    /// Checks `1 <= C`, `d <= C` and `d + C <= H`.
+    pub fn validate(&self, horizon: usize) -> Result<()> {
+        let (d, c) = (self.delay, self.exec_horizon);
+        ensure!(c >= 1, "exec horizon C must be >= 1");
+        ensure!(d <= c, "delay d = {d} must not exceed the exec horizon C = {c}");
+        ensure!(d + c <= horizon, "d + C = {} must fit in the chunk horizon H = {horizon}", d + c);
+        Ok(())
+    }
+}
+
+/// What a chunk source is told when the next chunk is requested.
+#[derive(Debug, Clone, Copy)]
+pub struct NextChunk<'a> {
+    /// The observation at request time (d steps older than when the chunk starts executing).
+    pub obs: &'a Observation,
+    /// In-flight actions that will execute before the new chunk's window: its positions
+    /// `[0, d)` (`d * action_dim` values; empty for the first chunk).
+    pub prefix: &'a [f32],
+    /// Every action the current chunk still holds, aligned with the new chunk's positions
+    /// (`len * action_dim` values; what guided inpainting follows; empty for the first chunk).
+    pub previous: &'a [f32],
+    /// The new chunk's delay (0 for the first chunk of an episode).
+    pub d: usize,
+    /// Index of the chunk in the episode.
+    pub index: usize,
+}
+
+/// Produces chunks. Split in two so that a source can start work from the delayed observation
+/// and finish it at the boundary with the latest one (the actor's edit + selection).
+pub trait ChunkSource {
+    /// Called when `d` steps of the current window remain.
+    fn request(&mut self, next: &NextChunk) -> Result<()>;
+    /// Called at the boundary with the latest observation: the chunk to execute
+    /// (`H * action_dim` raw actions, positions `[0, d)` being the prefix).
+    fn take(&mut self, latest: &Observation) -> Result<Vec<f32>>;
+}
+
+/// How an episode went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeOutcome {
+    pub seed: u64,
+    pub length: usize,
+    pub episode_return: f32,
+    pub success: bool,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// The chunk being executed.
+struct Active {
+    actions: Vec<f32>,
+    /// Absolute time of the chunk's position 0.
+    start: usize,
+    /// Absolute time its window ends.
+    window_end: usize,
+}
+
+/// Runs one episode of `task` under the chunk-delay condition.
+pub fn run_episode(
+    task: &mut dyn Task,
+    source: &mut dyn ChunkSource,
+    timing: ChunkDelay,
+    horizon: usize,
+    seed: u64,
+) -> Result<EpisodeOutcome> {
+    timing.validate(horizon)?;
+    let a = task.spec().action_dim;
+    let (d, c) = (timing.delay, timing.exec_horizon);
+    let mut obs = task.reset(seed);
+    let check = |chunk: &Vec<f32>| -> Result<()> {
+        ensure!(
+            chunk.len() == horizon * a,
+            "chunk source returned {} values, expected H x A = {}",
+            chunk.len(),
+            horizon * a
+        );
+        Ok(())
+    };
+    source.request(&NextChunk { obs: &obs, prefix: &[], previous: &[], d: 0, index: 0 })?;
+    let first = source.take(&obs)?;
+    check(&first)?;
+    let mut active = Active { actions: first, start: 0, window_end: c };
+    let mut pending: Option<Active> = None;
+    let mut outcome = EpisodeOutcome {
+        seed,
+        length: 0,
+        episode_return: 0.0,
+        success: false,
+        terminated: false,
+        truncated: false,
+    };
+    let mut index = 1;
+    for t in 0.. {
+        if t + d == active.window_end {
+            let offset = t - active.start;
+            let previous = &active.actions[offset * a..];
+            source.request(&NextChunk { obs: &obs, prefix: &previous[..d * a], previous, d, index })?;
+            index += 1;
+            pending = Some(Active { actions: Vec::new(), start: t, window_end: t + d + c });
+        }
+        if t == active.window_end {
+            let mut next = pending.take().expect("a chunk is requested d steps before the boundary");
+            next.actions = source.take(&obs)?;
+            check(&next.actions)?;
+            active = next;
+        }
+        let i = t - active.start;
+        let step = task.step(&active.actions[i * a..(i + 1) * a]);
+        outcome.length += 1;
+        outcome.episode_return += step.reward;
+        let done = step.done();
+        outcome.success = step.success;
+        outcome.terminated = step.terminated;
+        outcome.truncated = step.truncated;
+        obs = step.obs;
+        if done {
+            break;
+        }
+    }
+    Ok(outcome)
+}

@@ -1,0 +1,352 @@
+//! Tests of the simulated Ball Balancing task and its scripted demonstrator.
+
+use rtexpo_tasks::ball_balance::{
+    self, ACTION_DIM, ACTION_MASK, BallBalance, BallBalanceConfig, BallBalanceDemonstrator,
+    BallRegion, CENTER_TOLERANCE, CRITIC_OBS_DIM, DemoGains, PLATE_HOME, PLATE_RADIUS,
+    POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS, TILT_LIMIT, classify_ball, critic_idx,
+    policy_idx, run_demonstrator, run_demonstrator_with,
+};
+use rtexpo_tasks::{Demonstrator, Observation, Step, Task, make_demonstrator, make_task};
+
+/// A fixed, seed-independent action sequence that exercises every used dimension.
+fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
+    let t = t as f32 * 0.21;
+    [
+        0.4 * t.sin(),
+        -0.3 * (1.3 * t).cos(),
+        0.0,
+        0.25 * (0.7 * t).sin(),
+        -0.2 * (1.1 * t).sin(),
+        0.0,
+        0.0,
+    ]
+}
+
+/// Runs `steps` scripted actions (stopping early at the end of the episode).
+fn rollout(task: &mut BallBalance, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
+    task.reset(seed);
+    let mut out = Vec::new();
+    for t in 0..steps {
+        let mut a = scripted_action(t);
+        if let Some(v) = masked {
+            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
+                if m == 0.0 {
+                    *x = v;
+                }
+            }
+        }
+        let s = task.step(&a);
+        let done = s.done();
+        out.push(s);
+        if done {
+            break;
+        }
+    }
+    out
+}
+
+#[test]
+fn sizes_match_the_spec() {
+    let mut task = BallBalance::new();
+    let spec = task.spec().clone();
+    assert_eq!(spec.name, ball_balance::NAME);
+    assert_eq!(spec.action_dim, 7);
+    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
+    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
+    assert_eq!(spec.action_mask, vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+    assert_eq!(spec.action_low, vec![-1.0; 7]);
+    assert_eq!(spec.action_high, vec![1.0; 7]);
+    assert_eq!(spec.control_hz, 30.0);
+    assert!(spec.max_episode_steps >= 150);
+
+    let obs = task.reset(3);
+    assert_eq!(obs.policy.len(), 18);
+    assert_eq!(obs.critic.len(), 26);
+    let s = task.step(&[0.0; 7]);
+    assert_eq!(s.obs.policy.len(), 18);
+    assert_eq!(s.obs.critic.len(), 26);
+
+    // The registry builds the same thing.
+    let t = make_task(ball_balance::NAME).unwrap();
+    assert_eq!(t.spec(), &spec);
+    let mut d = make_demonstrator(ball_balance::NAME).unwrap();
+    assert_eq!(d.act(&obs).len(), 7);
+}
+
+#[test]
+fn observation_layout_is_consistent() {
+    let mut task = BallBalance::new();
+    task.reset(11);
+    let mut obs: Observation = task.step(&scripted_action(0)).obs;
+    for t in 1..6 {
+        obs = task.step(&scripted_action(t)).obs;
+    }
+    let (p, c) = (&obs.policy, &obs.critic);
+    // The critic observation is the policy observation without the plate's z ...
+    assert_eq!(&c[critic_idx::PLATE_POS_XY], &p[0..2]);
+    assert_eq!(&c[critic_idx::PLATE_TILT], &p[policy_idx::PLATE_TILT]);
+    assert_eq!(&c[critic_idx::PLATE_LINVEL], &p[policy_idx::PLATE_LINVEL]);
+    assert_eq!(&c[critic_idx::PLATE_ANGVEL], &p[policy_idx::PLATE_ANGVEL]);
+    assert_eq!(&c[critic_idx::BALL_HISTORY], &p[policy_idx::BALL_HISTORY]);
+    // ... plus the privileged state, which agrees with the task's accessors.
+    let (centre, tilt) = task.plate_pose();
+    assert_eq!(&c[critic_idx::PLATE_CENTRE], &centre);
+    assert_eq!(&p[policy_idx::PLATE_TILT], &tilt);
+    for i in 0..3 {
+        assert!((p[policy_idx::PLATE_POS][i] - (centre[i] - PLATE_HOME[i])).abs() < 1e-6);
+    }
+    assert_eq!(&c[critic_idx::BALL_POS], &task.ball_position());
+    let ball = task.ball_in_plate_frame();
+    assert_eq!(&p[12..14], &ball[0..2]);
+    // The plate never yaws and never moves vertically (masked dimensions).
+    assert!(tilt[2].abs() < 1e-4, "yaw drift {}", tilt[2]);
+    assert!(p[2].abs() < 1e-5, "z drift {}", p[2]);
+}
+
+#[test]
+fn camera_history_has_stride_two_and_starts_repeated() {
+    let mut task = BallBalance::new();
+    let obs = task.reset(5);
+    let h = &obs.policy[policy_idx::BALL_HISTORY];
+    assert_eq!(&h[0..2], &h[2..4]);
+    assert_eq!(&h[0..2], &h[4..6]);
+    let mut frames = vec![[h[0], h[1]]];
+    for _ in 0..6 {
+        let s = task.step(&[0.0; 7]);
+        let h = &s.obs.policy[policy_idx::BALL_HISTORY];
+        frames.push([h[0], h[1]]);
+        let t = frames.len() - 1;
+        let at = |back: usize| frames[t.saturating_sub(back)];
+        assert_eq!([h[2], h[3]], at(2));
+        assert_eq!([h[4], h[5]], at(4));
+    }
+    assert_ne!(frames[0], frames[6], "the ball should be moving");
+}
+
+#[test]
+fn same_seed_same_trajectory_different_seed_differs() {
+    let mut a = BallBalance::new();
+    let mut b = BallBalance::new();
+    let ra = rollout(&mut a, 42, 60, None);
+    // `b` first plays a different episode: reset must fully rebuild the world.
+    rollout(&mut b, 7, 30, None);
+    let rb = rollout(&mut b, 42, 60, None);
+    assert_eq!(ra, rb);
+    assert!(ra.len() > 5);
+
+    let oa = a.reset(1);
+    let ob = b.reset(2);
+    assert_ne!(oa, ob);
+    let rc = rollout(&mut b, 43, 60, None);
+    assert_ne!(ra, rc);
+}
+
+#[test]
+fn masked_dimensions_and_nan_have_no_effect() {
+    let mut a = BallBalance::new();
+    let mut b = BallBalance::new();
+    let ra = rollout(&mut a, 9, 50, None);
+    for v in [1.0, -1.0, 37.0, f32::NAN] {
+        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
+    }
+    // NaN in a used dimension counts as 0; out-of-range values are clipped.
+    a.reset(4);
+    b.reset(4);
+    for _ in 0..10 {
+        let sa = a.step(&[0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 0.0]);
+        let sb = b.step(&[f32::NAN, 5.0, 0.0, f32::INFINITY, -9.0, 0.0, 0.0]);
+        assert_eq!(sa, sb);
+    }
+}
+
+#[test]
+#[should_panic(expected = "expected 7")]
+fn wrong_action_length_panics_clearly() {
+    let mut task = BallBalance::new();
+    task.step(&[0.0; 3]);
+}
+
+#[test]
+fn plate_stays_in_its_workspace() {
+    let mut task = BallBalance::new();
+    task.reset(0);
+    for t in 0..60 {
+        let sign = if t < 30 { 1.0 } else { -1.0 };
+        task.step(&[sign, -sign, 1.0, sign, sign, 1.0, 1.0]);
+        let (centre, tilt) = task.plate_pose();
+        assert!((centre[0] - PLATE_HOME[0]).abs() <= POSITION_LIMIT + 1e-5);
+        assert!((centre[1] - PLATE_HOME[1]).abs() <= POSITION_LIMIT + 1e-5);
+        assert!((centre[2] - PLATE_HOME[2]).abs() <= 1e-5);
+        assert!(tilt[0].abs() <= TILT_LIMIT + 1e-4 && tilt[1].abs() <= TILT_LIMIT + 1e-4);
+        if t == 29 {
+            // Reached the limits and stopped there.
+            assert!((centre[0] - PLATE_HOME[0] - POSITION_LIMIT).abs() < 1e-4);
+            assert!((tilt[0] - TILT_LIMIT).abs() < 1e-3);
+        }
+    }
+}
+
+#[test]
+fn detectors_on_plate_frame_positions() {
+    let rest = ball_balance::BALL_REST_HEIGHT;
+    assert_eq!(classify_ball([0.0, 0.0, rest]), BallRegion::Centred);
+    assert_eq!(
+        classify_ball([CENTER_TOLERANCE * 0.99, 0.0, rest]),
+        BallRegion::Centred
+    );
+    assert_eq!(
+        classify_ball([0.0, CENTER_TOLERANCE * 1.01, rest]),
+        BallRegion::OnPlate
+    );
+    assert_eq!(classify_ball([0.08, -0.08, rest]), BallRegion::OnPlate);
+    assert_eq!(classify_ball([0.09, -0.09, rest]), BallRegion::Off);
+    assert_eq!(
+        classify_ball([PLATE_RADIUS + 0.001, 0.0, rest]),
+        BallRegion::Off
+    );
+    assert_eq!(classify_ball([0.0, 0.0, -0.001]), BallRegion::Off);
+    assert_eq!(classify_ball([0.0, 0.0, rest + 0.2]), BallRegion::Off);
+    assert_eq!(classify_ball([f32::NAN, 0.0, rest]), BallRegion::Off);
+}
+
+#[test]
+fn success_fires_after_ten_centred_steps_only() {
+    let mut task = BallBalance::new();
+    let obs = task.set_state([0.0, 0.0], [0.0; 3], [0.0, 0.0]);
+    assert!(
+        obs.policy[policy_idx::BALL_HISTORY]
+            .iter()
+            .all(|x| x.abs() < 1e-6)
+    );
+    for i in 1..SUCCESS_STEPS {
+        let s = task.step(&[0.0; 7]);
+        assert!(!s.success && !s.done(), "fired early at step {i}");
+        assert_eq!(s.reward, 0.0);
+        assert_eq!(task.centred_streak(), i);
+    }
+    let s = task.step(&[0.0; 7]);
+    assert!(s.success && s.terminated && !s.truncated);
+    assert_eq!(s.reward, 1.0);
+
+    // A ball rolling through the tolerance too fast does not succeed.
+    let mut task = BallBalance::new();
+    task.set_state([-0.03, 0.0], [0.3, 0.0, 0.0], [0.0, 0.0]);
+    for _ in 0..SUCCESS_STEPS + 2 {
+        assert!(!task.step(&[0.0; 7]).success);
+    }
+    // Leaving the tolerance resets the streak.
+    let mut task = BallBalance::new();
+    task.set_state([0.015, 0.0], [0.0; 3], [0.0, 0.15]);
+    let mut left = false;
+    for _ in 0..SUCCESS_STEPS {
+        let s = task.step(&[0.0; 7]);
+        assert!(!s.success);
+        if task.centred_streak() == 0 {
+            left = true;
+        }
+    }
+    assert!(left);
+}
+
+#[test]
+fn failure_fires_when_the_ball_leaves_the_plate() {
+    // Placed beyond the rim: it is not supported and fails at once.
+    let mut task = BallBalance::new();
+    task.set_state([PLATE_RADIUS + 0.01, 0.0], [0.0; 3], [0.0, 0.0]);
+    let s = task.step(&[0.0; 7]);
+    assert!(s.terminated && !s.success && !s.truncated);
+    assert_eq!(s.reward, 0.0);
+
+    // Rolling outwards from near the rim on a flat plate.
+    let mut task = BallBalance::new();
+    task.set_state([0.0, -0.1], [0.0, -0.3, 0.0], [0.0, 0.0]);
+    let mut ended = None;
+    for i in 0..30 {
+        let s = task.step(&[0.0; 7]);
+        if s.done() {
+            assert!(s.terminated && !s.success);
+            ended = Some(i);
+            break;
+        }
+    }
+    let i = ended.expect("the ball should have rolled off");
+    assert!(i < 10, "took {i} steps");
+
+    // Down a steep slope with the plate held still.
+    let mut task = BallBalance::new();
+    task.set_state([0.0, 0.0], [0.0; 3], [TILT_LIMIT, 0.0]);
+    let mut failed = false;
+    for _ in 0..60 {
+        let s = task.step(&[0.0; 7]);
+        if s.done() {
+            failed = s.terminated && !s.success;
+            break;
+        }
+    }
+    assert!(failed);
+    let [_, y, _] = task.ball_in_plate_frame();
+    assert!(
+        y < -PLATE_RADIUS * 0.9,
+        "should have left towards -y, at y = {y}"
+    );
+}
+
+#[test]
+fn timeout_truncates() {
+    let mut task = BallBalance::new();
+    let max = task.spec().max_episode_steps;
+    // Hold the ball 5 cm off the centre: it never becomes centred, never falls.
+    let mut demo = BallBalanceDemonstrator::default();
+    let mut obs = task.set_state([0.05, 0.0], [0.0; 3], [0.0, 0.0]);
+    let mut last = None;
+    for t in 0..max {
+        // The demonstrator, but steering the ball towards a point 5 cm off the centre.
+        let mut shifted = obs.clone();
+        shifted.critic[critic_idx::BALL_POS.start] -= 0.05;
+        let a = demo.act(&shifted);
+        let s = task.step(&a);
+        obs = s.obs.clone();
+        if s.done() {
+            last = Some((t, s));
+            break;
+        }
+    }
+    let (t, s) = last.expect("episode should end");
+    assert_eq!(t + 1, max);
+    assert!(s.truncated && !s.terminated && !s.success);
+}
+
+#[test]
+fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
+    let d0 = run_demonstrator(0, 0..100);
+    let d5 = run_demonstrator(5, 0..100);
+    println!("delay 0: {d0:?}\ndelay 5: {d5:?}");
+    assert_eq!(d0.episodes, 100);
+    assert_eq!(d0.successes + d0.failures + d0.timeouts, 100);
+    assert!(d0.successes >= 90, "delay 0: {d0:?}");
+    assert!(
+        d5.successes + 25 <= d0.successes,
+        "delay 5: {d5:?}, delay 0: {d0:?}"
+    );
+    assert!(
+        d5.successes >= 10,
+        "delay 5 should still succeed sometimes: {d5:?}"
+    );
+    assert!((d0.success_rate() - d0.successes as f64 / 100.0).abs() < 1e-12);
+}
+
+#[test]
+fn gentler_gains_still_solve_the_delayed_task() {
+    // The delayed task is not impossible: a lower-bandwidth controller tolerates 5 steps.
+    let gentle = DemoGains {
+        kp: 4.0,
+        kd: 1.5,
+        k_tilt: 7.0,
+        ..DemoGains::default()
+    };
+    let cfg = BallBalanceConfig::default();
+    let d5 = run_demonstrator_with(&cfg, &gentle, 5, 0..100);
+    let d0 = run_demonstrator_with(&cfg, &gentle, 0, 0..100);
+    println!("gentle delay 0: {d0:?}\ngentle delay 5: {d5:?}");
+    assert!(d5.successes >= 80, "{d5:?}");
+}
