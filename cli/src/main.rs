@@ -1,1 +1,58 @@
-fn main() {}
+//! `rtexpo`: the user command line.
+
+mod bench;
+mod demos;
+mod eval;
+mod pretrain;
+mod report;
+mod rollout;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "rtexpo",
+    version,
+    about = "Real-Time EXPO-FT: RL fine-tuning of real-time chunk policies"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Record scripted demonstrations into an MCAP file.
+    Demos(demos::Args),
+    /// Pretrain the flow base policy on demonstrations (prefix-conditioned BC).
+    Pretrain(pretrain::Args),
+    /// Evaluate a checkpoint under the chunk-delay condition.
+    Eval(eval::Args),
+    /// Run a per-step policy (zero, random, constant, demo) on a task, optionally on delayed
+    /// observations.
+    Rollout(rollout::Args),
+    /// Benchmarks that print tables.
+    #[command(subcommand)]
+    Bench(bench::Command),
+}
+
+fn main() -> ExitCode {
+    rtexpo_nets::device::limit_threads();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demos(args) => demos::run(args),
+        Command::Pretrain(args) => pretrain::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Rollout(args) => rollout::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

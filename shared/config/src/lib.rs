@@ -34,7 +34,13 @@ pub struct ChunkConfig {
 
 impl Default for ChunkConfig {
     fn default() -> Self {
-        Self { horizon: 16, exec_horizon: 8, delay: 5, max_prefix: 5, flow_steps: 10 }
+        Self {
+            horizon: 16,
+            exec_horizon: 8,
+            delay: 5,
+            max_prefix: 5,
+            flow_steps: 10,
+        }
     }
 }
 
@@ -50,7 +56,12 @@ pub struct ModelConfig {
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        Self { channel_dim: 256, channel_hidden_dim: 512, token_hidden_dim: 64, num_blocks: 4 }
+        Self {
+            channel_dim: 256,
+            channel_hidden_dim: 512,
+            token_hidden_dim: 64,
+            num_blocks: 4,
+        }
     }
 }
 
@@ -65,7 +76,10 @@ pub struct DemosConfig {
 
 impl Default for DemosConfig {
     fn default() -> Self {
-        Self { episodes: 200, seed: 0 }
+        Self {
+            episodes: 200,
+            seed: 0,
+        }
     }
 }
 
@@ -84,7 +98,13 @@ pub struct PretrainConfig {
 
 impl Default for PretrainConfig {
     fn default() -> Self {
-        Self { steps: 5000, batch_size: 128, success_only: true, seed: 0, optimizer: BcConfig::default() }
+        Self {
+            steps: 5000,
+            batch_size: 128,
+            success_only: true,
+            seed: 0,
+            optimizer: BcConfig::default(),
+        }
     }
 }
 
@@ -99,7 +119,10 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { episodes: 100, seed: 1_000_000 }
+        Self {
+            episodes: 100,
+            seed: 1_000_000,
+        }
     }
 }
 
@@ -136,11 +159,29 @@ impl TaskConfig {
 
     fn validate(&self) -> Result<()> {
         let c = &self.chunk;
-        ensure!(c.horizon > 0 && c.exec_horizon > 0 && c.flow_steps > 0, "chunk: horizon, exec_horizon and flow_steps must be > 0");
-        ensure!(c.delay <= c.exec_horizon, "chunk: delay ({}) must not exceed exec_horizon ({})", c.delay, c.exec_horizon);
-        ensure!(c.delay + c.exec_horizon <= c.horizon, "chunk: delay + exec_horizon must fit in horizon ({})", c.horizon);
-        ensure!(c.max_prefix < c.horizon, "chunk: max_prefix must be < horizon");
-        ensure!(self.pretrain.batch_size > 0, "pretrain: batch_size must be > 0");
+        ensure!(
+            c.horizon > 0 && c.exec_horizon > 0 && c.flow_steps > 0,
+            "chunk: horizon, exec_horizon and flow_steps must be > 0"
+        );
+        ensure!(
+            c.delay <= c.exec_horizon,
+            "chunk: delay ({}) must not exceed exec_horizon ({})",
+            c.delay,
+            c.exec_horizon
+        );
+        ensure!(
+            c.delay + c.exec_horizon <= c.horizon,
+            "chunk: delay + exec_horizon must fit in horizon ({})",
+            c.horizon
+        );
+        ensure!(
+            c.max_prefix < c.horizon,
+            "chunk: max_prefix must be < horizon"
+        );
+        ensure!(
+            self.pretrain.batch_size > 0,
+            "pretrain: batch_size must be > 0"
+        );
         Ok(())
     }
 }
@@ -148,14 +189,18 @@ impl TaskConfig {
 /// Parses a config from TOML text; `origin` names it in errors.
 pub fn parse(text: &str, origin: &str) -> Result<TaskConfig> {
     let config: TaskConfig = toml::from_str(text).map_err(|e| {
-        let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
         let message = e.message().replace('\n', " ");
         match line {
             Some(line) => anyhow!("config {origin}:{line}: {message}"),
             None => anyhow!("config {origin}: {message}"),
         }
     })?;
-    config.validate().map_err(|e| anyhow!("config {origin}: {e}"))?;
+    config
+        .validate()
+        .map_err(|e| anyhow!("config {origin}: {e}"))?;
     Ok(config)
 }
 
@@ -163,7 +208,8 @@ pub fn parse(text: &str, origin: &str) -> Result<TaskConfig> {
 pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
     let config = match path {
         Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|e| anyhow!("config {}: cannot read: {e}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow!("config {}: cannot read: {e}", path.display()))?;
             parse(&text, &path.display().to_string())?
         }
         None => match EMBEDDED.iter().find(|(name, _)| *name == task) {
@@ -178,7 +224,11 @@ pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
             },
         },
     };
-    ensure!(config.task == task, "config is for task '{}', not '{task}'", config.task);
+    ensure!(
+        config.task == task,
+        "config is for task '{}', not '{task}'",
+        config.task
+    );
     Ok(config)
 }
 
@@ -189,7 +239,10 @@ mod tests {
     #[test]
     fn embedded_default_parses() {
         let c = load("ball_balance", None).unwrap();
-        assert_eq!((c.chunk.horizon, c.chunk.exec_horizon, c.chunk.delay), (16, 8, 5));
+        assert_eq!(
+            (c.chunk.horizon, c.chunk.exec_horizon, c.chunk.delay),
+            (16, 8, 5)
+        );
     }
 
     #[test]
@@ -199,9 +252,16 @@ mod tests {
         assert!(err.starts_with("config my.toml:4:"), "{err}");
         assert!(err.contains("exec_horizn"), "{err}");
         assert!(!err.contains('\n'), "{err}");
-        let err = parse("task = \"ball_balance\"\n[pretrain]\nsteps = \"many\"\n", "x.toml").unwrap_err().to_string();
+        let err = parse(
+            "task = \"ball_balance\"\n[pretrain]\nsteps = \"many\"\n",
+            "x.toml",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("x.toml:3") && !err.contains('\n'), "{err}");
-        let err = parse("task = \"ball_balance\"\n[chunk]\ndelay = 9\n", "y.toml").unwrap_err().to_string();
+        let err = parse("task = \"ball_balance\"\n[chunk]\ndelay = 9\n", "y.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("delay (9) must not exceed"), "{err}");
     }
 }

@@ -149,7 +149,15 @@ impl BcTrainer {
         rng: &mut impl Rng,
     ) -> (FlowModel, f32) {
         let device = model.devices()[0].clone();
-        let loss = bc_loss(&model, batch, horizon, action_dim, &self.config, rng, &device);
+        let loss = bc_loss(
+            &model,
+            batch,
+            horizon,
+            action_dim,
+            &self.config,
+            rng,
+            &device,
+        );
         let value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         let lr = self.learning_rate();

@@ -41,7 +41,13 @@ pub struct CheckpointHeader {
 }
 
 /// Writes `policy` to `path` atomically (a temporary file renamed into place).
-pub fn save(path: &Path, task: &str, policy: &BasePolicy, version: u64, meta: serde_json::Value) -> Result<()> {
+pub fn save(
+    path: &Path,
+    task: &str,
+    policy: &BasePolicy,
+    version: u64,
+    meta: serde_json::Value,
+) -> Result<()> {
     let header = CheckpointHeader {
         task: task.to_string(),
         model: policy.config.clone(),
@@ -55,9 +61,13 @@ pub fn save(path: &Path, task: &str, policy: &BasePolicy, version: u64, meta: se
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    file.write_all(&bytes).and_then(|_| file.sync_all()).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    let mut file =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    file.write_all(&bytes)
+        .and_then(|_| file.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
 /// Serializes a policy into checkpoint bytes.
@@ -83,7 +93,8 @@ pub fn encode(header: &CheckpointHeader, policy: &BasePolicy) -> Result<Vec<u8>>
 
 /// Reads a checkpoint onto `device`. Every failure is one line naming the file and the problem.
 pub fn load(path: &Path, device: &Device) -> Result<(CheckpointHeader, BasePolicy)> {
-    let bytes = std::fs::read(path).with_context(|| format!("checkpoint {}: cannot read", path.display()))?;
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("checkpoint {}: cannot read", path.display()))?;
     decode(&bytes, device).map_err(|e| anyhow!("checkpoint {}: {e}", path.display()))
 }
 
@@ -94,19 +105,31 @@ pub fn decode(bytes: &[u8], device: &Device) -> Result<(CheckpointHeader, BasePo
         bail!("not an rtexpo checkpoint (bad magic number)");
     }
     let format = u32::from_le_bytes(cur.take(4, "format")?.try_into()?);
-    ensure!(format == FORMAT, "unsupported checkpoint format {format} (this build reads {FORMAT})");
+    ensure!(
+        format == FORMAT,
+        "unsupported checkpoint format {format} (this build reads {FORMAT})"
+    );
     let header_len = u32::from_le_bytes(cur.take(4, "header length")?.try_into()?) as usize;
     let header_bytes = cur.take(header_len, "header")?;
     let weights_len = u64::from_le_bytes(cur.take(8, "weights length")?.try_into()?) as usize;
     let weights = cur.take(weights_len, "weights")?.to_vec();
     let body_len = cur.at;
     let crc = u32::from_le_bytes(cur.take(4, "checksum")?.try_into()?);
-    ensure!(cur.at == bytes.len(), "{} unexpected bytes after the checksum", bytes.len() - cur.at);
-    ensure!(crc32fast::hash(&bytes[..body_len]) == crc, "checksum mismatch (the file is corrupt)");
+    ensure!(
+        cur.at == bytes.len(),
+        "{} unexpected bytes after the checksum",
+        bytes.len() - cur.at
+    );
+    ensure!(
+        crc32fast::hash(&bytes[..body_len]) == crc,
+        "checksum mismatch (the file is corrupt)"
+    );
     let header: CheckpointHeader =
         serde_json::from_slice(header_bytes).map_err(|e| anyhow!("header: {e}"))?;
     header.model.validate()?;
-    header.norm.validate(header.model.obs_dim, header.model.action_dim)?;
+    header
+        .norm
+        .validate(header.model.obs_dim, header.model.action_dim)?;
     ensure!(header.flow_steps > 0, "header: flow_steps must be > 0");
     let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights))
         .map_err(|e| anyhow!("weights: {e:?}"))?;

@@ -78,7 +78,10 @@ pub struct CriticEnsemble {
 impl CriticEnsemble {
     /// Every member's Q: `[E, B]`.
     pub fn forward_all(&self, x: Tensor<2>) -> Tensor<2> {
-        Tensor::stack(self.members.iter().map(|m| m.forward(x.clone())).collect(), 0)
+        Tensor::stack(
+            self.members.iter().map(|m| m.forward(x.clone())).collect(),
+            0,
+        )
     }
 
     /// Minimum over the two members `pair`: `[B]`.

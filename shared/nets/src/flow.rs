@@ -194,7 +194,7 @@ pub fn time_embedding(t: Tensor<1>, dim: usize) -> Tensor<2> {
 /// LayerNorm over the last dimension without learned scale or bias.
 fn layer_norm(x: Tensor<3>) -> Tensor<3> {
     let (var, mean) = x.clone().var_mean_bias(2);
-    (x - mean) / (var + 1e-6).sqrt()
+    (x - mean) / var.add_scalar(1e-6).sqrt()
 }
 
 impl FlowModel {
@@ -233,7 +233,13 @@ impl FlowModel {
                 .unsqueeze_dim(1),
             mask: prefix_mask,
         };
-        let mut h = self.action_proj.forward(x) + obs_emb;
+        let [b, h, a] = x.dims();
+        let c = self.time_in.weight.dims()[0];
+        let mut h = self
+            .action_proj
+            .forward(x.reshape([b * h, a]))
+            .reshape([b, h, c])
+            + obs_emb;
         for block in &self.blocks {
             h = block.forward(h, &cond);
         }
@@ -241,8 +247,11 @@ impl FlowModel {
             .modulation(&self.final_adaln, 2)
             .try_into()
             .expect("two parts");
+        let y = layer_norm(h) * scale.add_scalar(1.0) + shift;
+        let [b, h, c] = y.dims();
         self.out_proj
-            .forward(layer_norm(h) * (scale + 1.0) + shift)
+            .forward(y.reshape([b * h, c]))
+            .reshape([b, h, a])
     }
 }
 
@@ -257,13 +266,15 @@ impl MixerBlock {
             .try_into()
             .expect("three parts");
         // Token mixing: MLP across the H tokens of every channel.
-        let y = layer_norm(x.clone()) * (scale1 + 1.0) + shift1;
-        let y = y.swap_dims(1, 2); // [B, C, H]
+        let [b, h, c] = x.dims();
+        let y = layer_norm(x.clone()) * scale1.add_scalar(1.0) + shift1;
+        let y = y.swap_dims(1, 2).reshape([b * c, h]);
         let y = self.token_out.forward(gelu(self.token_in.forward(y)));
-        let x = x + gate1 * y.swap_dims(1, 2);
+        let x = x + gate1 * y.reshape([b, c, h]).swap_dims(1, 2);
         // Channel mixing: MLP across the C channels of every token.
-        let y = layer_norm(x.clone()) * (scale2 + 1.0) + shift2;
+        let y = layer_norm(x.clone()) * scale2.add_scalar(1.0) + shift2;
+        let y = y.reshape([b * h, c]);
         let y = self.channel_out.forward(gelu(self.channel_in.forward(y)));
-        x + gate2 * y
+        x + gate2 * y.reshape([b, h, c])
     }
 }

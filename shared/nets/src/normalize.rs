@@ -23,7 +23,12 @@ impl Stats {
         let mut sq = vec![0f64; dim];
         let mut n = 0usize;
         for row in rows {
-            assert_eq!(row.len(), dim, "Stats::fit: row of length {} for dim {dim}", row.len());
+            assert_eq!(
+                row.len(),
+                dim,
+                "Stats::fit: row of length {} for dim {dim}",
+                row.len()
+            );
             for (i, &x) in row.iter().enumerate() {
                 sum[i] += x as f64;
                 sq[i] += (x as f64) * (x as f64);
@@ -96,7 +101,11 @@ impl Normalizer {
     pub fn obs(&self, x: &mut [f32]) {
         self.obs.normalize(x);
         for v in x.iter_mut() {
-            *v = if v.is_nan() { 0.0 } else { v.clamp(-OBS_CLIP, OBS_CLIP) };
+            *v = if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(-OBS_CLIP, OBS_CLIP)
+            };
         }
     }
 

@@ -182,7 +182,13 @@ impl BasePolicy {
         }
         let b = row_of.len();
         if b == 0 {
-            return Ok(requests.iter().map(|_| Chunks { actions: vec![], noise: vec![] }).collect());
+            return Ok(requests
+                .iter()
+                .map(|_| Chunks {
+                    actions: vec![],
+                    noise: vec![],
+                })
+                .collect());
         }
         let device = self.device();
         let obs = self.obs_tensor(requests.iter().map(|r| r.obs), &device);
@@ -197,10 +203,14 @@ impl BasePolicy {
         for k in 0..self.flow_steps {
             x = x * keep.clone() + clean_prefix.clone();
             let tau = Tensor::<1>::full([b], k as f32 * dt, &device);
-            let v = self.model.forward(obs_emb.clone(), x.clone(), tau, mask.clone());
+            let v = self
+                .model
+                .forward(obs_emb.clone(), x.clone(), tau, mask.clone());
             x = x - v * dt;
         }
-        let mut out: Vec<f32> = x.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
+        let mut out: Vec<f32> = x
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
         self.norm.action.denormalize(&mut out);
         // Split per request; the prefix positions hold the caller's actions exactly.
         let mut chunks = Vec::with_capacity(requests.len());
@@ -230,7 +240,11 @@ impl BasePolicy {
             req.previous.len()
         );
         let len = req.previous.len() / a;
-        anyhow::ensure!(req.d <= len, "guided: d = {} exceeds the {len} previous actions", req.d);
+        anyhow::ensure!(
+            req.d <= len,
+            "guided: d = {} exceeds the {len} previous actions",
+            req.d
+        );
         let device = self.device();
         let noise = match req.noise {
             Some(given) => given.to_vec(),
@@ -251,7 +265,9 @@ impl BasePolicy {
             let tau = k as f32 * dt;
             let x_ad = x.clone().autodiff().require_grad();
             let tau_t = Tensor::<1>::full([n], tau, &device);
-            let v = self.model.forward(obs_emb.clone(), x_ad.clone(), tau_t, no_prefix.clone());
+            let v = self
+                .model
+                .forward(obs_emb.clone(), x_ad.clone(), tau_t, no_prefix.clone());
             // Predicted clean chunk f(x) = x - (1 - tau) v, and its weighted error to the target.
             let predicted = x_ad.clone() - v.clone() * (1.0 - tau);
             let err = target.clone() - predicted;
@@ -265,7 +281,9 @@ impl BasePolicy {
             let v = v.without_autodiff();
             x = x + (v.neg() + g * guidance_strength(tau)) * dt;
         }
-        let mut actions: Vec<f32> = x.try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
+        let mut actions: Vec<f32> = x
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
         self.norm.action.denormalize(&mut actions);
         Ok(Chunks { actions, noise })
     }

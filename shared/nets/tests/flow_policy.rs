@@ -4,7 +4,9 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rtexpo_nets::bc::{BcBatch, BcConfig, BcTrainer};
-use rtexpo_nets::{checkpoint, device, BasePolicy, ChunkRequest, FlowConfig, GuidedRequest, Normalizer, Stats};
+use rtexpo_nets::{
+    BasePolicy, ChunkRequest, FlowConfig, GuidedRequest, Normalizer, Stats, checkpoint, device,
+};
 
 const OBS: usize = 6;
 const ACT: usize = 3;
@@ -27,7 +29,10 @@ fn policy(config: FlowConfig) -> BasePolicy {
         model: config.init(&dev),
         norm: Normalizer {
             obs: Stats::identity(OBS),
-            action: Stats { mean: vec![0.1, -0.2, 0.0], std: vec![0.5, 2.0, 1.0] },
+            action: Stats {
+                mean: vec![0.1, -0.2, 0.0],
+                std: vec![0.5, 2.0, 1.0],
+            },
         },
         config,
         flow_steps: 10,
@@ -41,7 +46,15 @@ fn prefix_sampling_reproduces_the_prefix_exactly() {
     let prefix: Vec<f32> = (0..3 * ACT).map(|i| 0.1 * i as f32 - 0.37).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let out = p
-        .sample(&[ChunkRequest { obs: &obs, prefix: &prefix, n: 5, noise: None }], &mut rng)
+        .sample(
+            &[ChunkRequest {
+                obs: &obs,
+                prefix: &prefix,
+                n: 5,
+                noise: None,
+            }],
+            &mut rng,
+        )
         .unwrap();
     assert_eq!(out[0].actions.len(), 5 * H * ACT);
     for cand in out[0].actions.chunks(H * ACT) {
@@ -57,15 +70,34 @@ fn batched_requests_match_single_requests_and_given_noise_is_used() {
     let obs_b = [-0.5f32, 0.4, 0.0, 0.7, 0.0, 0.2];
     let pre_b = [0.2f32, 0.1, -0.3];
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let noise_a: Vec<f32> = (0..2 * H * ACT).map(|i| ((i * 7 % 11) as f32 - 5.0) / 5.0).collect();
-    let noise_b: Vec<f32> = (0..3 * H * ACT).map(|i| ((i * 5 % 13) as f32 - 6.0) / 6.0).collect();
-    let req_a = ChunkRequest { obs: &obs_a, prefix: &[], n: 2, noise: Some(&noise_a) };
-    let req_b = ChunkRequest { obs: &obs_b, prefix: &pre_b, n: 3, noise: Some(&noise_b) };
+    let noise_a: Vec<f32> = (0..2 * H * ACT)
+        .map(|i| ((i * 7 % 11) as f32 - 5.0) / 5.0)
+        .collect();
+    let noise_b: Vec<f32> = (0..3 * H * ACT)
+        .map(|i| ((i * 5 % 13) as f32 - 6.0) / 6.0)
+        .collect();
+    let req_a = ChunkRequest {
+        obs: &obs_a,
+        prefix: &[],
+        n: 2,
+        noise: Some(&noise_a),
+    };
+    let req_b = ChunkRequest {
+        obs: &obs_b,
+        prefix: &pre_b,
+        n: 3,
+        noise: Some(&noise_b),
+    };
     let both = p.sample(&[req_a, req_b], &mut rng).unwrap();
     let a = p.sample(&[req_a], &mut rng).unwrap();
     let b = p.sample(&[req_b], &mut rng).unwrap();
     assert_eq!(both[0].noise, noise_a);
-    for (x, y) in both[0].actions.iter().zip(&a[0].actions).chain(both[1].actions.iter().zip(&b[0].actions)) {
+    for (x, y) in both[0]
+        .actions
+        .iter()
+        .zip(&a[0].actions)
+        .chain(both[1].actions.iter().zip(&b[0].actions))
+    {
         assert!((x - y).abs() < 1e-4, "{x} vs {y}");
     }
 }
@@ -75,11 +107,30 @@ fn wrong_sizes_are_errors_not_panics() {
     let p = policy(small_config());
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let err = p
-        .sample(&[ChunkRequest { obs: &[0.0; 5], prefix: &[], n: 1, noise: None }], &mut rng)
+        .sample(
+            &[ChunkRequest {
+                obs: &[0.0; 5],
+                prefix: &[],
+                n: 1,
+                noise: None,
+            }],
+            &mut rng,
+        )
         .unwrap_err();
-    assert!(err.to_string().contains("observation has 5 values"), "{err}");
+    assert!(
+        err.to_string().contains("observation has 5 values"),
+        "{err}"
+    );
     let err = p
-        .sample(&[ChunkRequest { obs: &[0.0; OBS], prefix: &[0.0; 4], n: 1, noise: None }], &mut rng)
+        .sample(
+            &[ChunkRequest {
+                obs: &[0.0; OBS],
+                prefix: &[0.0; 4],
+                n: 1,
+                noise: None,
+            }],
+            &mut rng,
+        )
         .unwrap_err();
     assert!(err.to_string().contains("prefix has 4 values"), "{err}");
 }
@@ -89,18 +140,43 @@ fn guided_sampling_follows_the_previous_chunk() {
     let p = policy(small_config());
     let obs = [0.3f32, -0.1, 0.2, 0.0, 1.0, -1.0];
     let previous: Vec<f32> = vec![0.8; 4 * ACT];
-    let noise: Vec<f32> = (0..4 * H * ACT).map(|i| ((i * 7 % 11) as f32 - 5.0) / 5.0).collect();
+    let noise: Vec<f32> = (0..4 * H * ACT)
+        .map(|i| ((i * 7 % 11) as f32 - 5.0) / 5.0)
+        .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let guided = p
-        .sample_guided(&GuidedRequest { obs: &obs, previous: &previous, d: 2, n: 4, noise: Some(&noise) }, &mut rng)
+        .sample_guided(
+            &GuidedRequest {
+                obs: &obs,
+                previous: &previous,
+                d: 2,
+                n: 4,
+                noise: Some(&noise),
+            },
+            &mut rng,
+        )
         .unwrap();
     let free = p
-        .sample(&[ChunkRequest { obs: &obs, prefix: &[], n: 4, noise: Some(&noise) }], &mut rng)
+        .sample(
+            &[ChunkRequest {
+                obs: &obs,
+                prefix: &[],
+                n: 4,
+                noise: Some(&noise),
+            }],
+            &mut rng,
+        )
         .unwrap();
     let dist = |chunks: &[f32]| -> f32 {
-        chunks.chunks(H * ACT).map(|c| c[..2 * ACT].iter().map(|v| (v - 0.8).abs()).sum::<f32>()).sum()
+        chunks
+            .chunks(H * ACT)
+            .map(|c| c[..2 * ACT].iter().map(|v| (v - 0.8).abs()).sum::<f32>())
+            .sum()
     };
-    assert!(dist(&guided.actions) < 0.5 * dist(&free[0].actions), "guidance pulls the prefix toward the previous chunk");
+    assert!(
+        dist(&guided.actions) < 0.5 * dist(&free[0].actions),
+        "guidance pulls the prefix toward the previous chunk"
+    );
 }
 
 fn toy_batch(rng: &mut ChaCha8Rng, b: usize) -> BcBatch {
@@ -111,7 +187,9 @@ fn toy_batch(rng: &mut ChaCha8Rng, b: usize) -> BcBatch {
         // A smooth chunk that depends on the observation.
         for t in 0..H {
             for j in 0..ACT {
-                batch.actions.push((o[j] + 0.1 * t as f32 * o[j + ACT]).tanh());
+                batch
+                    .actions
+                    .push((o[j] + 0.1 * t as f32 * o[j + ACT]).tanh());
             }
             batch.valid.push(1.0);
         }
@@ -127,7 +205,11 @@ fn bc_loss_falls_on_a_small_dataset() {
     let dev = device::training();
     dev.seed(0);
     let mut model = config.init(&dev);
-    let mut trainer = BcTrainer::new(BcConfig { warmup_steps: 10, learning_rate: 1e-3, ..BcConfig::default() });
+    let mut trainer = BcTrainer::new(BcConfig {
+        warmup_steps: 10,
+        learning_rate: 1e-3,
+        ..BcConfig::default()
+    });
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut data_rng = ChaCha8Rng::seed_from_u64(6);
     let data: Vec<BcBatch> = (0..8).map(|_| toy_batch(&mut data_rng, 64)).collect();
@@ -155,7 +237,12 @@ fn checkpoint_round_trip_gives_identical_samples() {
     let obs = [0.3f32, -0.1, 0.2, 0.0, 1.0, -1.0];
     let noise: Vec<f32> = (0..2 * H * ACT).map(|i| (i as f32 * 0.37).sin()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let req = ChunkRequest { obs: &obs, prefix: &[0.1, 0.2, 0.3], n: 2, noise: Some(&noise) };
+    let req = ChunkRequest {
+        obs: &obs,
+        prefix: &[0.1, 0.2, 0.3],
+        n: 2,
+        noise: Some(&noise),
+    };
     let a = p.sample(&[req], &mut rng).unwrap();
     let b = q.sample(&[req], &mut rng).unwrap();
     assert_eq!(a, b);
@@ -164,14 +251,32 @@ fn checkpoint_round_trip_gives_identical_samples() {
     let bytes = std::fs::read(&path).unwrap();
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
         ("truncated", bytes[..bytes.len() / 2].to_vec(), "truncated"),
-        ("flipped", { let mut b = bytes.clone(); let i = b.len() - 100; b[i] ^= 0xff; b }, "checksum mismatch"),
-        ("garbage", b"hello world, not a checkpoint".to_vec(), "bad magic"),
+        (
+            "flipped",
+            {
+                let mut b = bytes.clone();
+                let i = b.len() - 100;
+                b[i] ^= 0xff;
+                b
+            },
+            "checksum mismatch",
+        ),
+        (
+            "garbage",
+            b"hello world, not a checkpoint".to_vec(),
+            "bad magic",
+        ),
     ];
     for (name, data, expect) in cases {
         let bad = dir.join(format!("{name}.ckpt"));
         std::fs::write(&bad, data).unwrap();
-        let msg = checkpoint::load(&bad, &device::inference()).unwrap_err().to_string();
-        assert!(msg.contains(expect) && msg.contains(&bad.display().to_string()), "{msg}");
+        let msg = checkpoint::load(&bad, &device::inference())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains(expect) && msg.contains(&bad.display().to_string()),
+            "{msg}"
+        );
         assert!(!msg.contains('\n'), "one line: {msg}");
     }
     std::fs::remove_dir_all(&dir).ok();

@@ -116,7 +116,10 @@ pub fn read_episodes(path: &Path) -> Result<(RunInfo, Vec<Episode>)> {
         .collect();
     let mut episodes: BTreeMap<u64, Episode> = BTreeMap::new();
     for (_, step) in read_messages::<DemoStep>(path, STEP_TOPIC)? {
-        let ep = episodes.entry(step.episode).or_insert_with(|| Episode { id: step.episode, ..Default::default() });
+        let ep = episodes.entry(step.episode).or_insert_with(|| Episode {
+            id: step.episode,
+            ..Default::default()
+        });
         ensure!(
             step.step as usize == ep.len(),
             "{}: episode {} step {} out of order",

@@ -26,8 +26,15 @@ impl ChunkDelay {
     pub fn validate(&self, horizon: usize) -> Result<()> {
         let (d, c) = (self.delay, self.exec_horizon);
         ensure!(c >= 1, "exec horizon C must be >= 1");
-        ensure!(d <= c, "delay d = {d} must not exceed the exec horizon C = {c}");
-        ensure!(d + c <= horizon, "d + C = {} must fit in the chunk horizon H = {horizon}", d + c);
+        ensure!(
+            d <= c,
+            "delay d = {d} must not exceed the exec horizon C = {c}"
+        );
+        ensure!(
+            d + c <= horizon,
+            "d + C = {} must fit in the chunk horizon H = {horizon}",
+            d + c
+        );
         Ok(())
     }
 }
@@ -100,10 +107,20 @@ pub fn run_episode(
         );
         Ok(())
     };
-    source.request(&NextChunk { obs: &obs, prefix: &[], previous: &[], d: 0, index: 0 })?;
+    source.request(&NextChunk {
+        obs: &obs,
+        prefix: &[],
+        previous: &[],
+        d: 0,
+        index: 0,
+    })?;
     let first = source.take(&obs)?;
     check(&first)?;
-    let mut active = Active { actions: first, start: 0, window_end: c };
+    let mut active = Active {
+        actions: first,
+        start: 0,
+        window_end: c,
+    };
     let mut pending: Option<Active> = None;
     let mut outcome = EpisodeOutcome {
         seed,
@@ -118,12 +135,24 @@ pub fn run_episode(
         if t + d == active.window_end {
             let offset = t - active.start;
             let previous = &active.actions[offset * a..];
-            source.request(&NextChunk { obs: &obs, prefix: &previous[..d * a], previous, d, index })?;
+            source.request(&NextChunk {
+                obs: &obs,
+                prefix: &previous[..d * a],
+                previous,
+                d,
+                index,
+            })?;
             index += 1;
-            pending = Some(Active { actions: Vec::new(), start: t, window_end: t + d + c });
+            pending = Some(Active {
+                actions: Vec::new(),
+                start: t,
+                window_end: t + d + c,
+            });
         }
         if t == active.window_end {
-            let mut next = pending.take().expect("a chunk is requested d steps before the boundary");
+            let mut next = pending
+                .take()
+                .expect("a chunk is requested d steps before the boundary");
             next.actions = source.take(&obs)?;
             check(&next.actions)?;
             active = next;

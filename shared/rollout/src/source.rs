@@ -54,7 +54,12 @@ pub struct PolicySource<'p> {
 
 impl<'p> PolicySource<'p> {
     pub fn new(policy: &'p BasePolicy, mode: ExecMode, rng: ChaCha8Rng) -> Self {
-        Self { policy, mode, rng, next: None }
+        Self {
+            policy,
+            mode,
+            rng,
+            next: None,
+        }
     }
 }
 
@@ -65,12 +70,27 @@ impl ChunkSource for PolicySource<'_> {
             ExecMode::RtcGuided if !next.previous.is_empty() => {
                 let h = self.policy.horizon() * self.policy.action_dim();
                 let previous = &next.previous[..next.previous.len().min(h)];
-                let req = GuidedRequest { obs, previous, d: next.d, n: 1, noise: None };
+                let req = GuidedRequest {
+                    obs,
+                    previous,
+                    d: next.d,
+                    n: 1,
+                    noise: None,
+                };
                 self.policy.sample_guided(&req, &mut self.rng)?
             }
             mode => {
-                let prefix = if mode == ExecMode::RtcPrefix { next.prefix } else { &[] };
-                let req = ChunkRequest { obs, prefix, n: 1, noise: None };
+                let prefix = if mode == ExecMode::RtcPrefix {
+                    next.prefix
+                } else {
+                    &[]
+                };
+                let req = ChunkRequest {
+                    obs,
+                    prefix,
+                    n: 1,
+                    noise: None,
+                };
                 self.policy.sample(&[req], &mut self.rng)?.remove(0)
             }
         };
@@ -79,6 +99,8 @@ impl ChunkSource for PolicySource<'_> {
     }
 
     fn take(&mut self, _latest: &Observation) -> Result<Vec<f32>> {
-        self.next.take().ok_or_else(|| anyhow::anyhow!("take() before request()"))
+        self.next
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("take() before request()"))
     }
 }

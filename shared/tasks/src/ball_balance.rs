@@ -38,7 +38,8 @@
 //! | `14..16` | the same at step t - k ([`HISTORY_STRIDE`] k = 2) | m |
 //! | `16..18` | the same at step t - 2k | m |
 //!
-//! At the start of an episode the missing history frames repeat the first frame.
+//! At the start of an episode the history frames are the ball's positions extrapolated
+//! backwards along its initial velocity (the camera was watching before the episode began).
 //!
 //! # Critic observation (26 values, [`CRITIC_OBS_DIM`])
 //!
@@ -466,8 +467,16 @@ impl BallBalance {
         self.plate_tilt = tilt;
         self.steps = 0;
         self.centred_streak = 0;
+        // The camera watched before the episode began: the history frames are the ball's
+        // positions extrapolated backwards along its initial in-plane velocity, so the first
+        // observation already shows how the ball moves.
         let xy = self.ball_xy_plate();
-        self.history = [xy; HISTORY_LEN];
+        let rotation = Rotation::from_scaled_axis(Vector::new(tilt[0], tilt[1], 0.0));
+        let v = rotation.inverse() * ball_vel;
+        self.history = std::array::from_fn(|i| {
+            let back = i as f32 * CONTROL_DT;
+            [xy[0] - v.x * back, xy[1] - v.y * back]
+        });
     }
 
     fn ball_xy_plate(&self) -> [f32; 2] {

@@ -89,6 +89,9 @@ pub fn make_task(name: &str) -> Result<Box<dyn Task>> {
 pub fn make_demonstrator(name: &str) -> Result<Box<dyn Demonstrator>> {
     match name {
         ball_balance::NAME => Ok(Box::new(ball_balance::BallBalanceDemonstrator::default())),
-        other => bail!("no demonstrator for task '{other}' (known: {})", TASK_NAMES.join(", ")),
+        other => bail!(
+            "no demonstrator for task '{other}' (known: {})",
+            TASK_NAMES.join(", ")
+        ),
     }
 }

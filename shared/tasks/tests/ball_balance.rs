@@ -104,21 +104,28 @@ fn observation_layout_is_consistent() {
 }
 
 #[test]
-fn camera_history_has_stride_two_and_starts_repeated() {
+fn camera_history_has_stride_two_and_shows_the_initial_motion() {
     let mut task = BallBalance::new();
     let obs = task.reset(5);
-    let h = &obs.policy[policy_idx::BALL_HISTORY];
-    assert_eq!(&h[0..2], &h[2..4]);
-    assert_eq!(&h[0..2], &h[4..6]);
+    let h = obs.policy[policy_idx::BALL_HISTORY].to_vec();
+    // Before the episode the ball moved along its initial velocity: equal spacing, not at rest.
+    let step1 = [h[0] - h[2], h[1] - h[3]];
+    let step2 = [h[2] - h[4], h[3] - h[5]];
+    assert!((step1[0] - step2[0]).abs() < 1e-6 && (step1[1] - step2[1]).abs() < 1e-6);
+    assert!(
+        step1[0].hypot(step1[1]) > 1e-4,
+        "the initial velocity is visible"
+    );
     let mut frames = vec![[h[0], h[1]]];
     for _ in 0..6 {
         let s = task.step(&[0.0; 7]);
         let h = &s.obs.policy[policy_idx::BALL_HISTORY];
         frames.push([h[0], h[1]]);
         let t = frames.len() - 1;
-        let at = |back: usize| frames[t.saturating_sub(back)];
-        assert_eq!([h[2], h[3]], at(2));
-        assert_eq!([h[4], h[5]], at(4));
+        if t >= 4 {
+            assert_eq!([h[2], h[3]], frames[t - 2]);
+            assert_eq!([h[4], h[5]], frames[t - 4]);
+        }
     }
     assert_ne!(frames[0], frames[6], "the ball should be moving");
 }

@@ -1,0 +1,43 @@
+# rtexpo: `make run` (the main job on the embedded default task) and `make test`.
+# Everything builds with --release into the one shared target/ directory: burn and rapier are
+# one to two orders of magnitude slower unoptimized, and tests train real networks.
+
+CARGO   ?= cargo
+TASK    ?= ball_balance
+RUNS    ?= runs
+EPISODES ?= 100
+BIN     := target/release/rtexpo
+TASKDIR := $(RUNS)/$(TASK)
+DEMOS   := $(TASKDIR)/demos.mcap
+CKPT    := $(TASKDIR)/pretrained.ckpt
+
+.PHONY: run build test demos pretrain eval clean-runs bench-nets
+
+## run: demos -> pretrain -> eval table (reuses demos and checkpoint once made)
+run: $(CKPT)
+	$(BIN) eval --task $(TASK) --checkpoint $(CKPT) --delay 0,5 --exec-horizon 8 \
+		--mode naive,rtc-guided,rtc-prefix --episodes $(EPISODES)
+
+build:
+	$(CARGO) build --release --workspace
+
+demos: $(DEMOS)
+pretrain: $(CKPT)
+
+# Order-only on `build`: rebuilding the binaries does not remake the data.
+$(DEMOS): | build
+	@mkdir -p $(TASKDIR)
+	$(BIN) demos --task $(TASK) --out $@
+
+$(CKPT): $(DEMOS) | build
+	$(BIN) pretrain --task $(TASK) --demos $(DEMOS) --out $@
+
+## test: everything a clean clone must pass
+test: build
+	$(CARGO) test --release --workspace
+
+bench-nets: build
+	$(BIN) bench nets
+
+clean-runs:
+	rm -rf $(RUNS)

@@ -1,0 +1,78 @@
+//! `rtexpo demos`: scripted demonstrations recorded at the control rate.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use rtexpo_log::RunInfo;
+use rtexpo_rollout::episodes::{Episode, EpisodeWriter};
+use rtexpo_rollout::stepwise::run_stepwise;
+
+use crate::report::{progress, wilson95};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "ball_balance")]
+    task: String,
+    /// Episodes to record (default: the task config's).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Seed of the first episode (episode i uses seed + i).
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    out: PathBuf,
+    /// Task config file (default: the embedded one).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config = rtexpo_config::load(&args.task, args.config.as_deref())?;
+    let episodes = args.episodes.unwrap_or(config.demos.episodes);
+    let seed0 = args.seed.unwrap_or(config.demos.seed);
+    let mut task = rtexpo_tasks::make_task(&args.task)?;
+    let mut demo = rtexpo_tasks::make_demonstrator(&args.task)?;
+    let info = RunInfo {
+        task: args.task.clone(),
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        config_json: serde_json::to_string(&config)?,
+        git_commit: option_env!("RTEXPO_GIT_COMMIT")
+            .unwrap_or("unknown")
+            .to_string(),
+    };
+    let mut writer = EpisodeWriter::create(&args.out, info)?;
+    let mut bar = progress(episodes as u64, "demos");
+    let (mut successes, mut steps) = (0usize, 0usize);
+    for i in 0..episodes {
+        let seed = seed0 + i as u64;
+        let mut episode = Episode {
+            id: i as u64,
+            seed,
+            ..Default::default()
+        };
+        demo.reset();
+        let outcome = run_stepwise(
+            task.as_mut(),
+            &mut |obs| demo.act(obs),
+            0,
+            seed,
+            Some(&mut episode),
+        );
+        successes += outcome.success as usize;
+        steps += outcome.length;
+        writer.write(&episode)?;
+        bar.inc(1);
+        bar.set_message(format!("success {successes}/{}", i + 1));
+    }
+    bar.finish();
+    let path = writer.finish()?;
+    let (lo, hi) = wilson95(successes, episodes);
+    println!(
+        "{}: {episodes} episodes, {steps} steps, demonstrator success {successes}/{episodes} = {:.1}% [95% CI {:.1}-{:.1}%]",
+        path.display(),
+        100.0 * successes as f64 / episodes.max(1) as f64,
+        100.0 * lo,
+        100.0 * hi
+    );
+    Ok(())
+}

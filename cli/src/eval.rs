@@ -1,0 +1,150 @@
+//! `rtexpo eval`: success of a checkpoint under the chunk-delay condition, for one or more
+//! delays and execution modes (a table, or JSON lines with `--json`).
+
+use std::path::PathBuf;
+
+use anyhow::{Result, ensure};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rtexpo_nets::{checkpoint, device};
+use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
+use serde::Serialize;
+
+use crate::report::{progress, wilson95};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "ball_balance")]
+    task: String,
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Inference delay d in control steps (comma-separated for several).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    delay: Vec<usize>,
+    /// Execution horizon C.
+    #[arg(long, default_value_t = 8)]
+    exec_horizon: usize,
+    /// naive | rtc-guided | rtc-prefix (comma-separated for several).
+    #[arg(long, value_delimiter = ',', default_value = "rtc-prefix")]
+    mode: Vec<ExecMode>,
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the first episode (episode i uses seed + i; the same seeds for every cell).
+    #[arg(long, default_value_t = 1_000_000)]
+    seed: u64,
+    /// Print one JSON object per cell.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One cell of the evaluation table.
+#[derive(Debug, Serialize)]
+pub struct Cell {
+    pub task: String,
+    pub mode: &'static str,
+    pub delay: usize,
+    pub exec_horizon: usize,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
+    pub mean_length: f64,
+    pub seed: u64,
+    pub policy_version: u64,
+    pub checkpoint: String,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    ensure!(args.episodes > 0, "--episodes must be > 0");
+    let (header, policy) = checkpoint::load(&args.checkpoint, &device::inference())?;
+    ensure!(
+        header.task == args.task,
+        "checkpoint {} was trained on task '{}', not '{}'",
+        args.checkpoint.display(),
+        header.task,
+        args.task
+    );
+    let mut task = rtexpo_tasks::make_task(&args.task)?;
+    ensure!(
+        task.spec().policy_obs_dim == policy.config.obs_dim
+            && task.spec().action_dim == policy.config.action_dim,
+        "checkpoint {} does not fit task {} (obs/action sizes differ)",
+        args.checkpoint.display(),
+        args.task
+    );
+    let cells = args.delay.len() * args.mode.len();
+    let mut bar = progress((cells * args.episodes) as u64, "eval");
+    let mut rows = Vec::new();
+    for &delay in &args.delay {
+        let timing = ChunkDelay {
+            delay,
+            exec_horizon: args.exec_horizon,
+        };
+        timing.validate(policy.horizon())?;
+        for &mode in &args.mode {
+            // Every cell sees the same episode seeds and sampling noise stream.
+            let mut source = PolicySource::new(&policy, mode, ChaCha8Rng::seed_from_u64(args.seed));
+            let (mut successes, mut length) = (0usize, 0usize);
+            for i in 0..args.episodes {
+                let outcome = run_episode(
+                    task.as_mut(),
+                    &mut source,
+                    timing,
+                    policy.horizon(),
+                    args.seed + i as u64,
+                )?;
+                successes += outcome.success as usize;
+                length += outcome.length;
+                bar.inc(1);
+                bar.set_message(format!("{} d={delay}: {successes}/{}", mode.name(), i + 1));
+            }
+            let (lo, hi) = wilson95(successes, args.episodes);
+            let cell = Cell {
+                task: args.task.clone(),
+                mode: mode.name(),
+                delay,
+                exec_horizon: args.exec_horizon,
+                episodes: args.episodes,
+                successes,
+                success_rate: successes as f64 / args.episodes as f64,
+                ci95: [lo, hi],
+                mean_length: length as f64 / args.episodes as f64,
+                seed: args.seed,
+                policy_version: header.version,
+                checkpoint: args.checkpoint.display().to_string(),
+            };
+            if args.json {
+                bar.suspend(|| println!("{}", serde_json::to_string(&cell).expect("serializable")));
+            }
+            rows.push(cell);
+        }
+    }
+    bar.finish();
+    if !args.json {
+        println!("| mode | d | C | success | 95% CI | mean length |");
+        println!("|---|---|---|---|---|---|");
+        for c in &rows {
+            println!(
+                "| {} | {} | {} | {}/{} = {:.0}% | {:.0}-{:.0}% | {:.1} |",
+                c.mode,
+                c.delay,
+                c.exec_horizon,
+                c.successes,
+                c.episodes,
+                100.0 * c.success_rate,
+                100.0 * c.ci95[0],
+                100.0 * c.ci95[1],
+                c.mean_length
+            );
+        }
+        println!(
+            "task {}, checkpoint {} (version {}), episodes seeds {}..{}",
+            args.task,
+            args.checkpoint.display(),
+            header.version,
+            args.seed,
+            args.seed + args.episodes as u64
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,211 @@
+//! `rtexpo pretrain`: offline prefix-conditioned BC of the flow base policy (paper eq. BC with
+//! training-time RTC: d ~ U{0..d_max} per example, prefix clean at tau = 1, loss on the postfix).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, ensure};
+use burn::module::Module;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rtexpo_nets::bc::{BcBatch, BcTrainer};
+use rtexpo_nets::{BasePolicy, Normalizer, Stats, checkpoint, device};
+use rtexpo_rollout::episodes::{Episode, read_episodes};
+
+use crate::report::progress;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "ball_balance")]
+    task: String,
+    /// Demonstrations (from `rtexpo demos`).
+    #[arg(long)]
+    demos: PathBuf,
+    /// Checkpoint to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Gradient steps (default: the task config's).
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+/// Chunks of recorded episodes in normalized space, sampled uniformly over (episode, step).
+pub struct ChunkDataset {
+    obs: Vec<Vec<Vec<f32>>>,
+    actions: Vec<Vec<Vec<f32>>>,
+    index: Vec<(usize, usize)>,
+    horizon: usize,
+}
+
+impl ChunkDataset {
+    pub fn new(episodes: &[Episode], norm: &Normalizer, horizon: usize) -> Self {
+        let obs: Vec<Vec<Vec<f32>>> = episodes
+            .iter()
+            .map(|e| {
+                e.policy_obs
+                    .iter()
+                    .map(|o| {
+                        let mut o = o.clone();
+                        norm.obs(&mut o);
+                        o
+                    })
+                    .collect()
+            })
+            .collect();
+        let actions = episodes
+            .iter()
+            .map(|e| {
+                e.actions
+                    .iter()
+                    .map(|a| {
+                        let mut a = a.clone();
+                        norm.action.normalize(&mut a);
+                        a
+                    })
+                    .collect()
+            })
+            .collect();
+        let index = episodes
+            .iter()
+            .enumerate()
+            .flat_map(|(i, e)| (0..e.len()).map(move |t| (i, t)))
+            .collect();
+        Self {
+            obs,
+            actions,
+            index,
+            horizon,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    /// A random minibatch; prefix lengths drawn from `U{0..max_prefix}`.
+    pub fn batch(&self, size: usize, max_prefix: usize, rng: &mut impl Rng) -> BcBatch {
+        let mut batch = BcBatch::default();
+        for _ in 0..size {
+            let (e, t) = self.index[rng.random_range(0..self.index.len())];
+            let (obs, acts) = (&self.obs[e], &self.actions[e]);
+            batch.obs.extend_from_slice(&obs[t]);
+            for j in 0..self.horizon {
+                let valid = t + j < acts.len();
+                batch
+                    .actions
+                    .extend_from_slice(&acts[(t + j).min(acts.len() - 1)]);
+                batch.valid.push(valid as u8 as f32);
+            }
+            batch.prefix_len.push(rng.random_range(0..=max_prefix));
+        }
+        batch
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config = rtexpo_config::load(&args.task, args.config.as_deref())?;
+    let spec = rtexpo_tasks::make_task(&args.task)?.spec().clone();
+    let (_info, mut episodes) = read_episodes(&args.demos)?;
+    let total = episodes.len();
+    if config.pretrain.success_only {
+        episodes.retain(|e| e.success);
+    }
+    ensure!(
+        !episodes.is_empty(),
+        "{}: no usable demonstrations ({total} episodes, none successful)",
+        args.demos.display()
+    );
+    for e in &episodes {
+        ensure!(
+            e.policy_obs.iter().all(|o| o.len() == spec.policy_obs_dim)
+                && e.actions.iter().all(|a| a.len() == spec.action_dim),
+            "{}: episode {} does not match task {} (obs {} / action {} values)",
+            args.demos.display(),
+            e.id,
+            spec.name,
+            spec.policy_obs_dim,
+            spec.action_dim
+        );
+    }
+    let norm = Normalizer {
+        obs: Stats::fit(
+            spec.policy_obs_dim,
+            episodes
+                .iter()
+                .flat_map(|e| e.policy_obs.iter().map(|o| o.as_slice())),
+        ),
+        action: Stats::fit(
+            spec.action_dim,
+            episodes
+                .iter()
+                .flat_map(|e| e.actions.iter().map(|a| a.as_slice())),
+        ),
+    };
+    let flow = config.flow(spec.policy_obs_dim, spec.action_dim);
+    let data = ChunkDataset::new(&episodes, &norm, flow.horizon);
+    let steps = args.steps.unwrap_or(config.pretrain.steps);
+    eprintln!(
+        "pretrain {}: {} episodes ({} of {total} kept), {} chunks, {steps} steps of batch {}",
+        args.task,
+        episodes.len(),
+        episodes.len(),
+        data.len(),
+        config.pretrain.batch_size
+    );
+    let train_device = device::training();
+    train_device.seed(config.pretrain.seed);
+    let mut model = flow.init(&train_device);
+    let mut trainer = BcTrainer::new(config.pretrain.optimizer.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(config.pretrain.seed);
+    let mut bar = progress(steps as u64, "pretrain");
+    let start = Instant::now();
+    let (mut ema, mut last) = (f32::NAN, f32::NAN);
+    for step in 0..steps {
+        let batch = data.batch(
+            config.pretrain.batch_size,
+            config.chunk.max_prefix,
+            &mut rng,
+        );
+        let loss;
+        (model, loss) = trainer.step(model, &batch, flow.horizon, flow.action_dim, &mut rng);
+        ensure!(
+            loss.is_finite(),
+            "pretrain: loss became {loss} at step {step}"
+        );
+        ema = if ema.is_nan() {
+            loss
+        } else {
+            0.98 * ema + 0.02 * loss
+        };
+        last = loss;
+        bar.inc(1);
+        if step % 10 == 0 {
+            bar.set_message(format!("loss {ema:.4} lr {:.1e}", trainer.learning_rate()));
+        }
+    }
+    bar.finish();
+    let policy = BasePolicy {
+        config: flow,
+        norm,
+        model: model.valid(),
+        flow_steps: config.chunk.flow_steps,
+    };
+    let meta = serde_json::json!({
+        "demos": args.demos.display().to_string(),
+        "episodes": episodes.len(),
+        "steps": steps,
+        "batch_size": config.pretrain.batch_size,
+        "final_loss_ema": ema,
+        "final_loss": last,
+        "seconds": start.elapsed().as_secs_f64(),
+    });
+    checkpoint::save(&args.out, &args.task, &policy, 0, meta)?;
+    println!(
+        "{}: {steps} steps in {:.0} s, final loss {ema:.4} (EMA)",
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
