@@ -3,9 +3,10 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use rand::SeedableRng;
 use rtexpo_log::RunInfo;
 use rtexpo_rollout::episodes::{Episode, EpisodeWriter};
-use rtexpo_rollout::stepwise::run_stepwise;
+use rtexpo_rollout::stepwise::{ActionNoise, run_stepwise};
 
 use crate::report::{progress, wilson95};
 
@@ -51,11 +52,17 @@ pub fn run(args: Args) -> Result<()> {
             ..Default::default()
         };
         demo.reset();
+        let mut noise = ActionNoise {
+            std: config.demos.action_noise,
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+        };
+        let noise = (noise.std > 0.0).then_some(&mut noise);
         let outcome = run_stepwise(
             task.as_mut(),
             &mut |obs| demo.act(obs),
             0,
             seed,
+            noise,
             Some(&mut episode),
         );
         successes += outcome.success as usize;
@@ -68,8 +75,9 @@ pub fn run(args: Args) -> Result<()> {
     let path = writer.finish()?;
     let (lo, hi) = wilson95(successes, episodes);
     println!(
-        "{}: {episodes} episodes, {steps} steps, demonstrator success {successes}/{episodes} = {:.1}% [95% CI {:.1}-{:.1}%]",
+        "{}: {episodes} episodes, {steps} steps, action noise std {}, demonstrator success {successes}/{episodes} = {:.1}% [95% CI {:.1}-{:.1}%]",
         path.display(),
+        config.demos.action_noise,
         100.0 * successes as f64 / episodes.max(1) as f64,
         100.0 * lo,
         100.0 * hi

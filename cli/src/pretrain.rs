@@ -57,7 +57,7 @@ impl ChunkDataset {
         let actions = episodes
             .iter()
             .map(|e| {
-                e.actions
+                e.intended
                     .iter()
                     .map(|a| {
                         let mut a = a.clone();

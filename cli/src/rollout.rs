@@ -4,7 +4,7 @@
 use anyhow::{Result, bail, ensure};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rtexpo_rollout::stepwise::run_stepwise;
+use rtexpo_rollout::stepwise::{ActionNoise, run_stepwise};
 use rtexpo_tasks::{Demonstrator, Observation};
 use serde::Serialize;
 
@@ -20,6 +20,9 @@ pub struct Args {
     /// The policy acts on the observation this many steps old.
     #[arg(long, default_value_t = 0)]
     obs_delay: usize,
+    /// Std of Gaussian noise added to every executed action (active dimensions).
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f32,
     #[arg(long, default_value_t = 100)]
     episodes: usize,
     #[arg(long, default_value_t = 0)]
@@ -55,6 +58,7 @@ struct Summary {
     task: String,
     policy: String,
     obs_delay: usize,
+    action_noise: f32,
     episodes: usize,
     seed: u64,
     successes: usize,
@@ -105,11 +109,17 @@ pub fn run(args: Args) -> Result<()> {
         if let StepPolicy::Demo(demo) = &mut policy {
             demo.reset();
         }
+        let mut noise = ActionNoise {
+            std: args.action_noise,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5eed),
+        };
+        let noise = (noise.std > 0.0).then_some(&mut noise);
         let outcome = run_stepwise(
             task.as_mut(),
             &mut |obs| policy.act(obs, &mut rng),
             args.obs_delay,
             seed,
+            noise,
             None,
         );
         length += outcome.length;
@@ -130,6 +140,7 @@ pub fn run(args: Args) -> Result<()> {
         task: args.task.clone(),
         policy: args.policy.clone(),
         obs_delay: args.obs_delay,
+        action_noise: args.action_noise,
         episodes: args.episodes,
         seed: args.seed,
         successes,
@@ -148,10 +159,11 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", serde_json::to_string(&s)?);
     } else {
         println!(
-            "{} policy={} obs_delay={}: success {}/{} = {:.0}% [95% CI {:.0}-{:.0}%], failure {:.0}%, timeout {:.0}%, mean length {:.1} (failures {:.1}), seeds {}..{}",
+            "{} policy={} obs_delay={} action_noise={}: success {}/{} = {:.0}% [95% CI {:.0}-{:.0}%], failure {:.0}%, timeout {:.0}%, mean length {:.1} (failures {:.1}), seeds {}..{}",
             s.task,
             s.policy,
             s.obs_delay,
+            s.action_noise,
             successes,
             args.episodes,
             100.0 * s.success_rate,

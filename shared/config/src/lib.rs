@@ -72,6 +72,11 @@ pub struct DemosConfig {
     pub episodes: usize,
     /// Seed of the first episode (episode i uses seed + i).
     pub seed: u64,
+    /// Std of the Gaussian noise added to the demonstrator's actions when executed. The
+    /// intended action is recorded as the imitation target (DART-style): the policy sees how to
+    /// recover from perturbed states, and cannot imitate by copying the last action out of the
+    /// plate velocity.
+    pub action_noise: f32,
 }
 
 impl Default for DemosConfig {
@@ -79,6 +84,7 @@ impl Default for DemosConfig {
         Self {
             episodes: 200,
             seed: 0,
+            action_noise: 0.0,
         }
     }
 }

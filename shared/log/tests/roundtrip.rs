@@ -43,6 +43,7 @@ fn step(episode: u64, step: u32) -> DemoStep {
         terminated: step == STEPS - 1 && episode % 2 == 0,
         truncated: step == STEPS - 1 && episode % 2 == 1,
         success: step == STEPS - 1 && episode % 3 == 0,
+        intended_action: (0..6).map(|i| (x * 0.002 + i as f32).cos()).collect(),
     }
 }
 
@@ -364,6 +365,7 @@ fn schemas_carry_the_file_descriptor_set() {
             ("terminated", 7),
             ("truncated", 8),
             ("success", 9),
+            ("intended_action", 10),
         ]
     );
     for name in ["EpisodeEnd", "Scalar", "RunInfo"] {

@@ -6,6 +6,7 @@ pub mod bc;
 pub mod checkpoint;
 pub mod critic;
 pub mod device;
+pub mod edit;
 pub mod flow;
 pub mod normalize;
 pub mod policy;

@@ -22,7 +22,11 @@ pub struct Episode {
     pub policy_obs: Vec<Vec<f32>>,
     /// Critic observation before each action.
     pub critic_obs: Vec<Vec<f32>>,
+    /// Actions executed.
     pub actions: Vec<Vec<f32>>,
+    /// The policy's actions before execution noise (the imitation targets); equal to `actions`
+    /// when no noise was added.
+    pub intended: Vec<Vec<f32>>,
     pub rewards: Vec<f32>,
     /// The observation after the last action.
     pub final_obs: Option<Observation>,
@@ -39,11 +43,13 @@ impl Episode {
         self.actions.is_empty()
     }
 
-    /// Appends one control step: the observation the action was chosen on, and its result.
-    pub fn push(&mut self, obs: &Observation, action: &[f32], step: &Step) {
+    /// Appends one control step: the observation the action was chosen on, the intended and
+    /// the executed action, and the result.
+    pub fn push(&mut self, obs: &Observation, intended: &[f32], executed: &[f32], step: &Step) {
         self.policy_obs.push(obs.policy.clone());
         self.critic_obs.push(obs.critic.clone());
-        self.actions.push(action.to_vec());
+        self.actions.push(executed.to_vec());
+        self.intended.push(intended.to_vec());
         self.rewards.push(step.reward);
         if step.done() {
             self.success = step.success;
@@ -79,6 +85,11 @@ impl EpisodeWriter {
                 policy_obs: episode.policy_obs[t].clone(),
                 critic_obs: episode.critic_obs[t].clone(),
                 action: episode.actions[t].clone(),
+                intended_action: if episode.intended[t] == episode.actions[t] {
+                    Vec::new()
+                } else {
+                    episode.intended[t].clone()
+                },
                 reward: episode.rewards[t],
                 terminated: t == last && episode.terminated,
                 truncated: t == last && !episode.terminated,
@@ -129,6 +140,11 @@ pub fn read_episodes(path: &Path) -> Result<(RunInfo, Vec<Episode>)> {
         );
         ep.policy_obs.push(step.policy_obs);
         ep.critic_obs.push(step.critic_obs);
+        ep.intended.push(if step.intended_action.is_empty() {
+            step.action.clone()
+        } else {
+            step.intended_action
+        });
         ep.actions.push(step.action);
         ep.rewards.push(step.reward);
         if step.terminated || step.truncated {

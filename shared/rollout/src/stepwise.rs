@@ -4,18 +4,45 @@
 
 use std::collections::VecDeque;
 
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use rtexpo_tasks::{Observation, Task};
 
 use crate::episodes::Episode;
 use crate::schedule::EpisodeOutcome;
 
+/// Gaussian execution noise on the task's active action dimensions, clipped to the bounds.
+pub struct ActionNoise {
+    /// Standard deviation in action units.
+    pub std: f32,
+    pub rng: ChaCha8Rng,
+}
+
+impl ActionNoise {
+    /// `intended + N(0, std^2)` on unmasked dimensions, clipped to `[low, high]`.
+    pub fn apply(&mut self, intended: &[f32], spec: &rtexpo_tasks::TaskSpec) -> Vec<f32> {
+        intended
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| {
+                let noise: f32 = self.rng.sample(StandardNormal);
+                (a + self.std * noise * spec.action_mask[i])
+                    .clamp(spec.action_low[i], spec.action_high[i])
+            })
+            .collect()
+    }
+}
+
 /// Runs one episode where the action at step t is `policy(obs_{t - obs_delay})` (the first
-/// observation stands in for times before the episode). Records the episode if asked.
+/// observation stands in for times before the episode), plus execution noise if given.
+/// Records the episode (intended and executed actions) if asked.
 pub fn run_stepwise(
     task: &mut dyn Task,
     policy: &mut dyn FnMut(&Observation) -> Vec<f32>,
     obs_delay: usize,
     seed: u64,
+    mut noise: Option<&mut ActionNoise>,
     mut record: Option<&mut Episode>,
 ) -> EpisodeOutcome {
     let mut obs = task.reset(seed);
@@ -33,10 +60,14 @@ pub fn run_stepwise(
         if history.len() > obs_delay + 1 {
             history.pop_front();
         }
-        let action = policy(&history[0]);
-        let step = task.step(&action);
+        let intended = policy(&history[0]);
+        let executed = match noise.as_deref_mut() {
+            Some(noise) => noise.apply(&intended, task.spec()),
+            None => intended.clone(),
+        };
+        let step = task.step(&executed);
         if let Some(ep) = record.as_deref_mut() {
-            ep.push(&obs, &action, &step);
+            ep.push(&obs, &intended, &executed, &step);
         }
         outcome.length += 1;
         outcome.episode_return += step.reward;

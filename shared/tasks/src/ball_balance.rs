@@ -288,7 +288,8 @@ pub fn classify_ball(ball_plate: [f32; 3]) -> BallRegion {
 // ---------------------------------------------------------------------------------------------
 
 /// The simulated Ball Balancing task. All state is explicit in the fields; `reset` rebuilds the
-/// rapier world, so an episode depends only on its seed and the actions.
+/// rapier world, so an episode depends only on its seed and the actions. `Clone` copies the whole
+/// simulation (planners and oracles roll a copy forward).
 pub struct BallBalance {
     spec: TaskSpec,
     config: BallBalanceConfig,
@@ -305,6 +306,38 @@ pub struct BallBalance {
     steps: usize,
     /// Consecutive control steps the ball has been centred.
     centred_streak: usize,
+}
+
+impl Clone for BallBalance {
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        // The pipelines hold only scratch buffers; every set with state is copied.
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ..PhysicsWorld::new()
+        };
+        Self {
+            spec: self.spec.clone(),
+            config: self.config.clone(),
+            world,
+            plate: self.plate,
+            ball: self.ball,
+            plate_pos: self.plate_pos,
+            plate_tilt: self.plate_tilt,
+            history: self.history,
+            steps: self.steps,
+            centred_streak: self.centred_streak,
+        }
+    }
 }
 
 impl Default for BallBalance {

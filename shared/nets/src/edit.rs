@@ -1,0 +1,116 @@
+//! The edit policy: a tanh-squashed Gaussian over the flattened execution window
+//! (`D = C x action_dim`), conditioned on the critic observation and the base chunk's window.
+//! Its sample `e = beta * tanh(u)`, `u ~ N(mu, sigma)`, is added to the base window
+//! (paper, "Fast, Synchronous Edits"). The log-probability accounts for the squash and the scale:
+//!
+//! ```text
+//! log pi(e | s, a) = sum_i [ log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2) - log beta ]
+//! ```
+
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+use serde::{Deserialize, Serialize};
+
+/// `log sigma` is clamped to this range.
+const LOG_STD_RANGE: (f32, f32) = (-5.0, 2.0);
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EditConfig {
+    /// Critic observation size.
+    pub obs_dim: usize,
+    /// Edit dimension D = C x action_dim.
+    pub edit_dim: usize,
+    pub hidden: Vec<usize>,
+    /// Edit scale beta (task-specific; 0.1 for ball balancing).
+    pub scale: f32,
+}
+
+impl EditConfig {
+    pub fn new(obs_dim: usize, edit_dim: usize, scale: f32) -> Self {
+        Self {
+            obs_dim,
+            edit_dim,
+            hidden: vec![256, 256, 256],
+            scale,
+        }
+    }
+
+    pub fn init(&self, device: &Device) -> EditPolicy {
+        let mut layers = Vec::new();
+        let mut norms = Vec::new();
+        let mut width = self.obs_dim + self.edit_dim;
+        for &h in &self.hidden {
+            layers.push(LinearConfig::new(width, h).init(device));
+            norms.push(LayerNormConfig::new(h).init(device));
+            width = h;
+        }
+        EditPolicy {
+            layers,
+            norms,
+            mean: LinearConfig::new(width, self.edit_dim).init(device),
+            log_std: LinearConfig::new(width, self.edit_dim).init(device),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct EditPolicy {
+    layers: Vec<Linear>,
+    norms: Vec<LayerNorm>,
+    mean: Linear,
+    log_std: Linear,
+}
+
+/// Sampled edits and their log-probabilities.
+pub struct EditSample {
+    /// `[B, D]`, each entry in `[-beta, beta]`.
+    pub edit: Tensor<2>,
+    /// `[B]`.
+    pub log_prob: Tensor<1>,
+}
+
+impl EditPolicy {
+    /// Mean and clamped log standard deviation of the pre-squash Gaussian.
+    pub fn distribution(&self, obs: Tensor<2>, window: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let mut h = Tensor::cat(vec![obs, window], 1);
+        for (layer, norm) in self.layers.iter().zip(&self.norms) {
+            h = relu(norm.forward(layer.forward(h)));
+        }
+        let log_std = self
+            .log_std
+            .forward(h.clone())
+            .clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1);
+        (self.mean.forward(h), log_std)
+    }
+
+    /// Reparameterized sample with standard normal `noise: [B, D]` (differentiable in the
+    /// parameters when on an autodiff device).
+    pub fn sample(
+        &self,
+        obs: Tensor<2>,
+        window: Tensor<2>,
+        noise: Tensor<2>,
+        scale: f32,
+    ) -> EditSample {
+        let (mean, log_std) = self.distribution(obs, window);
+        let u = mean + log_std.clone().exp() * noise.clone();
+        let squashed = u.tanh();
+        // log N(u; mu, sigma) = -noise^2/2 - log sigma - log(2 pi)/2
+        let gauss = (noise.clone() * noise).mul_scalar(-0.5)
+            - log_std
+            - 0.5 * (2.0 * std::f32::consts::PI).ln();
+        // log(1 - tanh^2) computed stably from the squashed value.
+        let jacobian = (squashed.clone() * squashed.clone())
+            .neg()
+            .add_scalar(1.0 + 1e-6)
+            .log();
+        let d = gauss.dims()[1] as f32;
+        let log_prob = (gauss - jacobian).sum_dim(1).squeeze_dim(1) - d * scale.ln();
+        EditSample {
+            edit: squashed * scale,
+            log_prob,
+        }
+    }
+}
