@@ -8,6 +8,8 @@ use anyhow::{Result, ensure};
 use burn::module::Module;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rtexpo_config::ObsNoise;
 use rtexpo_nets::bc::{BcBatch, BcTrainer};
 use rtexpo_nets::{BasePolicy, Normalizer, Stats, checkpoint, device};
 use rtexpo_rollout::episodes::{Episode, read_episodes};
@@ -84,13 +86,26 @@ impl ChunkDataset {
         self.index.len()
     }
 
-    /// A random minibatch; prefix lengths drawn from `U{0..max_prefix}`.
-    pub fn batch(&self, size: usize, max_prefix: usize, rng: &mut impl Rng) -> BcBatch {
+    /// A random minibatch; prefix lengths drawn from `U{0..max_prefix}`; `obs_noise` is added
+    /// to the (normalized) observations.
+    pub fn batch(
+        &self,
+        size: usize,
+        max_prefix: usize,
+        obs_noise: &[ObsNoise],
+        rng: &mut impl Rng,
+    ) -> BcBatch {
         let mut batch = BcBatch::default();
         for _ in 0..size {
             let (e, t) = self.index[rng.random_range(0..self.index.len())];
             let (obs, acts) = (&self.obs[e], &self.actions[e]);
-            batch.obs.extend_from_slice(&obs[t]);
+            let mut o = obs[t].clone();
+            for n in obs_noise {
+                for v in &mut o[n.start..n.end] {
+                    *v += n.std * rng.sample::<f32, _>(StandardNormal);
+                }
+            }
+            batch.obs.extend_from_slice(&o);
             for j in 0..self.horizon {
                 let valid = t + j < acts.len();
                 batch
@@ -143,6 +158,15 @@ pub fn run(args: Args) -> Result<()> {
                 .flat_map(|e| e.actions.iter().map(|a| a.as_slice())),
         ),
     };
+    for n in &config.pretrain.obs_noise {
+        ensure!(
+            n.start < n.end && n.end <= spec.policy_obs_dim,
+            "config: pretrain.obs_noise range {}..{} outside the {}-value policy observation",
+            n.start,
+            n.end,
+            spec.policy_obs_dim
+        );
+    }
     let flow = config.flow(spec.policy_obs_dim, spec.action_dim);
     let data = ChunkDataset::new(&episodes, &norm, flow.horizon);
     let steps = args.steps.unwrap_or(config.pretrain.steps);
@@ -166,6 +190,7 @@ pub fn run(args: Args) -> Result<()> {
         let batch = data.batch(
             config.pretrain.batch_size,
             config.chunk.max_prefix,
+            &config.pretrain.obs_noise,
             &mut rng,
         );
         let loss;

@@ -98,8 +98,21 @@ pub struct PretrainConfig {
     /// Train only on successful demonstrations.
     pub success_only: bool,
     pub seed: u64,
+    /// Input augmentation: Gaussian noise (std in normalized units) added to ranges of the
+    /// policy observation while training, e.g. proprioceptive velocities that would otherwise
+    /// let the policy imitate by copying its previous command.
+    pub obs_noise: Vec<ObsNoise>,
     /// AdamW settings (`[pretrain.optimizer]`).
     pub optimizer: BcConfig,
+}
+
+/// Noise on the policy-observation dimensions `start..end`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObsNoise {
+    pub start: usize,
+    pub end: usize,
+    pub std: f32,
 }
 
 impl Default for PretrainConfig {
@@ -109,6 +122,7 @@ impl Default for PretrainConfig {
             batch_size: 128,
             success_only: true,
             seed: 0,
+            obs_noise: Vec::new(),
             optimizer: BcConfig::default(),
         }
     }

@@ -10,6 +10,7 @@ pub mod edit;
 pub mod flow;
 pub mod normalize;
 pub mod policy;
+pub mod select;
 
 pub use flow::{FlowConfig, FlowModel};
 pub use normalize::{Normalizer, Stats};

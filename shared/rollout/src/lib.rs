@@ -9,6 +9,7 @@ pub mod episodes;
 pub mod schedule;
 pub mod source;
 pub mod stepwise;
+pub mod transition;
 
 pub use schedule::{ChunkDelay, ChunkSource, EpisodeOutcome, NextChunk, run_episode};
 pub use source::{ExecMode, PolicySource};

@@ -35,8 +35,8 @@
 //! | `6..9` | plate linear velocity (world) | m/s |
 //! | `9..12` | plate angular velocity (world) | rad/s |
 //! | `12..14` | ball position in the plate frame (x, y) at step t | m |
-//! | `14..16` | the same at step t - k ([`HISTORY_STRIDE`] k = 2) | m |
-//! | `16..18` | the same at step t - 2k | m |
+//! | `14..16` | its displacement since step t - k ([`HISTORY_STRIDE`] k = 2): p_t - p_{t-k} | m |
+//! | `16..18` | the displacement before that: p_{t-k} - p_{t-2k} | m |
 //!
 //! At the start of an episode the history frames are the ball's positions extrapolated
 //! backwards along its initial velocity (the camera was watching before the episode began).
@@ -52,7 +52,7 @@
 //! | `2..5` | plate tilt rotation vector | rad |
 //! | `5..8` | plate linear velocity | m/s |
 //! | `8..11` | plate angular velocity | rad/s |
-//! | `11..17` | ball (x, y) in the plate frame at t, t - k, t - 2k | m |
+//! | `11..17` | ball (x, y) in the plate frame at t and its two displacements, as above | m |
 //! | `17..20` | plate centre (world x, y, z) | m |
 //! | `20..23` | ball centre (world x, y, z) | m |
 //! | `23..26` | ball linear velocity (world x, y, z) | m/s |
@@ -525,10 +525,18 @@ impl BallBalance {
         let tilt = rotation_vector(*plate.rotation());
         let linvel = plate.linvel();
         let angvel = plate.angvel();
-        let frames = [
+        // The three camera frames, encoded as the newest frame and the two frame-to-frame
+        // displacements (the same information; the displacements are well-scaled inputs, where
+        // raw frames differ only in their small differences).
+        let [f0, f1, f2] = [
             self.history[0],
             self.history[HISTORY_STRIDE],
             self.history[2 * HISTORY_STRIDE],
+        ];
+        let frames = [
+            f0,
+            [f0[0] - f1[0], f0[1] - f1[1]],
+            [f1[0] - f2[0], f1[1] - f2[1]],
         ];
 
         let mut policy = Vec::with_capacity(POLICY_OBS_DIM);

@@ -108,9 +108,9 @@ fn camera_history_has_stride_two_and_shows_the_initial_motion() {
     let mut task = BallBalance::new();
     let obs = task.reset(5);
     let h = obs.policy[policy_idx::BALL_HISTORY].to_vec();
-    // Before the episode the ball moved along its initial velocity: equal spacing, not at rest.
-    let step1 = [h[0] - h[2], h[1] - h[3]];
-    let step2 = [h[2] - h[4], h[3] - h[5]];
+    // Before the episode the ball moved along its initial velocity: equal displacements.
+    let step1 = [h[2], h[3]];
+    let step2 = [h[4], h[5]];
     assert!((step1[0] - step2[0]).abs() < 1e-6 && (step1[1] - step2[1]).abs() < 1e-6);
     assert!(
         step1[0].hypot(step1[1]) > 1e-4,
@@ -123,8 +123,9 @@ fn camera_history_has_stride_two_and_shows_the_initial_motion() {
         frames.push([h[0], h[1]]);
         let t = frames.len() - 1;
         if t >= 4 {
-            assert_eq!([h[2], h[3]], frames[t - 2]);
-            assert_eq!([h[4], h[5]], frames[t - 4]);
+            let (now, k, k2) = (frames[t], frames[t - 2], frames[t - 4]);
+            assert_eq!([h[2], h[3]], [now[0] - k[0], now[1] - k[1]]);
+            assert_eq!([h[4], h[5]], [k[0] - k2[0], k[1] - k2[1]]);
         }
     }
     assert_ne!(frames[0], frames[6], "the ball should be moving");

@@ -1,0 +1,143 @@
+//! Chunk-level transitions: one per executed chunk (paper, "Training Objective"). The actor
+//! publishes them; the learner's replay holds them; demonstrations are cut into them with
+//! [`from_episode`] so both kinds of data look alike.
+
+/// One executed chunk and what the backup needs about the next one.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ChunkTransition {
+    /// Critic observation when the window started executing (the latest observation, s_t).
+    pub critic_obs: Vec<f32>,
+    /// The executed window a_{t:t+C} (`C x A`).
+    pub action: Vec<f32>,
+    /// The base policy's window it came from, before the edit (`C x A`).
+    pub base_action: Vec<f32>,
+    /// Chunk reward sum_i gamma^i r_{t+i}.
+    pub reward: f32,
+    /// Critic observation when the next window starts (s_{t+C}).
+    pub next_critic_obs: Vec<f32>,
+    /// The delayed policy observation the next base sample uses (s_{t+C-d}).
+    pub next_policy_obs: Vec<f32>,
+    /// The next base sample's prefix: the last d actions of this window (`d x A`).
+    pub next_prefix: Vec<f32>,
+    /// The episode ended inside this window by success or failure (no bootstrap).
+    pub terminated: bool,
+    /// The episode hit its time limit inside this window.
+    pub truncated: bool,
+    /// The window ended the episode with success.
+    pub success: bool,
+    pub episode: u64,
+    pub actor: u32,
+    pub policy_version: u64,
+}
+
+/// Cuts a recorded per-step episode into chunk transitions of `exec_horizon` steps with the
+/// deployment delay `delay`: the executed and the base window are the recorded actions.
+/// A last, shorter window is kept only if it ends the episode by termination.
+pub fn from_episode(
+    episode: &crate::episodes::Episode,
+    delay: usize,
+    exec_horizon: usize,
+    gamma: f32,
+) -> Vec<ChunkTransition> {
+    let (c, d, len) = (exec_horizon, delay, episode.len());
+    let final_obs = episode.final_obs.as_ref();
+    let mut out = Vec::new();
+    let mut t = 0;
+    while t < len {
+        let end = (t + c).min(len);
+        let last = end == len;
+        if last && end - t < c && !episode.terminated {
+            break;
+        }
+        let reward = (t..end)
+            .rev()
+            .fold(0.0, |acc, i| episode.rewards[i] + gamma * acc);
+        // Observations at time `end` (after the window) and `end - d`; past the last recorded
+        // step they come from the episode's final observation.
+        let at = |i: usize| -> (&[f32], &[f32]) {
+            match (i < len, final_obs) {
+                (true, _) => (&episode.critic_obs[i], &episode.policy_obs[i]),
+                (false, Some(o)) => (&o.critic, &o.policy),
+                (false, None) => (&episode.critic_obs[len - 1], &episode.policy_obs[len - 1]),
+            }
+        };
+        let next_critic = at(end).0.to_vec();
+        let next_policy = at(end.saturating_sub(d)).1.to_vec();
+        let window: Vec<f32> = episode.actions[t..end].iter().flatten().copied().collect();
+        let prefix: Vec<f32> = episode.actions[end.saturating_sub(d)..end]
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        out.push(ChunkTransition {
+            critic_obs: episode.critic_obs[t].clone(),
+            action: window.clone(),
+            base_action: window,
+            reward,
+            next_critic_obs: next_critic,
+            next_policy_obs: next_policy,
+            next_prefix: prefix,
+            terminated: last && episode.terminated,
+            truncated: last && !episode.terminated,
+            success: last && episode.success,
+            episode: episode.id,
+            actor: 0,
+            policy_version: 0,
+        });
+        t = end;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episodes::Episode;
+    use rtexpo_tasks::Observation;
+
+    fn episode(len: usize, terminated: bool) -> Episode {
+        let obs = |t: usize| vec![t as f32];
+        Episode {
+            id: 3,
+            seed: 0,
+            policy_obs: (0..len).map(obs).collect(),
+            critic_obs: (0..len).map(|t| vec![10.0 + t as f32]).collect(),
+            actions: (0..len).map(|t| vec![100.0 + t as f32]).collect(),
+            intended: (0..len).map(|t| vec![100.0 + t as f32]).collect(),
+            rewards: (0..len)
+                .map(|t| if terminated && t + 1 == len { 1.0 } else { 0.0 })
+                .collect(),
+            final_obs: Some(Observation {
+                policy: vec![len as f32],
+                critic: vec![10.0 + len as f32],
+            }),
+            success: terminated,
+            terminated,
+        }
+    }
+
+    #[test]
+    fn windows_tile_the_episode_with_delayed_next_observations() {
+        let ts = from_episode(&episode(20, true), 3, 8, 0.5);
+        assert_eq!(ts.len(), 3);
+        assert_eq!(
+            ts[0].action,
+            (100..108).map(|v| v as f32).collect::<Vec<_>>()
+        );
+        assert_eq!(ts[0].next_critic_obs, vec![18.0]);
+        assert_eq!(ts[0].next_policy_obs, vec![5.0], "s_{{t+C-d}} = s_5");
+        assert_eq!(ts[0].next_prefix, vec![105.0, 106.0, 107.0]);
+        // The last, shorter window ends the episode with the success reward discounted.
+        let last = &ts[2];
+        assert_eq!(last.action.len(), 4);
+        assert!(last.terminated && last.success);
+        assert!((last.reward - 0.5f32.powi(3)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_truncated_partial_window_is_dropped() {
+        let ts = from_episode(&episode(20, false), 3, 8, 0.99);
+        assert_eq!(ts.len(), 2);
+        assert!(!ts[1].terminated && !ts[1].truncated);
+    }
+}
