@@ -10,7 +10,7 @@
 //! faster than real time and exactly reproducible.
 
 use anyhow::{Result, ensure};
-use rtexpo_tasks::{Observation, Task};
+use rtexpo_tasks::{Observation, Step, Task};
 
 /// Delay and execution horizon of the chunk-delay condition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,6 +77,30 @@ pub struct EpisodeOutcome {
     pub truncated: bool,
 }
 
+impl EpisodeOutcome {
+    /// An episode that has not taken a step yet.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            seed,
+            length: 0,
+            episode_return: 0.0,
+            success: false,
+            terminated: false,
+            truncated: false,
+        }
+    }
+
+    /// Counts one control step; returns whether the episode is over.
+    pub fn record(&mut self, step: &Step) -> bool {
+        self.length += 1;
+        self.episode_return += step.reward;
+        self.success = step.success;
+        self.terminated = step.terminated;
+        self.truncated = step.truncated;
+        step.done()
+    }
+}
+
 /// The chunk being executed.
 struct Active {
     actions: Vec<f32>,
@@ -122,14 +146,7 @@ pub fn run_episode(
         window_end: c,
     };
     let mut pending: Option<Active> = None;
-    let mut outcome = EpisodeOutcome {
-        seed,
-        length: 0,
-        episode_return: 0.0,
-        success: false,
-        terminated: false,
-        truncated: false,
-    };
+    let mut outcome = EpisodeOutcome::new(seed);
     let mut index = 1;
     for t in 0.. {
         if t + d == active.window_end {
@@ -159,12 +176,7 @@ pub fn run_episode(
         }
         let i = t - active.start;
         let step = task.step(&active.actions[i * a..(i + 1) * a]);
-        outcome.length += 1;
-        outcome.episode_return += step.reward;
-        let done = step.done();
-        outcome.success = step.success;
-        outcome.terminated = step.terminated;
-        outcome.truncated = step.truncated;
+        let done = outcome.record(&step);
         obs = step.obs;
         if done {
             break;

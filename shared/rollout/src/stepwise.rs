@@ -47,14 +47,7 @@ pub fn run_stepwise(
 ) -> EpisodeOutcome {
     let mut obs = task.reset(seed);
     let mut history: VecDeque<Observation> = VecDeque::with_capacity(obs_delay + 1);
-    let mut outcome = EpisodeOutcome {
-        seed,
-        length: 0,
-        episode_return: 0.0,
-        success: false,
-        terminated: false,
-        truncated: false,
-    };
+    let mut outcome = EpisodeOutcome::new(seed);
     loop {
         history.push_back(obs.clone());
         if history.len() > obs_delay + 1 {
@@ -69,12 +62,7 @@ pub fn run_stepwise(
         if let Some(ep) = record.as_deref_mut() {
             ep.push(&obs, &intended, &executed, &step);
         }
-        outcome.length += 1;
-        outcome.episode_return += step.reward;
-        outcome.success = step.success;
-        outcome.terminated = step.terminated;
-        outcome.truncated = step.truncated;
-        let done = step.done();
+        let done = outcome.record(&step);
         obs = step.obs;
         if done {
             return outcome;
