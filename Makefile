@@ -11,7 +11,7 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test demos pretrain eval clean-runs bench-nets
+.PHONY: run build test lint demos pretrain eval clean-runs bench-nets
 
 ## run: demos -> pretrain -> eval table (reuses demos and checkpoint once made)
 run: $(CKPT)
@@ -32,9 +32,14 @@ $(DEMOS): | build
 $(CKPT): $(DEMOS) | build
 	$(BIN) pretrain --task $(TASK) --demos $(DEMOS) --out $@
 
-## test: everything a clean clone must pass
+## test: everything a clean clone must pass (tests, then formatting and clippy)
 test: build
 	$(CARGO) test --release --workspace
+	$(MAKE) lint
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
 bench-nets: build
 	$(BIN) bench nets

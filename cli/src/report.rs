@@ -33,7 +33,11 @@ impl Progress {
         let tenth = (self.len / 10).max(1);
         let quiet = self.last_print.elapsed().as_secs_f64() < 2.0 && self.pos != self.len;
         let short = self.pos == self.len && self.started.elapsed().as_secs_f64() < 2.0;
-        if self.plain && (self.pos % tenth == 0 || self.pos == self.len) && !quiet && !short {
+        if self.plain
+            && (self.pos.is_multiple_of(tenth) || self.pos == self.len)
+            && !quiet
+            && !short
+        {
             self.last_print = std::time::Instant::now();
             eprintln!(
                 "{}: {}/{} ({:.0} s) {}",

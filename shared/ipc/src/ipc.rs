@@ -297,7 +297,7 @@ pub fn shm_usage(prefix: &str) -> ShmUsage {
             }
         }
     }
-    u.segments.sort_by(|a, b| b.1.cmp(&a.1));
+    u.segments.sort_by_key(|s| std::cmp::Reverse(s.1));
     u
 }
 

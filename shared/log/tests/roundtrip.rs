@@ -40,9 +40,9 @@ fn step(episode: u64, step: u32) -> DemoStep {
         critic_obs: (0..29).map(|i| -x - i as f32).collect(),
         action: (0..6).map(|i| (x * 0.001 + i as f32).sin()).collect(),
         reward: x * 0.5,
-        terminated: step == STEPS - 1 && episode % 2 == 0,
+        terminated: step == STEPS - 1 && episode.is_multiple_of(2),
         truncated: step == STEPS - 1 && episode % 2 == 1,
-        success: step == STEPS - 1 && episode % 3 == 0,
+        success: step == STEPS - 1 && episode.is_multiple_of(3),
         intended_action: (0..6).map(|i| (x * 0.002 + i as f32).cos()).collect(),
     }
 }

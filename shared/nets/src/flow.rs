@@ -81,7 +81,7 @@ impl FlowConfig {
             anyhow::ensure!(value > 0, "model config: {name} must be > 0");
         }
         anyhow::ensure!(
-            self.channel_dim % 2 == 0,
+            self.channel_dim.is_multiple_of(2),
             "model config: channel_dim must be even (sin/cos time embedding)"
         );
         Ok(())

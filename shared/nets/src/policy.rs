@@ -235,7 +235,7 @@ impl BasePolicy {
         self.check_obs(req.obs)?;
         self.check_noise(req.noise, n)?;
         anyhow::ensure!(
-            req.previous.len() % a == 0 && req.previous.len() <= h * a,
+            req.previous.len().is_multiple_of(a) && req.previous.len() <= h * a,
             "previous chunk has {} values: not a whole number of actions up to H",
             req.previous.len()
         );

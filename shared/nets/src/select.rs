@@ -7,7 +7,7 @@
 /// scores. NaN scores never win; a group of only NaNs picks its first candidate.
 pub fn best_in_groups(scores: &[f32], group: usize) -> Vec<usize> {
     assert!(
-        group > 0 && scores.len() % group == 0,
+        group > 0 && scores.len().is_multiple_of(group),
         "best_in_groups: {} scores in groups of {group}",
         scores.len()
     );

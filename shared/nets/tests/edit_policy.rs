@@ -27,6 +27,7 @@ fn edits_are_bounded_and_log_prob_matches_the_change_of_variables() {
     let mean: Vec<f32> = mean.try_into_vec_as().unwrap();
     let log_std: Vec<f32> = log_std.try_into_vec_as().unwrap();
     assert!(edit.iter().all(|e| e.abs() <= beta));
+    #[allow(clippy::needless_range_loop)]
     for row in 0..b {
         let mut expect = 0f64;
         for j in 0..d {

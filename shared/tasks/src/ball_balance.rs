@@ -274,7 +274,7 @@ pub fn classify_ball(ball_plate: [f32; 3]) -> BallRegion {
         return BallRegion::Off;
     }
     let horizontal = (x * x + y * y).sqrt();
-    if horizontal > PLATE_RADIUS || z < 0.0 || z > BALL_REST_HEIGHT + MAX_HOP {
+    if horizontal > PLATE_RADIUS || !(0.0..=BALL_REST_HEIGHT + MAX_HOP).contains(&z) {
         BallRegion::Off
     } else if horizontal <= CENTER_TOLERANCE {
         BallRegion::Centred
