@@ -18,14 +18,6 @@ OUT=$(mktemp)
 } > "$OUT"
 # Back to the default build (flex only).
 cargo build --release -p rtexpo >/dev/null 2>&1
-python3 - docs/RESULTS.md "$OUT" <<'PY'
-import sys, re
-path, new = sys.argv[1], open(sys.argv[2]).read()
-text = open(path).read()
-begin, end = "<!-- F1-BACKENDS:BEGIN -->", "<!-- F1-BACKENDS:END -->"
-block = f"{begin}\n{new}\n{end}"
-text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, text, flags=re.S) if begin in text else text + "\n" + block + "\n"
-open(path, "w").write(text)
-PY
+scripts/replace-section.py docs/RESULTS.md F1-BACKENDS "$OUT"
 rm -f "$OUT"
 echo "updated docs/RESULTS.md"

@@ -52,14 +52,6 @@ dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with 
   $BIN bench nets 2>/dev/null
 } > "$OUT"
 # Replace the section between the F1 markers of docs/RESULTS.md with the fresh output.
-python3 - "$RESULTS" "$OUT" <<'PY'
-import sys, re
-path, new = sys.argv[1], open(sys.argv[2]).read()
-text = open(path).read()
-begin, end = "<!-- F1:BEGIN -->", "<!-- F1:END -->"
-block = f"{begin}\n{new}\n{end}"
-text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, text, flags=re.S) if begin in text else text + "\n" + block + "\n"
-open(path, "w").write(text)
-PY
+scripts/replace-section.py "$RESULTS" F1 "$OUT"
 rm -f "$OUT"
 echo "updated $RESULTS"

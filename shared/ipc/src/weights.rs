@@ -194,12 +194,7 @@ impl WeightsPublisher {
         if joined == 0 {
             return Ok(false);
         }
-        self.publisher
-            .update_connections()
-            .map_err(ice(format!("update connections on {}", self.service)))?;
-        self.notifier
-            .notify()
-            .map_err(ice(format!("notify {}", self.service)))?;
+        self.reach_new_subscribers()?;
         Ok(true)
     }
 
@@ -210,13 +205,19 @@ impl WeightsPublisher {
         if !wait_event(&self.join_listener, timeout)? {
             return Ok(false);
         }
+        self.reach_new_subscribers()?;
+        Ok(true)
+    }
+
+    /// Connects subscribers that joined since the last call (iceoryx2 0.10 delivers the kept
+    /// history only then) and wakes them.
+    fn reach_new_subscribers(&self) -> Result<(), IpcError> {
         self.publisher
             .update_connections()
             .map_err(ice(format!("update connections on {}", self.service)))?;
         self.notifier
             .notify()
-            .map_err(ice(format!("notify {}", self.service)))?;
-        Ok(true)
+            .map_err(ice(format!("notify {}", self.service)))
     }
 }
 
