@@ -217,7 +217,8 @@ impl WeightsPublisher {
             .map_err(ice(format!("update connections on {}", self.service)))?;
         self.notifier
             .notify()
-            .map_err(ice(format!("notify {}", self.service)))
+            .map_err(ice(format!("notify {}", self.service)))?;
+        Ok(())
     }
 }
 
