@@ -1,9 +1,634 @@
-//! `rtexpo-actor`: one of the three online processes of Real-Time EXPO-FT.
+//! `rtexpo-actor`: one simulated robot. At every chunk boundary it edits the window of each of
+//! the N base chunks the inference server sent, scores the 2N candidates with two sampled
+//! critics on the latest observation and executes the best (paper section 4.2); every executed
+//! window goes to the learner as a chunk transition; new critic/edit weights are taken between
+//! chunks.
 //!
-//! Not implemented yet: the online system (iceoryx2 services, training) is issue [F2]. Today the
-//! binary only shows that it can load a base-policy checkpoint:
-//! `rtexpo-actor --check-checkpoint FILE`.
+//! Latency conditions (DESIGN.md): `chunk-delay` runs lock-step on the paper's timeline (the
+//! next chunk is requested when d steps of the window remain, the simulation waits for it);
+//! `wall-clock` runs the 30 Hz loop on the monotonic clock and never waits (see
+//! [`wallclock`]).
+
+mod builder;
+mod selector;
+mod wallclock;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Result, anyhow};
+use clap::{Parser, ValueEnum};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
+use rtexpo_ipc::{
+    ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher,
+    ControlSubscriber, IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
+};
+use rtexpo_log::{EpisodeEnd, RunInfo, ScalarLog};
+use rtexpo_nets::device;
+use rtexpo_rollout::{ChunkDelay, ChunkSource, ChunkTransition, NextChunk, run_episode};
+use rtexpo_tasks::{Observation, Step, Task};
+
+use crate::builder::Builder;
+use crate::selector::Selector;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Latency {
+    /// Lock-step on the paper's timeline with a fixed delay d (faster than real time).
+    ChunkDelay,
+    /// The 30 Hz loop on the monotonic clock; real latency plus `--inject-latency-ms`.
+    WallClock,
+}
+
+#[derive(Parser, Debug)]
+#[command(name = "rtexpo-actor", version, about = "An actor of Real-Time EXPO-FT")]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Actor index (sender id, seeds).
+    #[arg(long, default_value_t = 0)]
+    index: u32,
+    /// Env steps this actor trains for (default: the config's rl.env_steps).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Evaluate every this many env steps (default: rl.eval_every; 0: only at the end).
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Episodes per intermediate evaluation (default: rl.eval_episodes).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Episodes of the final evaluation (default: rl.final_eval_episodes).
+    #[arg(long)]
+    final_eval_episodes: Option<usize>,
+    #[arg(long, value_enum, default_value = "chunk-delay")]
+    latency: Latency,
+    /// Delay d in control steps (default: the config's chunk.delay). In wall-clock mode the
+    /// delay used for a request is max(this, floor(latency x f) + 1) with the measured latency.
+    #[arg(long)]
+    delay: Option<usize>,
+    /// Wall-clock mode: extra latency added to every chunk (a response is used no earlier than
+    /// this long after its request).
+    #[arg(long, default_value_t = 0.0)]
+    inject_latency_ms: f64,
+    /// Wall-clock mode: run for this long instead of an env-step budget (no training episodes
+    /// limit, no evaluation).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Base candidates per chunk (default: the config's rl.candidates).
+    #[arg(long)]
+    candidates: Option<usize>,
+    /// Do not send transitions (pure evaluation / latency runs).
+    #[arg(long)]
+    no_train: bool,
+    /// Write a summary JSON line to this file at the end.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+}
+
+/// Why acting stopped early.
+#[derive(Debug)]
+struct Stopped;
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "stopped")
+    }
+}
+impl std::error::Error for Stopped {}
 
 fn main() -> std::process::ExitCode {
-    rtexpo_nets::checkpoint::placeholder_main("rtexpo-actor")
+    device::limit_threads();
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .try_init();
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rtexpo-actor: error: {}", format!("{e:#}").replace('\n', " "));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Everything an actor holds while it acts.
+pub struct Actor {
+    pub dims: AgentDims,
+    pub candidates: usize,
+    client: ChunkClient,
+    weights: WeightsSubscriber,
+    control: ControlSubscriber,
+    announce: ControlPublisher,
+    transitions: RecordPublisher,
+    wire: TransitionWire,
+    pub selector: Selector,
+    builder: Builder,
+    pub log: Option<ScalarLog>,
+    stop: Arc<AtomicBool>,
+    shutdown: bool,
+    /// Publish transitions (false while evaluating).
+    pub training: bool,
+    pub train_enabled: bool,
+    /// What the last request asked for (re-sent if the server lost it).
+    last_request: Option<(Vec<f32>, Vec<f32>, usize)>,
+    pending_d: usize,
+    pub sent: u64,
+    learner_accounted: u64,
+    pub env_steps: u64,
+    pub chunks: u64,
+    pub edited_wins: u64,
+    pub selection_ms: Vec<f64>,
+    pub rtt_ms: Vec<f64>,
+    pub rtt_minus_model_us: Vec<f64>,
+}
+
+impl Actor {
+    fn stopping(&mut self) -> bool {
+        while let Ok(Some(m)) = self.control.try_recv() {
+            match m.command() {
+                Some(ControlCommand::Shutdown) => self.shutdown = true,
+                Some(ControlCommand::Progress) => {
+                    self.learner_accounted = self.learner_accounted.max(m.episode)
+                }
+                _ => {}
+            }
+        }
+        self.shutdown || self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Takes new critic/edit weights if the learner published some (between chunks).
+    fn refresh_weights(&mut self) -> Result<()> {
+        let dev = device::inference();
+        match self
+            .weights
+            .try_recv_with(|h, b| (h.msg.policy_version, ActorNets::decode(b, &dev)))
+        {
+            Ok(Some((_, Ok(nets)))) => {
+                if nets.header.dims == self.dims {
+                    let v = nets.version();
+                    self.selector.nets = nets;
+                    if let Some(log) = &mut self.log {
+                        log.scalar("weights_version", v as f64, self.env_steps)?;
+                    }
+                } else {
+                    eprintln!("rtexpo-actor: refused actor weights: sizes differ from the task's");
+                }
+            }
+            Ok(Some((v, Err(e)))) => eprintln!("rtexpo-actor: refused actor weights {v}: {e}"),
+            Ok(None) => {}
+            Err(e) => eprintln!("rtexpo-actor: actor weights: {e}"),
+        }
+        Ok(())
+    }
+
+    pub fn version(&self) -> u64 {
+        self.selector.nets.version()
+    }
+
+    /// Sends a chunk request (the server answers asynchronously).
+    fn send_request(&mut self, obs: &[f32], prefix: &[f32], d: usize) -> Result<u64, IpcError> {
+        let req = ChunkRequest {
+            obs,
+            prefix,
+            d: d as u32,
+            n: self.candidates as u32,
+            horizon: self.dims.horizon as u32,
+            action_dim: self.dims.action_dim as u32,
+            policy_version: self.version(),
+            obs_stamp_ns: 0,
+        };
+        self.client.request(&req)
+    }
+
+    fn publish(&mut self, t: Option<ChunkTransition>) -> Result<()> {
+        let Some(mut t) = t else { return Ok(()) };
+        if !(self.training && self.train_enabled) {
+            return Ok(());
+        }
+        t.policy_version = self.version();
+        let index = self.builder.chunk_index;
+        match self.wire.publish(&mut self.transitions, &t, index) {
+            Ok(_) => self.sent += 1,
+            Err(e) => eprintln!("rtexpo-actor: transition not sent: {e}"),
+        }
+        Ok(())
+    }
+
+    fn note_response(&mut self, resp: &ChunkResponse) {
+        self.rtt_ms.push(resp.rtt_ms);
+        let model = resp.header.infer_ms as f64;
+        let version = self.version();
+        self.rtt_minus_model_us.push((resp.rtt_ms - model).max(0.0) * 1e3);
+        if let Some(log) = &mut self.log {
+            let s = self.env_steps;
+            let _ = log.scalar("chunk_rtt_ms", resp.rtt_ms, s);
+            let _ = log.scalar("server_infer_ms", model, s);
+            let _ = log.scalar("server_queue_ms", resp.header.queue_ms as f64, s);
+            let _ = log.scalar(
+                "base_policy_lag",
+                version.saturating_sub(resp.policy_version()) as f64,
+                s,
+            );
+        }
+    }
+
+    /// Chooses among the response's chunks on the latest observation; opens the transition.
+    fn choose(&mut self, latest: &Observation, resp: &ChunkResponse, d: usize) -> Result<Vec<f32>> {
+        let n = resp.header.n as usize;
+        let chosen = self.selector.choose(&latest.critic, &resp.chunks, n, d)?;
+        let (a, c) = (self.dims.action_dim, self.dims.exec_horizon);
+        // The base window this chunk came from, for the transition.
+        let base_window = {
+            let h = self.dims.horizon;
+            // the chosen chunk outside its window is the base chunk verbatim: find it
+            let k = (0..n)
+                .find(|&k| {
+                    let base = &resp.chunks[k * h * a..(k + 1) * h * a];
+                    base[..d * a] == chosen.chunk[..d * a]
+                        && base[(d + c) * a..] == chosen.chunk[(d + c) * a..]
+                })
+                .unwrap_or(0);
+            resp.chunks[k * h * a + d * a..k * h * a + (d + c) * a].to_vec()
+        };
+        let version = self.version();
+        let closed = self.builder.started(latest, &base_window, version);
+        self.publish(closed)?;
+        self.chunks += 1;
+        self.edited_wins += chosen.edited as u64;
+        self.selection_ms.push(chosen.ms);
+        if let Some(log) = &mut self.log {
+            let s = self.env_steps;
+            log.scalar("selection_ms", chosen.ms, s)?;
+            log.scalar("selected_q", chosen.q as f64, s)?;
+            log.scalar("edited_wins", chosen.edited as u8 as f64, s)?;
+            log.scalar("edit_size", chosen.edit_size as f64, s)?;
+        }
+        Ok(chosen.chunk)
+    }
+
+    fn stepped(&mut self, action: &[f32], step: &Step) -> Result<()> {
+        self.env_steps += self.training as u64;
+        let closed = self.builder.stepped(action, step);
+        self.publish(closed)
+    }
+
+    /// Waits until the learner's finished update calls account for `sent` transitions (the
+    /// chunk-delay sync at episode ends).
+    fn wait_for_learner(&mut self, sent: u64) -> Result<()> {
+        while self.learner_accounted < sent {
+            if self.stopping() {
+                return Err(Stopped.into());
+            }
+            let _ = self.control.wait(Duration::from_millis(100));
+        }
+        Ok(())
+    }
+}
+
+impl ChunkSource for Actor {
+    fn request(&mut self, next: &NextChunk) -> Result<()> {
+        self.refresh_weights()?;
+        self.builder.requested(&next.obs.policy, next.prefix);
+        self.last_request = Some((next.obs.policy.clone(), next.prefix.to_vec(), next.d));
+        self.pending_d = next.d;
+        loop {
+            match self.send_request(&next.obs.policy, next.prefix, next.d) {
+                Ok(_) => return Ok(()),
+                Err(IpcError::NoServer(_)) => {
+                    if self.stopping() {
+                        return Err(Stopped.into());
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+
+    fn take(&mut self, latest: &Observation) -> Result<Vec<f32>> {
+        let resp = loop {
+            match self.client.wait(Duration::from_millis(100)) {
+                Ok(Some(r)) => break r,
+                Ok(None) => {
+                    if self.stopping() {
+                        return Err(Stopped.into());
+                    }
+                    if self.client.in_flight() == 0 {
+                        let (o, p, d) = self.last_request.clone().ok_or_else(|| anyhow!("take() before request()"))?;
+                        let _ = self.send_request(&o, &p, d);
+                    }
+                }
+                Err(e) => {
+                    // Rejected, dropped or malformed: ask again (the server may have restarted).
+                    eprintln!("rtexpo-actor: chunk request failed ({e}); asking again");
+                    if self.stopping() {
+                        return Err(Stopped.into());
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                    let (o, p, d) = self.last_request.clone().ok_or_else(|| anyhow!("take() before request()"))?;
+                    let _ = self.send_request(&o, &p, d);
+                }
+            }
+        };
+        self.note_response(&resp);
+        let d = self.pending_d;
+        self.choose(latest, &resp, d)
+    }
+
+    fn observe(&mut self, action: &[f32], step: &Step) {
+        if let Err(e) = self.stepped(action, step) {
+            eprintln!("rtexpo-actor: {e:#}");
+        }
+    }
+}
+
+/// Runs one chunk-delay episode through the shared timeline.
+fn episode(actor: &mut Actor, task: &mut dyn Task, timing: ChunkDelay, seed: u64, id: u64) -> Result<rtexpo_rollout::EpisodeOutcome> {
+    struct Start<'a> {
+        actor: &'a mut Actor,
+        id: u64,
+        first: bool,
+    }
+    // reset the builder with the episode's first observation through a thin wrapper
+    impl ChunkSource for Start<'_> {
+        fn request(&mut self, next: &NextChunk) -> Result<()> {
+            if self.first {
+                // A request of the previous episode may still be in flight: drop it.
+                self.actor.client.cancel_all();
+                self.actor.builder.reset(self.id, next.obs);
+                self.first = false;
+            }
+            self.actor.request(next)
+        }
+        fn take(&mut self, latest: &Observation) -> Result<Vec<f32>> {
+            self.actor.take(latest)
+        }
+        fn observe(&mut self, action: &[f32], step: &Step) {
+            self.actor.observe(action, step)
+        }
+    }
+    let h = actor.dims.horizon;
+    let mut src = Start {
+        actor,
+        id,
+        first: true,
+    };
+    run_episode(task, &mut src, timing, h, seed)
+}
+
+fn run(args: Args) -> Result<()> {
+    let stop = shutdown_flag()?;
+    let config = rtexpo_config::load(&args.run.task, args.run.config.as_deref())?;
+    let rl = config.rl.clone();
+    let mut task = rtexpo_tasks::make_task(&args.run.task)?;
+    let spec = task.spec().clone();
+    let delay = args.delay.unwrap_or(config.chunk.delay);
+    let timing = ChunkDelay {
+        delay,
+        exec_horizon: config.chunk.exec_horizon,
+    };
+    timing.validate(config.chunk.horizon)?;
+    let ipc = args.run.ipc(SenderId::actor(args.index))?;
+    let mut weights = ipc.weights_subscriber(names::ACTOR_NETS)?;
+    let mut control = ipc.control_subscriber()?;
+    let announce = ipc.control_publisher()?;
+    // The learner publishes the first weights when it starts: wait for them.
+    let dev = device::inference();
+    let nets = loop {
+        if stop.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        while let Ok(Some(m)) = control.try_recv() {
+            if m.command() == Some(ControlCommand::Shutdown) {
+                return Ok(());
+            }
+        }
+        weights.wait(Duration::from_millis(100))?;
+        if let Some(r) = weights.try_recv_with(|_, b| ActorNets::decode(b, &dev))? {
+            break r?;
+        }
+    };
+    let dims = nets.header.dims.clone();
+    anyhow::ensure!(
+        dims.critic_obs_dim == spec.critic_obs_dim
+            && dims.policy_obs_dim == spec.policy_obs_dim
+            && dims.action_dim == spec.action_dim,
+        "the learner's networks do not fit task {}",
+        spec.name
+    );
+    let wire = TransitionWire::new(&dims);
+    let mut log = match &args.run.log {
+        Some(p) => Some(ScalarLog::create(p, &format!("actor{}", args.index))?),
+        None => None,
+    };
+    if let Some(log) = &mut log {
+        log.info(&RunInfo {
+            task: args.run.task.clone(),
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            config_json: serde_json::to_string(&config)?,
+            git_commit: git_commit(),
+        })?;
+        log.scalar("weights_version", nets.version() as f64, 0)?;
+    }
+    let mut actor = Actor {
+        candidates: args.candidates.unwrap_or(rl.candidates),
+        client: ipc.chunk_client()?,
+        weights,
+        control,
+        announce,
+        transitions: ipc.record_publisher(names::TRANSITIONS)?,
+        wire,
+        selector: Selector::new(nets, ChaCha8Rng::seed_from_u64(0xAC70 + args.index as u64)),
+        builder: Builder::new(rl.gamma, dims.exec_horizon, args.index),
+        dims,
+        log,
+        stop,
+        shutdown: false,
+        training: true,
+        train_enabled: !args.no_train,
+        last_request: None,
+        pending_d: 0,
+        sent: 0,
+        learner_accounted: 0,
+        env_steps: 0,
+        chunks: 0,
+        edited_wins: 0,
+        selection_ms: Vec::new(),
+        rtt_ms: Vec::new(),
+        rtt_minus_model_us: Vec::new(),
+    };
+    let result = match args.latency {
+        Latency::ChunkDelay => train_chunk_delay(&mut actor, task.as_mut(), timing, &args, &config),
+        Latency::WallClock => wallclock::run(&mut actor, task.as_mut(), &args, &config, delay),
+    };
+    match result {
+        Ok(()) => {}
+        Err(e) if e.is::<Stopped>() => {}
+        Err(e) => return Err(e),
+    }
+    // Stay until told to stop, so the last messages reach their readers.
+    while !actor.stopping() {
+        let _ = actor.control.wait(Duration::from_millis(100));
+    }
+    if let Some(log) = actor.log.take() {
+        log.finish()?;
+    }
+    Ok(())
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    s[((s.len() - 1) as f64 * p).round() as usize]
+}
+
+fn train_chunk_delay(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    timing: ChunkDelay,
+    args: &Args,
+    config: &rtexpo_config::TaskConfig,
+) -> Result<()> {
+    let rl = &config.rl;
+    let budget = args.env_steps.unwrap_or(rl.env_steps);
+    let eval_every = args.eval_every.unwrap_or(rl.eval_every);
+    let eval_episodes = args.eval_episodes.unwrap_or(rl.eval_episodes);
+    let final_eval = args.final_eval_episodes.unwrap_or(rl.final_eval_episodes);
+    let seed0 = rl.train_seed + 1_000_000 * args.index as u64;
+    let mut next_eval = if eval_every > 0 { eval_every } else { u64::MAX };
+    let mut id = 0u64;
+    let mut sent_at_last_end = 0u64;
+    let mut successes = 0u64;
+    while actor.env_steps < budget {
+        if actor.stopping() {
+            return Err(Stopped.into());
+        }
+        let outcome = episode(actor, task, timing, seed0 + id, id)?;
+        successes += outcome.success as u64;
+        let end = EpisodeEnd {
+            episode: id,
+            seed: outcome.seed,
+            length: outcome.length as u32,
+            episode_return: outcome.episode_return,
+            success: outcome.success,
+            actor_id: args.index,
+        };
+        if let Some(log) = &mut actor.log {
+            log.episode(&end)?;
+            log.flush()?;
+        }
+        let v = actor.version();
+        actor.announce.send(
+            ControlCommand::EpisodeEnd,
+            actor.env_steps,
+            outcome.episode_return as f64,
+            outcome.success as u32,
+            v,
+        )?;
+        id += 1;
+        // The learner runs the update calls this episode made due before we go on (it is at
+        // most one episode behind).
+        if actor.train_enabled {
+            actor.wait_for_learner(sent_at_last_end)?;
+            sent_at_last_end = actor.sent;
+        }
+        actor.refresh_weights()?;
+        if actor.env_steps >= next_eval && actor.env_steps < budget {
+            evaluate(actor, task, timing, config, eval_episodes)?;
+            next_eval += eval_every;
+        }
+    }
+    eprintln!(
+        "rtexpo-actor {}: {} training episodes, {} successes, {} env steps, {} transitions sent",
+        args.index, id, successes, actor.env_steps, actor.sent
+    );
+    evaluate(actor, task, timing, config, final_eval)?;
+    let v = actor.version();
+    actor
+        .announce
+        .send(ControlCommand::ActorDone, actor.env_steps, 0.0, 0, v)?;
+    write_summary(actor, args, None)?;
+    Ok(())
+}
+
+/// Evaluation episodes (seeds `eval.seed ..`): the full execution-time system, no transitions.
+fn evaluate(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    timing: ChunkDelay,
+    config: &rtexpo_config::TaskConfig,
+    episodes: usize,
+) -> Result<()> {
+    if episodes == 0 {
+        return Ok(());
+    }
+    actor.training = false;
+    let mut ok = 0;
+    for i in 0..episodes {
+        let out = episode(actor, task, timing, config.eval.seed + i as u64, u64::MAX - i as u64);
+        match out {
+            Ok(o) => ok += o.success as usize,
+            Err(e) => {
+                actor.training = true;
+                return Err(e);
+            }
+        }
+    }
+    actor.training = true;
+    let v = actor.version();
+    eprintln!(
+        "rtexpo-actor: eval at {} env steps (weights {v}): {ok}/{episodes} successes",
+        actor.env_steps
+    );
+    if let Some(log) = &mut actor.log {
+        log.scalar("eval_success_rate", ok as f64 / episodes as f64, actor.env_steps)?;
+        log.flush()?;
+    }
+    actor.announce.send(
+        ControlCommand::Eval,
+        actor.env_steps,
+        ok as f64,
+        episodes as u32,
+        v,
+    )?;
+    Ok(())
+}
+
+/// The actor's numbers as one JSON line (`--summary FILE`).
+pub(crate) fn write_summary(actor: &Actor, args: &Args, extra: Option<serde_json::Value>) -> Result<()> {
+    let Some(path) = &args.summary else {
+        return Ok(());
+    };
+    let mut v = serde_json::json!({
+        "actor": args.index,
+        "env_steps": actor.env_steps,
+        "chunks": actor.chunks,
+        "transitions_sent": actor.sent,
+        "edited_wins": actor.edited_wins,
+        "weights_version": actor.version(),
+        "selection_ms_p50": percentile(&actor.selection_ms, 0.5),
+        "selection_ms_p99": percentile(&actor.selection_ms, 0.99),
+        "rtt_ms_p50": percentile(&actor.rtt_ms, 0.5),
+        "rtt_ms_p99": percentile(&actor.rtt_ms, 0.99),
+        "rtt_minus_model_us_p50": percentile(&actor.rtt_minus_model_us, 0.5),
+        "rtt_minus_model_us_p99": percentile(&actor.rtt_minus_model_us, 0.99),
+    });
+    if let (Some(extra), Some(map)) = (extra, v.as_object_mut()) {
+        if let Some(e) = extra.as_object() {
+            for (k, x) in e {
+                map.insert(k.clone(), x.clone());
+            }
+        }
+    }
+    std::fs::write(path, format!("{v}\n")).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(())
 }

@@ -6,6 +6,7 @@ mod eval;
 mod pretrain;
 mod report;
 mod rollout;
+mod train;
 
 use std::process::ExitCode;
 
@@ -33,6 +34,9 @@ enum Command {
     /// Run a per-step policy (zero, random, constant, demo) on a task, optionally on delayed
     /// observations.
     Rollout(rollout::Args),
+    /// Fine-tune online with Real-Time EXPO-FT: launches the learner, the inference server and
+    /// the actors, shows progress, prints the evaluation table.
+    Train(train::Args),
     /// Benchmarks that print tables.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -46,6 +50,7 @@ fn main() -> ExitCode {
         Command::Pretrain(args) => pretrain::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Rollout(args) => rollout::run(args),
+        Command::Train(args) => train::run(args),
         Command::Bench(cmd) => bench::run(cmd),
     };
     match result {

@@ -50,6 +50,15 @@ impl Progress {
         }
     }
 
+    /// Prints a line above the bar (or just the line without a terminal).
+    pub fn println(&self, line: &str) {
+        if self.plain {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     pub fn set_message(&mut self, message: String) {
         if self.plain {
             self.message = message;

@@ -1,9 +1,208 @@
-//! `rtexpo-inference-server`: one of the three online processes of Real-Time EXPO-FT.
-//!
-//! Not implemented yet: the online system (iceoryx2 services, training) is issue [F2]. Today the
-//! binary only shows that it can load a base-policy checkpoint:
-//! `rtexpo-inference-server --check-checkpoint FILE`.
+//! `rtexpo-inference-server`: the slow base policy. Drains every waiting chunk request (from
+//! any number of actors) into one batched prefix-conditioned sampling call, answers each
+//! request with its N chunks and the noise they were integrated from, and swaps in new base
+//! weights from the learner between batches (a bad blob is refused and the current weights
+//! kept).
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use clap::Parser;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_ipc::{
+    ChunkReply, ChunkShape, ChunkStatus, ControlCommand, IncomingChunkRequest, SenderId, names,
+    wait_any,
+};
+use rtexpo_log::{RunInfo, ScalarLog};
+use rtexpo_nets::checkpoint;
+use rtexpo_nets::{BasePolicy, ChunkRequest, device};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "rtexpo-inference-server",
+    version,
+    about = "The inference server of Real-Time EXPO-FT: batched base-policy chunk sampling"
+)]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Base-policy checkpoint served until the learner publishes weights.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Most requests in one forward pass.
+    #[arg(long, default_value_t = 16)]
+    max_batch: usize,
+    /// Seed of the sampling noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
 
 fn main() -> std::process::ExitCode {
-    rtexpo_nets::checkpoint::placeholder_main("rtexpo-inference-server")
+    device::limit_threads();
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .try_init();
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!(
+                "rtexpo-inference-server: error: {}",
+                format!("{e:#}").replace('\n', " ")
+            );
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let stop = shutdown_flag()?;
+    let dev = device::inference();
+    let (_, mut policy) = checkpoint::load(&args.checkpoint, &dev)?;
+    let mut version = 0u64;
+    let ipc = args.run.ipc(SenderId::server(0))?;
+    let shape = ChunkShape {
+        obs_dim: policy.config.obs_dim,
+        horizon: policy.config.horizon,
+        action_dim: policy.config.action_dim,
+    };
+    let mut server = ipc.chunk_server(Some(shape))?;
+    let mut weights = ipc.weights_subscriber(names::BASE_POLICY)?;
+    let mut control = ipc.control_subscriber()?;
+    let mut log = match &args.run.log {
+        Some(p) => Some(ScalarLog::create(p, "server")?),
+        None => None,
+    };
+    if let Some(log) = &mut log {
+        log.info(&RunInfo {
+            task: args.run.task.clone(),
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            config_json: String::new(),
+            git_commit: git_commit(),
+        })?;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut batch: Vec<IncomingChunkRequest> = Vec::new();
+    let (mut batches, mut served, mut swaps) = (0u64, 0u64, 0u64);
+    eprintln!(
+        "rtexpo-inference-server: serving {} (obs {}, H {}, A {})",
+        args.checkpoint.display(),
+        shape.obs_dim,
+        shape.horizon,
+        shape.action_dim
+    );
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+        wait_any(&[&server, &weights, &control], Duration::from_millis(100))?;
+        let mut shutdown = false;
+        while let Some(m) = control.try_recv().unwrap_or(None) {
+            shutdown |= m.command() == Some(ControlCommand::Shutdown);
+        }
+        if shutdown {
+            break;
+        }
+        // Hot swap between batches.
+        match weights.try_recv_with(|h, bytes| (h.msg.policy_version, checkpoint::decode(bytes, &dev)))
+        {
+            Ok(Some((v, Ok((_, p))))) => {
+                if p.config == policy.config {
+                    policy = p;
+                    version = v;
+                    swaps += 1;
+                    if let Some(log) = &mut log {
+                        log.scalar("weights_version", v as f64, swaps)?;
+                    }
+                } else {
+                    eprintln!("rtexpo-inference-server: refused weights {v}: model config differs");
+                }
+            }
+            Ok(Some((v, Err(e)))) => {
+                eprintln!("rtexpo-inference-server: refused weights {v}: {e}");
+            }
+            Ok(None) => {}
+            Err(e) => eprintln!("rtexpo-inference-server: weights: {e}"),
+        }
+        batch.clear();
+        server.drain(args.max_batch, &mut batch)?;
+        if batch.is_empty() {
+            continue;
+        }
+        let n_req = batch.len();
+        let waited: Vec<f64> = batch.iter().map(request_age_ms).collect();
+        let start = Instant::now();
+        let result = sample(&policy, &batch, &mut rng);
+        let infer_ms = start.elapsed().as_secs_f64() * 1e3;
+        match result {
+            Ok(chunks) => {
+                for ((req, c), queue_ms) in batch.drain(..).zip(chunks).zip(&waited) {
+                    let reply = ChunkReply {
+                        chunks: &c.actions,
+                        noise: &c.noise,
+                        policy_version: version,
+                        infer_ms: infer_ms as f32,
+                        batch_size: n_req as u32,
+                    };
+                    if let Err(e) = server.respond(req, &reply) {
+                        eprintln!("rtexpo-inference-server: response not sent: {e}");
+                    }
+                    if let Some(log) = &mut log {
+                        log.scalar("wait_before_batch_ms", *queue_ms, served)?;
+                    }
+                    served += 1;
+                }
+            }
+            Err(e) => {
+                eprintln!("rtexpo-inference-server: batch of {n_req} failed: {e:#}");
+                for req in batch.drain(..) {
+                    let _ = server.respond_status(req, ChunkStatus::ServerError);
+                }
+            }
+        }
+        batches += 1;
+        if let Some(log) = &mut log {
+            log.scalar("infer_ms", infer_ms, batches)?;
+            log.scalar("batch_size", n_req as f64, batches)?;
+            if batches % 50 == 0 {
+                log.flush()?;
+            }
+        }
+    }
+    eprintln!(
+        "rtexpo-inference-server: stopping after {served} requests in {batches} batches, weights version {version} ({swaps} swaps)"
+    );
+    if let Some(log) = log {
+        log.finish()?;
+    }
+    Ok(())
+}
+
+/// Milliseconds between the request's send and now (how long it waited for this batch).
+fn request_age_ms(req: &IncomingChunkRequest) -> f64 {
+    rtexpo_ipc::now_ns().saturating_sub(req.header().msg.stamp_ns) as f64 * 1e-6
+}
+
+fn sample(
+    policy: &BasePolicy,
+    batch: &[IncomingChunkRequest],
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<rtexpo_nets::Chunks>> {
+    let requests: Vec<ChunkRequest> = batch
+        .iter()
+        .map(|r| ChunkRequest {
+            obs: r.obs(),
+            prefix: r.prefix(),
+            n: r.header().n as usize,
+            noise: None,
+        })
+        .collect();
+    policy.sample(&requests, rng)
 }

@@ -1,9 +1,293 @@
-//! `rtexpo-learner`: one of the three online processes of Real-Time EXPO-FT.
+//! `rtexpo-learner`: receives chunk transitions from the actors, runs update calls (UTD critic
+//! steps, then base, edit and temperature steps) and publishes versioned weights: the base
+//! policy to the inference server, the target critics + edit policy to the actors.
 //!
-//! Not implemented yet: the online system (iceoryx2 services, training) is issue [F2]. Today the
-//! binary only shows that it can load a base-policy checkpoint:
-//! `rtexpo-learner --check-checkpoint FILE`.
+//! Update-call schedule: one call is due per K online transitions; due calls run when an
+//! episode ends (the robot is never paused mid-episode), and not before `start_after_episodes`
+//! episodes (calls due until then are skipped). After every episode end the learner announces
+//! how many online transitions its finished calls account for ([`ControlCommand::Progress`]);
+//! actors in chunk-delay mode wait for it at their next episode end, so the learner is never
+//! more than one episode behind and the update-to-data ratio is the configured one.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, ensure};
+use clap::Parser;
+use rtexpo_agent::nets::WEIGHTS_FORMAT;
+use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
+use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
+use rtexpo_learner::replay::Replay;
+use rtexpo_learner::update::{Learner, UpdateStats};
+use rtexpo_log::{RunInfo, ScalarLog};
+use rtexpo_nets::checkpoint::{self, CheckpointHeader};
+use rtexpo_nets::normalize::Stats;
+use rtexpo_nets::device;
+use rtexpo_rollout::episodes::read_episodes;
+use rtexpo_rollout::transition::from_episode;
+
+/// Format code of base-policy weights on the weights channel (checkpoint bytes).
+const BASE_FORMAT: u32 = 0x434B_5054; // "CKPT"
+
+#[derive(Parser, Debug)]
+#[command(name = "rtexpo-learner", version, about = "The learner process of Real-Time EXPO-FT")]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Pretrained base-policy checkpoint.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Demonstrations (prior data; `rtexpo demos`).
+    #[arg(long)]
+    demos: PathBuf,
+    /// Seed of network initialization and minibatch sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the final base checkpoint and actor networks here on exit.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
 
 fn main() -> std::process::ExitCode {
-    rtexpo_nets::checkpoint::placeholder_main("rtexpo-learner")
+    device::limit_threads();
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .try_init();
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rtexpo-learner: error: {}", format!("{e:#}").replace('\n', " "));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let stop = shutdown_flag()?;
+    let config = rtexpo_config::load(&args.run.task, args.run.config.as_deref())?;
+    let rl = config.rl.clone();
+    let spec = rtexpo_tasks::make_task(&args.run.task)?.spec().clone();
+    let (header, base) = checkpoint::load(&args.checkpoint, &device::inference())?;
+    ensure!(
+        base.config.obs_dim == spec.policy_obs_dim && base.config.action_dim == spec.action_dim,
+        "checkpoint {} is for obs {} / action {}, task {} has {} / {}",
+        args.checkpoint.display(),
+        base.config.obs_dim,
+        base.config.action_dim,
+        spec.name,
+        spec.policy_obs_dim,
+        spec.action_dim
+    );
+    let dims = AgentDims {
+        critic_obs_dim: spec.critic_obs_dim,
+        policy_obs_dim: spec.policy_obs_dim,
+        action_dim: spec.action_dim,
+        horizon: base.config.horizon,
+        exec_horizon: config.chunk.exec_horizon,
+        delay: config.chunk.delay,
+    };
+    let a = dims.action_dim;
+
+    // Prior data: the demonstrations, cut into chunk transitions with the deployment delay.
+    let (_, episodes) = read_episodes(&args.demos)?;
+    ensure!(!episodes.is_empty(), "{}: no episodes", args.demos.display());
+    let critic_stats = Stats::fit(
+        dims.critic_obs_dim,
+        episodes
+            .iter()
+            .flat_map(|e| e.critic_obs.iter().map(|o| o.as_slice())),
+    );
+    let norm = InputNorm {
+        critic_obs: critic_stats,
+        action: base.norm.action.clone(),
+    };
+    let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
+    for e in &episodes {
+        replay.add_demo_episode(from_episode(e, dims.delay, dims.exec_horizon, rl.gamma), a);
+    }
+    eprintln!(
+        "rtexpo-learner: {} demo transitions from {} episodes ({} for BC), K = {}, UTD = {}",
+        replay.demo_len(),
+        episodes.len(),
+        replay.bc_episodes(),
+        rl.update_every,
+        rl.utd
+    );
+    let mut learner = Learner::new(
+        rl.clone(),
+        dims.clone(),
+        norm,
+        base,
+        &spec.action_mask,
+        config.pretrain.obs_noise.clone(),
+        args.seed,
+    )?;
+
+    let ipc = args.run.ipc(SenderId::learner())?;
+    let wire = TransitionWire::new(&dims);
+    let mut transitions = ipc.record_subscriber(names::TRANSITIONS)?;
+    transitions.expect(wire.layout.clone());
+    let mut control = ipc.control_subscriber()?;
+    let mut announce = ipc.control_publisher()?;
+    let base_bytes = |l: &Learner| -> Result<Vec<u8>> {
+        let mut h: CheckpointHeader = header.clone();
+        h.version = l.calls + 1;
+        checkpoint::encode(&h, &l.base)
+    };
+    let first_base = base_bytes(&learner)?;
+    let first_actor = learner.actor_nets().encode()?;
+    let mut base_pub = ipc.weights_publisher(names::BASE_POLICY, first_base.len() * 5 / 4)?;
+    let mut actor_pub = ipc.weights_publisher(names::ACTOR_NETS, first_actor.len() * 5 / 4)?;
+    base_pub.publish(1, BASE_FORMAT, &first_base)?;
+    actor_pub.publish(1, WEIGHTS_FORMAT, &first_actor)?;
+
+    let mut log = match &args.run.log {
+        Some(p) => Some(ScalarLog::create(p, "learner")?),
+        None => None,
+    };
+    if let Some(log) = &mut log {
+        log.info(&RunInfo {
+            task: args.run.task.clone(),
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            config_json: serde_json::to_string(&config)?,
+            git_commit: git_commit(),
+        })?;
+    }
+
+    let k = rl.update_every as u64;
+    let mut at_episode_end = 0u64; // online transitions when the last episode ended
+    let mut skipped = 0u64; // calls due before training started
+    let mut bad = 0u64;
+    let started = Instant::now();
+    let mut shutdown = false;
+    while !shutdown && !stop.load(Ordering::SeqCst) {
+        wait_any(&[&transitions, &control], Duration::from_millis(100))?;
+        base_pub.serve()?;
+        actor_pub.serve()?;
+        while let Some(m) = control.try_recv().unwrap_or(None) {
+            if m.command() == Some(ControlCommand::Shutdown) {
+                shutdown = true;
+            }
+        }
+        let mut ended = false;
+        loop {
+            match transitions.try_recv() {
+                Ok(Some(r)) => match wire.decode(&r, a) {
+                    Ok(t) => {
+                        let lag = learner.calls + 1 - t.policy_version.min(learner.calls + 1);
+                        if let Some(log) = &mut log {
+                            log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
+                        }
+                        if replay.add_online(t, a).is_some() {
+                            ended = true;
+                            at_episode_end = replay.online_len() as u64;
+                        }
+                    }
+                    Err(e) => {
+                        bad += 1;
+                        eprintln!("rtexpo-learner: dropped a transition: {e}");
+                    }
+                },
+                Ok(None) => break,
+                Err(e) if e.is_invalid_message() => {
+                    bad += 1;
+                    eprintln!("rtexpo-learner: dropped a transition: {e}");
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if !ended {
+            continue;
+        }
+        let due = at_episode_end / k;
+        if replay.online_episodes < rl.start_after_episodes {
+            skipped = due;
+        }
+        while learner.calls + skipped < due && !stop.load(Ordering::SeqCst) {
+            let stats = learner.update_call(&replay)?;
+            let version = learner.calls + 1;
+            base_pub.publish(version, BASE_FORMAT, &base_bytes(&learner)?)?;
+            actor_pub.publish(version, WEIGHTS_FORMAT, &learner.actor_nets().encode()?)?;
+            if let Some(log) = &mut log {
+                log_update(log, &stats, &learner, &replay)?;
+                log.flush()?;
+            }
+            eprintln!(
+                "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions, {} episodes, {:.0}% success]",
+                learner.calls,
+                learner.critic_steps,
+                stats.seconds,
+                stats.q_mean,
+                stats.target_mean,
+                stats.critic_loss,
+                stats.alpha,
+                100.0 * stats.backup_edit_wins,
+                replay.online_len(),
+                replay.online_episodes,
+                100.0 * replay.online_successes as f64 / replay.online_episodes.max(1) as f64,
+            );
+        }
+        let accounted = if learner.calls + skipped >= due {
+            at_episode_end
+        } else {
+            (learner.calls + skipped) * k
+        };
+        announce.send(
+            ControlCommand::Progress,
+            accounted,
+            learner.calls as f64,
+            0,
+            learner.calls + 1,
+        )?;
+    }
+    eprintln!(
+        "rtexpo-learner: stopping after {} update calls, {} online transitions ({} dropped) in {:.0} s",
+        learner.calls,
+        replay.online_len(),
+        bad,
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(dir.join("base.ckpt"), base_bytes(&learner)?)?;
+        std::fs::write(dir.join("actor.nets"), learner.actor_nets().encode()?)?;
+    }
+    if let Some(log) = log {
+        log.finish()?;
+    }
+    // Keep the publishers until here: a sample whose publisher is gone may be lost.
+    drop((announce, base_pub, actor_pub));
+    Ok(())
+}
+
+fn log_update(log: &mut ScalarLog, s: &UpdateStats, l: &Learner, r: &Replay) -> Result<()> {
+    let step = l.calls;
+    for (name, v) in [
+        ("critic_loss", s.critic_loss as f64),
+        ("q_mean", s.q_mean as f64),
+        ("target_mean", s.target_mean as f64),
+        ("filter_loss", s.filter_loss as f64),
+        ("edit_loss", s.edit_loss as f64),
+        ("log_pi", s.log_pi as f64),
+        ("alpha", s.alpha as f64),
+        ("edit_size", s.edit_size as f64),
+        ("backup_edit_wins", s.backup_edit_wins as f64),
+        ("update_seconds", s.seconds),
+        ("decode_seconds", s.decode_seconds),
+        ("critic_steps_per_s", s.critic_steps as f64 / s.seconds.max(1e-9)),
+        ("online_transitions", r.online_len() as f64),
+        ("episodes", r.online_episodes as f64),
+    ] {
+        log.scalar(name, v, step)?;
+    }
+    if let Some(bc) = s.bc_loss {
+        log.scalar("bc_loss", bc as f64, step)?;
+    }
+    Ok(())
 }

@@ -146,6 +146,98 @@ impl Default for EvalConfig {
     }
 }
 
+/// Where prior (demonstration) data goes (paper, "Task-specific hyperparameters").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorData {
+    /// Demonstration transitions are put into the online replay buffer once, at the start.
+    SeededInBuffer,
+    /// Half of every critic minibatch is drawn from the demonstrations.
+    HalfOfEachBatch,
+}
+
+/// Online fine-tuning with Real-Time EXPO-FT (paper section 4 and appendix tables).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RlConfig {
+    /// Env-step budget of a run (all actors together).
+    pub env_steps: u64,
+    /// Discount per control step; a chunk transition bootstraps with gamma^C.
+    pub gamma: f32,
+    /// Base candidates N sampled per chunk (each also edited: 2N scored).
+    pub candidates: usize,
+    /// Edit scale beta, in the task's action units (actions are in [-1, 1], as in the paper).
+    pub edit_scale: f32,
+    /// K: collected transitions per update call.
+    pub update_every: usize,
+    /// Critic gradient steps per update call, on disjoint minibatches (UTD).
+    pub utd: usize,
+    /// Critic minibatch size.
+    pub batch_size: usize,
+    /// Update calls start after this many episodes.
+    pub start_after_episodes: u64,
+    pub prior_data: PriorData,
+    /// Adam learning rate of critic, filter critic, edit policy and temperature.
+    pub learning_rate: f64,
+    /// Polyak rate of the target critic ensemble.
+    pub tau_q: f32,
+    pub initial_temperature: f32,
+    /// Target entropy = -target_entropy_scale * D (D = C x action_dim): 0.5 gives -D/2.
+    pub target_entropy_scale: f32,
+    pub ensemble: usize,
+    /// Hidden layers of the critics, the filter critic and the edit policy.
+    pub hidden: Vec<usize>,
+    /// Filter-critic ensemble size.
+    pub filter_ensemble: usize,
+    /// Noise seeds scored by the filter critic per backup.
+    pub backup_seeds: usize,
+    /// Base-policy BC uses only successful episodes (the real-robot setting).
+    pub base_success_only: bool,
+    /// Base-policy optimizer (AdamW, warmup) for the online BC step.
+    pub base_optimizer: BcConfig,
+    /// Evaluate every this many env steps (0: only at the end).
+    pub eval_every: u64,
+    /// Episodes per intermediate evaluation.
+    pub eval_episodes: usize,
+    /// Episodes of the final evaluation.
+    pub final_eval_episodes: usize,
+    /// Seed of the first training episode (evaluation uses `eval.seed`).
+    pub train_seed: u64,
+    /// Replay capacity in transitions (oldest online transitions dropped first).
+    pub replay_capacity: usize,
+}
+
+impl Default for RlConfig {
+    fn default() -> Self {
+        Self {
+            env_steps: 18_000,
+            gamma: 0.99,
+            candidates: 32,
+            edit_scale: 0.1,
+            update_every: 30,
+            utd: 20,
+            batch_size: 64,
+            start_after_episodes: 10,
+            prior_data: PriorData::SeededInBuffer,
+            learning_rate: 3e-4,
+            tau_q: 5e-3,
+            initial_temperature: 0.01,
+            target_entropy_scale: 0.5,
+            ensemble: 10,
+            hidden: vec![256, 256, 256],
+            filter_ensemble: 2,
+            backup_seeds: 32,
+            base_success_only: true,
+            base_optimizer: BcConfig::default(),
+            eval_every: 3000,
+            eval_episodes: 10,
+            final_eval_episodes: 30,
+            train_seed: 2_000_000,
+            replay_capacity: 1_000_000,
+        }
+    }
+}
+
 /// Everything configurable about one task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -161,6 +253,8 @@ pub struct TaskConfig {
     pub pretrain: PretrainConfig,
     #[serde(default)]
     pub eval: EvalConfig,
+    #[serde(default)]
+    pub rl: RlConfig,
 }
 
 impl TaskConfig {
@@ -202,6 +296,23 @@ impl TaskConfig {
             self.pretrain.batch_size > 0,
             "pretrain: batch_size must be > 0"
         );
+        let rl = &self.rl;
+        ensure!(
+            rl.candidates > 0 && rl.update_every > 0 && rl.utd > 0 && rl.batch_size > 0,
+            "rl: candidates, update_every, utd and batch_size must be > 0"
+        );
+        ensure!(
+            rl.ensemble >= 2 && rl.filter_ensemble >= 1 && rl.backup_seeds >= 1,
+            "rl: ensemble must be >= 2 (two members are sampled), filter_ensemble and backup_seeds >= 1"
+        );
+        ensure!(
+            rl.edit_scale > 0.0 && rl.gamma > 0.0 && rl.gamma <= 1.0,
+            "rl: edit_scale must be > 0 and gamma in (0, 1]"
+        );
+        ensure!(
+            rl.tau_q > 0.0 && rl.tau_q <= 1.0 && rl.initial_temperature > 0.0,
+            "rl: tau_q must be in (0, 1] and initial_temperature > 0"
+        );
         Ok(())
     }
 }
@@ -241,6 +352,7 @@ pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
                 demos: DemosConfig::default(),
                 pretrain: PretrainConfig::default(),
                 eval: EvalConfig::default(),
+                rl: RlConfig::default(),
             },
         },
     };

@@ -31,6 +31,14 @@ pub enum ControlCommand {
     Pause = 3,
     /// Continue after `Pause`.
     Resume = 4,
+    /// The learner's progress: `episode` = online transitions whose update calls are done,
+    /// `value` = update calls so far (actors in chunk-delay mode wait on it at episode ends).
+    Progress = 5,
+    /// An actor finished an evaluation: `episode` = env steps trained on, `value` = successes,
+    /// `flags` = episodes evaluated.
+    Eval = 6,
+    /// An actor has used its env-step budget and finished its final evaluation.
+    ActorDone = 7,
 }
 
 impl ControlCommand {
@@ -41,6 +49,9 @@ impl ControlCommand {
             2 => Self::EpisodeEnd,
             3 => Self::Pause,
             4 => Self::Resume,
+            5 => Self::Progress,
+            6 => Self::Eval,
+            7 => Self::ActorDone,
             _ => return None,
         })
     }

@@ -342,3 +342,75 @@ fn check_schema(path: &Path, topic: &str, channel: &mcap::Channel, expected: &st
         ),
     }
 }
+
+/// A process log of named scalars: one `Scalar` topic `/<scope>/<name>` per name, created on
+/// first use. What the three processes of a run log (losses, Q values, latencies, ...).
+pub struct ScalarLog {
+    writer: LogWriter,
+    scope: String,
+    channels: HashMap<String, Channel<Scalar>>,
+    episode: Option<Channel<EpisodeEnd>>,
+}
+
+impl ScalarLog {
+    /// Creates `<path>.part` (renamed to `path` by [`finish`](Self::finish)).
+    pub fn create(path: impl AsRef<Path>, scope: &str) -> Result<Self> {
+        Ok(Self {
+            writer: LogWriter::create(path)?,
+            scope: scope.trim_matches('/').to_string(),
+            channels: HashMap::new(),
+            episode: None,
+        })
+    }
+
+    /// Logs `value` of `name` at `step` (now).
+    pub fn scalar(&mut self, name: &str, value: f64, step: u64) -> Result<()> {
+        let channel = match self.channels.get(name) {
+            Some(c) => *c,
+            None => {
+                let c = self
+                    .writer
+                    .channel::<Scalar>(&format!("/{}/{name}", self.scope))?;
+                self.channels.insert(name.to_string(), c);
+                c
+            }
+        };
+        let msg = Scalar {
+            name: name.to_string(),
+            value,
+            step,
+        };
+        self.writer.write(&channel, now_ns(), &msg)
+    }
+
+    /// Logs an episode outcome on `/<scope>/episode`.
+    pub fn episode(&mut self, end: &EpisodeEnd) -> Result<()> {
+        let channel = match self.episode {
+            Some(c) => c,
+            None => {
+                let c = self
+                    .writer
+                    .channel::<EpisodeEnd>(&format!("/{}/episode", self.scope))?;
+                self.episode = Some(c);
+                c
+            }
+        };
+        self.writer.write(&channel, now_ns(), end)
+    }
+
+    /// Logs run information on `/run/info`.
+    pub fn info(&mut self, info: &RunInfo) -> Result<()> {
+        let c = self.writer.channel::<RunInfo>("/run/info")?;
+        self.writer.write(&c, now_ns(), info)
+    }
+
+    /// See [`LogWriter::flush`].
+    pub fn flush(&mut self) -> Result<()> {
+        self.writer.flush()
+    }
+
+    /// See [`LogWriter::finish`].
+    pub fn finish(self) -> Result<PathBuf> {
+        self.writer.finish()
+    }
+}

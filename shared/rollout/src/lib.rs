@@ -13,3 +13,4 @@ pub mod transition;
 
 pub use schedule::{ChunkDelay, ChunkSource, EpisodeOutcome, NextChunk, run_episode};
 pub use source::{ExecMode, PolicySource};
+pub use transition::ChunkTransition;

@@ -64,6 +64,9 @@ pub trait ChunkSource {
     /// Called at the boundary with the latest observation: the chunk to execute
     /// (`H * action_dim` raw actions, positions `[0, d)` being the prefix).
     fn take(&mut self, latest: &Observation) -> Result<Vec<f32>>;
+    /// Called after every control step with the action executed and its outcome (the actor
+    /// builds its transitions from these).
+    fn observe(&mut self, _action: &[f32], _step: &Step) {}
 }
 
 /// How an episode went.
@@ -175,7 +178,9 @@ pub fn run_episode(
             active = next;
         }
         let i = t - active.start;
-        let step = task.step(&active.actions[i * a..(i + 1) * a]);
+        let action = &active.actions[i * a..(i + 1) * a];
+        let step = task.step(action);
+        source.observe(action, &step);
         let done = outcome.record(&step);
         obs = step.obs;
         if done {

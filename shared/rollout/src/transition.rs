@@ -5,6 +5,13 @@
 /// One executed chunk and what the backup needs about the next one.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ChunkTransition {
+    /// The delayed policy observation this chunk's base sample used (s_{t-d}; s_0 for the
+    /// first chunk of an episode).
+    pub policy_obs: Vec<f32>,
+    /// This chunk's prefix: the d in-flight actions before its window (`d x A`, empty for the
+    /// first chunk). With `policy_obs` it is the base policy's input, so successful episodes
+    /// give prefix-conditioned BC examples.
+    pub prefix: Vec<f32>,
     /// Critic observation when the window started executing (the latest observation, s_t).
     pub critic_obs: Vec<f32>,
     /// The executed window a_{t:t+C} (`C x A`).
@@ -63,6 +70,13 @@ pub fn from_episode(
         };
         let next_critic = at(end).0.to_vec();
         let next_policy = at(end.saturating_sub(d)).1.to_vec();
+        // This chunk was requested d steps before its window (the first one at t = 0, d = 0).
+        let own_d = if t == 0 { 0 } else { d.min(t) };
+        let own_prefix: Vec<f32> = episode.actions[t - own_d..t]
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
         let window: Vec<f32> = episode.actions[t..end].iter().flatten().copied().collect();
         let prefix: Vec<f32> = episode.actions[end.saturating_sub(d)..end]
             .iter()
@@ -70,6 +84,8 @@ pub fn from_episode(
             .copied()
             .collect();
         out.push(ChunkTransition {
+            policy_obs: episode.policy_obs[t - own_d].clone(),
+            prefix: own_prefix,
             critic_obs: episode.critic_obs[t].clone(),
             action: window.clone(),
             base_action: window,
@@ -127,6 +143,9 @@ mod tests {
         assert_eq!(ts[0].next_critic_obs, vec![18.0]);
         assert_eq!(ts[0].next_policy_obs, vec![5.0], "s_{{t+C-d}} = s_5");
         assert_eq!(ts[0].next_prefix, vec![105.0, 106.0, 107.0]);
+        assert!(ts[0].prefix.is_empty() && ts[0].policy_obs == vec![0.0]);
+        assert_eq!(ts[1].policy_obs, vec![5.0], "the second chunk was asked at t = 5");
+        assert_eq!(ts[1].prefix, ts[0].next_prefix);
         // The last, shorter window ends the episode with the success reward discounted.
         let last = &ts[2];
         assert_eq!(last.action.len(), 4);

@@ -1,0 +1,104 @@
+//! Execution-time edit + Q selection over the N base chunks of one response (paper 4.2).
+
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use burn::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use rtexpo_agent::{ActorNets, edit_and_select, sample_pair};
+
+/// The chunk to execute and how it was chosen.
+#[derive(Debug, Clone)]
+pub struct Chosen {
+    /// `H x A` raw actions: the chosen base chunk with its window `[d, d + C)` replaced by the
+    /// chosen (possibly edited) window.
+    pub chunk: Vec<f32>,
+    /// The chosen candidate was an edited window.
+    pub edited: bool,
+    /// Its score, min of the two sampled critics.
+    pub q: f32,
+    /// Mean |edit| of the chosen candidate's edit (action units; 0 for a base window).
+    pub edit_size: f32,
+    /// Selection time (edits + Q evaluations + argmax).
+    pub ms: f64,
+}
+
+pub struct Selector {
+    pub nets: ActorNets,
+    rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl Selector {
+    pub fn new(nets: ActorNets, rng: ChaCha8Rng) -> Self {
+        Self {
+            nets,
+            rng,
+            device: rtexpo_nets::device::inference(),
+        }
+    }
+
+    /// Edits the window `[d, d + C)` of each of the `n` chunks (`n x H x A` raw) on the latest
+    /// critic observation and returns the best of the 2n.
+    pub fn choose(&mut self, latest_critic: &[f32], chunks: &[f32], n: usize, d: usize) -> Result<Chosen> {
+        let start = Instant::now();
+        let dims = &self.nets.header.dims;
+        let (h, a, c) = (dims.horizon, dims.action_dim, dims.exec_horizon);
+        anyhow::ensure!(
+            chunks.len() == n * h * a,
+            "{} chunk values, expected N x H x A = {}",
+            chunks.len(),
+            n * h * a
+        );
+        anyhow::ensure!(d + c <= h, "d + C = {} exceeds H = {h}", d + c);
+        let norm = &self.nets.header.norm;
+        let dd = c * a;
+        let mut windows = Vec::with_capacity(n * dd);
+        for k in 0..n {
+            let w = &chunks[k * h * a + d * a..k * h * a + (d + c) * a];
+            windows.extend(norm.actions(w));
+        }
+        let obs = norm.critic_obs(latest_critic);
+        let o = obs.len();
+        let obs = Tensor::<2>::from_data(TensorData::new(obs, [1, o]), &self.device);
+        let win = Tensor::<2>::from_data(TensorData::new(windows, [n, dd]), &self.device);
+        let pair = sample_pair(self.nets.header.critic.ensemble, &mut self.rng);
+        let sel = edit_and_select(
+            &self.nets.critic,
+            pair,
+            &self.nets.edit,
+            self.nets.header.edit.scale,
+            &self.nets.header.edit_gain,
+            obs,
+            win,
+            n,
+            &mut self.rng,
+        )?;
+        let best = sel.best[0];
+        let base = best % n;
+        let window: Vec<f32> = sel
+            .window
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow!("reading the chosen window: {e:?}"))?;
+        let q = sel.scores[best];
+        let edit_size = if best >= n {
+            let e: Vec<f32> = sel
+                .edits
+                .slice([base..base + 1, 0..dd])
+                .try_into_vec_as::<f32>()
+                .map_err(|e| anyhow!("reading the edit: {e:?}"))?;
+            e.iter().map(|v| v.abs()).sum::<f32>() / dd as f32
+        } else {
+            0.0
+        };
+        let mut chunk = chunks[base * h * a..(base + 1) * h * a].to_vec();
+        chunk[d * a..(d + c) * a].copy_from_slice(&norm.raw_actions(&window));
+        Ok(Chosen {
+            chunk,
+            edited: best >= n,
+            q,
+            edit_size,
+            ms: start.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+}

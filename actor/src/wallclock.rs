@@ -1,0 +1,234 @@
+//! The wall-clock condition: the 30 Hz control loop on the monotonic clock. Nothing in the
+//! loop waits for the network: a chunk request is sent when `d` steps of the current window
+//! remain, with `d = max(--delay, floor(latency x f) + 1)` from the latency measured so far
+//! (capped at C); a response is used at the first tick at or after its boundary and no earlier
+//! than `--inject-latency-ms` after its request. A chunk that is late lets the loop continue
+//! the current chunk's tail, then a hold action (zero velocity); both are counted.
+//! A tick whose work ends after the next tick's deadline is a missed control deadline; the
+//! loop jitter is how late each tick starts against its deadline.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use rtexpo_config::TaskConfig;
+use rtexpo_ipc::ChunkResponse;
+use rtexpo_tasks::Task;
+
+use crate::{Actor, Args, Stopped, percentile, write_summary};
+
+struct Pending {
+    sent: Instant,
+    t_req: usize,
+    d: usize,
+    ready: Option<ChunkResponse>,
+}
+
+/// Loop statistics of a wall-clock run.
+#[derive(Default)]
+struct Stats {
+    ticks: u64,
+    missed_deadlines: u64,
+    late_chunks: u64,
+    dropped_chunks: u64,
+    hold_steps: u64,
+    tail_steps: u64,
+    jitter_ms: Vec<f64>,
+    work_ms: Vec<f64>,
+    latency_ms: Vec<f64>,
+    d_used: Vec<f64>,
+    episodes: u64,
+    successes: u64,
+}
+
+pub fn run(actor: &mut Actor, task: &mut dyn Task, args: &Args, config: &TaskConfig, min_delay: usize) -> Result<()> {
+    let spec = task.spec().clone();
+    let f = spec.control_hz;
+    let period = Duration::from_secs_f64(1.0 / f);
+    let (h, a, c) = (actor.dims.horizon, actor.dims.action_dim, actor.dims.exec_horizon);
+    let inject = Duration::from_secs_f64(args.inject_latency_ms.max(0.0) / 1e3);
+    let hold = vec![0f32; a];
+    let budget = args.env_steps.unwrap_or(config.rl.env_steps);
+    let run_for = args.duration_s.map(Duration::from_secs_f64);
+    let started = Instant::now();
+    let mut st = Stats::default();
+    let mut latency_est = args.inject_latency_ms / 1e3;
+    let mut id = 0u64;
+    let over = |actor: &Actor, st: &Stats| match run_for {
+        Some(dur) => started.elapsed() >= dur,
+        None => actor.env_steps >= budget,
+    } || st.ticks == u64::MAX;
+    'episodes: while !over(actor, &st) {
+        if actor.stopping() {
+            break;
+        }
+        let seed = config.rl.train_seed + 1_000_000 * args.index as u64 + id;
+        let mut obs = task.reset(seed);
+        actor.builder.reset(id, &obs);
+        // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
+        // clock starts.
+        actor.builder.requested(&obs.policy, &[]);
+        actor.send_request(&obs.policy, &[], 0)?;
+        let first = loop {
+            if actor.stopping() {
+                return Err(Stopped.into());
+            }
+            if let Some(r) = actor.client.wait(Duration::from_millis(100))? {
+                break r;
+            }
+        };
+        actor.note_response(&first);
+        let mut active = actor.choose(&obs, &first, 0)?;
+        let mut active_start = 0usize;
+        let mut window_end = c;
+        let mut requested_for = usize::MAX; // window_end a request was made for
+        let mut pending: Option<Pending> = None;
+        let mut next_tick = Instant::now();
+        let mut ret = 0f32;
+        for t in 0usize.. {
+            let work_start = Instant::now();
+            // Ask for the next chunk when d steps of the window remain.
+            let d_now = ((latency_est * f).floor() as usize + 1).max(min_delay).min(c).min(h - c);
+            if pending.is_none() && requested_for != window_end && t + d_now >= window_end {
+                let off = t - active_start;
+                let mut prefix: Vec<f32> = Vec::with_capacity(d_now * a);
+                for i in off..off + d_now {
+                    prefix.extend_from_slice(if i < h { &active[i * a..(i + 1) * a] } else { &hold });
+                }
+                actor.builder.requested(&obs.policy, &prefix);
+                match actor.send_request(&obs.policy, &prefix, d_now) {
+                    Ok(_) => {
+                        pending = Some(Pending { sent: Instant::now(), t_req: t, d: d_now, ready: None });
+                        requested_for = window_end;
+                    }
+                    Err(e) => eprintln!("rtexpo-actor: chunk request not sent: {e}"),
+                }
+            }
+            // Collect a response without waiting.
+            if let Some(p) = &mut pending
+                && p.ready.is_none()
+                && actor.client.has_response()
+            {
+                match actor.client.try_take() {
+                    Ok(Some(r)) => p.ready = Some(r),
+                    Ok(None) => {}
+                    Err(e) => {
+                        eprintln!("rtexpo-actor: chunk request failed: {e}");
+                        pending = None;
+                        requested_for = usize::MAX;
+                    }
+                }
+            }
+            // Switch at (or after) the boundary once the injected latency has passed.
+            if let Some(p) = &pending
+                && p.ready.is_some()
+                && p.sent.elapsed() >= inject
+                && t >= p.t_req + p.d
+            {
+                let p = pending.take().expect("checked");
+                let lat = p.sent.elapsed().as_secs_f64();
+                st.latency_ms.push(lat * 1e3);
+                latency_est = 0.8 * latency_est + 0.2 * lat;
+                let resp = p.ready.expect("checked");
+                actor.note_response(&resp);
+                let late = t - (p.t_req + p.d);
+                if late > 0 {
+                    st.late_chunks += 1;
+                }
+                if t - p.t_req < p.d + c {
+                    active = actor.choose(&obs, &resp, p.d)?;
+                    active_start = p.t_req;
+                    window_end = p.t_req + p.d + c;
+                    st.d_used.push(p.d as f64);
+                } else {
+                    st.dropped_chunks += 1;
+                }
+            }
+            let i = t - active_start;
+            let action: Vec<f32> = if i < h {
+                if t >= window_end {
+                    st.tail_steps += 1;
+                }
+                active[i * a..(i + 1) * a].to_vec()
+            } else {
+                st.hold_steps += 1;
+                hold.clone()
+            };
+            let step = task.step(&action);
+            ret += step.reward;
+            actor.stepped(&action, &step)?;
+            obs = step.obs.clone();
+            st.ticks += 1;
+            st.work_ms.push(work_start.elapsed().as_secs_f64() * 1e3);
+            if step.done() {
+                st.episodes += 1;
+                st.successes += step.success as u64;
+                let _ = ret;
+                break;
+            }
+            if actor.stopping() {
+                break 'episodes;
+            }
+            if over(actor, &st) {
+                break 'episodes;
+            }
+            // Wait for the next tick.
+            next_tick += period;
+            let now = Instant::now();
+            if now > next_tick {
+                st.missed_deadlines += 1;
+                st.jitter_ms.push((now - next_tick).as_secs_f64() * 1e3);
+                next_tick = now;
+            } else {
+                std::thread::sleep(next_tick - now);
+                st.jitter_ms.push(Instant::now().saturating_duration_since(next_tick).as_secs_f64() * 1e3);
+            }
+        }
+        actor.client.cancel_all();
+        id += 1;
+    }
+    let p = |v: &[f64], q| percentile(v, q);
+    eprintln!(
+        "rtexpo-actor {} wall-clock: {} ticks in {:.0} s, {} episodes ({} successes); missed control deadlines {}; loop jitter p50 {:.3} ms p99 {:.3} ms max {:.3} ms; tick work p99 {:.2} ms; chunk latency p50 {:.0} ms p99 {:.0} ms (injected {:.0} ms); d p50 {:.0}; late chunks {} (dropped {}), tail steps {}, hold steps {}",
+        args.index,
+        st.ticks,
+        started.elapsed().as_secs_f64(),
+        st.episodes,
+        st.successes,
+        st.missed_deadlines,
+        p(&st.jitter_ms, 0.5),
+        p(&st.jitter_ms, 0.99),
+        st.jitter_ms.iter().cloned().fold(0.0, f64::max),
+        p(&st.work_ms, 0.99),
+        p(&st.latency_ms, 0.5),
+        p(&st.latency_ms, 0.99),
+        args.inject_latency_ms,
+        p(&st.d_used, 0.5),
+        st.late_chunks,
+        st.dropped_chunks,
+        st.tail_steps,
+        st.hold_steps
+    );
+    let extra = serde_json::json!({
+        "mode": "wall-clock",
+        "seconds": started.elapsed().as_secs_f64(),
+        "ticks": st.ticks,
+        "episodes": st.episodes,
+        "successes": st.successes,
+        "missed_deadlines": st.missed_deadlines,
+        "jitter_ms_p50": p(&st.jitter_ms, 0.5),
+        "jitter_ms_p99": p(&st.jitter_ms, 0.99),
+        "tick_work_ms_p99": p(&st.work_ms, 0.99),
+        "chunk_latency_ms_p50": p(&st.latency_ms, 0.5),
+        "chunk_latency_ms_p99": p(&st.latency_ms, 0.99),
+        "injected_latency_ms": args.inject_latency_ms,
+        "d_p50": p(&st.d_used, 0.5),
+        "late_chunks": st.late_chunks,
+        "dropped_chunks": st.dropped_chunks,
+        "tail_steps": st.tail_steps,
+        "hold_steps": st.hold_steps,
+    });
+    write_summary(actor, args, Some(extra))?;
+    let v = actor.version();
+    actor.announce.send(rtexpo_ipc::ControlCommand::ActorDone, actor.env_steps, 0.0, 0, v)?;
+    Ok(())
+}

@@ -1,0 +1,398 @@
+//! `rtexpo train`: launches one run of Real-Time EXPO-FT as real processes (the learner, the
+//! inference server and `--actors` actors) in a fresh iceoryx2 domain, shows progress from
+//! their control messages, stops them when every actor has used its env-step budget (or on
+//! Ctrl-C), and prints the evaluation table.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail, ensure};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rtexpo_ipc::{ControlCommand, Ipc, Role, SenderId, remove_domain};
+use rtexpo_nets::{checkpoint, device};
+use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
+use serde::Serialize;
+
+use crate::report::{progress, wilson95};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "ball_balance")]
+    task: String,
+    /// Task configuration (default: the embedded deploy/config/<task>.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    demos: PathBuf,
+    /// Number of actor processes.
+    #[arg(long, default_value_t = 1)]
+    actors: u32,
+    /// Seed of the learner (networks, minibatches).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Env-step budget of all actors together (default: rl.env_steps of the config).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Folder for the logs, the final weights and summary.json (default:
+    /// runs/<task>/train-seed<seed>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Evaluate the pretrained policy (rtc-prefix, no fine-tuning) on the same evaluation
+    /// seeds first, for the table (0: skip).
+    #[arg(long, default_value_t = 30)]
+    baseline_episodes: usize,
+    /// Print the summary as one JSON line on stdout instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct EvalRow {
+    env_steps: u64,
+    actor: u32,
+    weights_version: u64,
+    episodes: usize,
+    successes: usize,
+    success_rate: f64,
+    ci95: [f64; 2],
+}
+
+#[derive(Debug, Serialize)]
+struct Summary {
+    task: String,
+    seed: u64,
+    actors: u32,
+    env_steps: u64,
+    delay: usize,
+    exec_horizon: usize,
+    training_episodes: u64,
+    training_successes: u64,
+    update_calls: u64,
+    seconds: f64,
+    baseline: Option<EvalRow>,
+    evals: Vec<EvalRow>,
+    final_eval: Vec<EvalRow>,
+    eval_seed: u64,
+    exit_codes: Vec<(String, Option<i32>)>,
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the rtexpo binary")?;
+    let path = exe.with_file_name(name);
+    ensure!(
+        path.exists(),
+        "{} not found next to rtexpo: build the workspace (make build)",
+        path.display()
+    );
+    Ok(path)
+}
+
+struct Proc {
+    name: String,
+    child: Child,
+}
+
+fn spawn(name: &str, bin: &str, args: &[String], out: &Path) -> Result<Proc> {
+    let stderr = std::fs::File::create(out.join(format!("{name}.stderr")))?;
+    let child = Command::new(sibling(bin)?)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .with_context(|| format!("starting {bin}"))?;
+    Ok(Proc {
+        name: name.to_string(),
+        child,
+    })
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config = rtexpo_config::load(&args.task, args.config.as_deref())?;
+    ensure!(args.actors >= 1, "--actors must be >= 1");
+    let total = args.env_steps.unwrap_or(config.rl.env_steps);
+    let per_actor = total.div_ceil(args.actors as u64);
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!("runs/{}/train-seed{}", args.task, args.seed))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // Fail early on a bad checkpoint or demo file rather than in a child.
+    checkpoint::load(&args.checkpoint, &device::inference())?;
+    ensure!(args.demos.exists(), "{}: no such file", args.demos.display());
+
+    let timing = ChunkDelay {
+        delay: config.chunk.delay,
+        exec_horizon: config.chunk.exec_horizon,
+    };
+    let baseline = if args.baseline_episodes > 0 {
+        Some(baseline(&args, &config, timing)?)
+    } else {
+        None
+    };
+
+    let tag = format!("{}{}", std::process::id(), args.seed);
+    let namespace = format!("train{tag}");
+    let prefix = format!("rtx{tag}_");
+    let _ = remove_domain(&prefix);
+    let mut common = vec![
+        "--task".to_string(),
+        args.task.clone(),
+        "--namespace".into(),
+        namespace.clone(),
+        "--prefix".into(),
+        prefix.clone(),
+    ];
+    if let Some(c) = &args.config {
+        common.extend(["--config".into(), c.display().to_string()]);
+    }
+    let path = |p: &Path| p.display().to_string();
+    let log = |name: &str| vec!["--log".to_string(), path(&out.join(format!("{name}.mcap")))];
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let ipc = Ipc::new(&namespace, Some(&prefix))?.with_sender(SenderId::tool(0));
+    let mut control = ipc.control_subscriber()?;
+    let mut shutdown = ipc.control_publisher()?;
+
+    let mut procs = Vec::new();
+    let mut a = common.clone();
+    a.extend(log("learner"));
+    a.extend([
+        "--checkpoint".into(),
+        path(&args.checkpoint),
+        "--demos".into(),
+        path(&args.demos),
+        "--seed".into(),
+        args.seed.to_string(),
+        "--out".into(),
+        path(&out.join("final")),
+    ]);
+    procs.push(spawn("learner", "rtexpo-learner", &a, &out)?);
+    let mut a = common.clone();
+    a.extend(log("server"));
+    a.extend(["--checkpoint".into(), path(&args.checkpoint), "--seed".into(), args.seed.to_string()]);
+    procs.push(spawn("server", "rtexpo-inference-server", &a, &out)?);
+    for i in 0..args.actors {
+        let mut a = common.clone();
+        a.extend(log(&format!("actor{i}")));
+        a.extend([
+            "--index".into(),
+            i.to_string(),
+            "--env-steps".into(),
+            per_actor.to_string(),
+        ]);
+        procs.push(spawn(&format!("actor{i}"), "rtexpo-actor", &a, &out)?);
+    }
+    eprintln!(
+        "train {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
+        args.task,
+        args.actors,
+        timing.delay,
+        timing.exec_horizon,
+        args.seed,
+        out.display()
+    );
+
+    let started = Instant::now();
+    let mut bar = progress(per_actor * args.actors as u64, "train");
+    let mut steps = vec![0u64; args.actors as usize];
+    let (mut episodes, mut successes, mut calls, mut recent) = (0u64, 0u64, 0u64, Vec::new());
+    let mut evals: Vec<EvalRow> = Vec::new();
+    let mut done = vec![false; args.actors as usize];
+    let mut failed = None;
+    while !stop.load(Ordering::SeqCst) && !done.iter().all(|&d| d) {
+        let _ = control.wait(Duration::from_millis(200));
+        while let Ok(Some(m)) = control.try_recv() {
+            let sender = m.sender();
+            let actor = sender.index() as usize;
+            match m.command() {
+                Some(ControlCommand::EpisodeEnd) if sender.role() == Role::Actor => {
+                    episodes += 1;
+                    successes += (m.flags & 1) as u64;
+                    recent.push(m.flags & 1);
+                    if actor < steps.len() && m.episode > steps[actor] {
+                        let before: u64 = steps.iter().sum();
+                        steps[actor] = m.episode.min(per_actor);
+                        bar.inc(steps.iter().sum::<u64>() - before);
+                    }
+                }
+                Some(ControlCommand::Progress) => calls = m.value as u64,
+                Some(ControlCommand::Eval) => {
+                    let (k, n) = (m.value as usize, m.flags as usize);
+                    let ci = wilson95(k, n);
+                    let row = EvalRow {
+                        env_steps: m.episode,
+                        actor: sender.index(),
+                        weights_version: m.msg.policy_version,
+                        episodes: n,
+                        successes: k,
+                        success_rate: k as f64 / n.max(1) as f64,
+                        ci95: [ci.0, ci.1],
+                    };
+                    bar.println(&format!(
+                        "eval at {} env steps (actor {}, weights {}): {k}/{n} = {:.0}%",
+                        row.env_steps,
+                        row.actor,
+                        row.weights_version,
+                        100.0 * row.success_rate
+                    ));
+                    evals.push(row);
+                }
+                Some(ControlCommand::ActorDone) if actor < done.len() => done[actor] = true,
+                _ => {}
+            }
+        }
+        let last: Vec<u32> = recent.iter().rev().take(20).copied().collect();
+        bar.set_message(format!(
+            "{episodes} episodes, last 20: {:.0}% success, {calls} update calls",
+            100.0 * last.iter().sum::<u32>() as f64 / last.len().max(1) as f64
+        ));
+        for p in &mut procs {
+            if let Ok(Some(status)) = p.child.try_wait() {
+                failed = Some(format!(
+                    "{} exited early with {status} (see {})",
+                    p.name,
+                    out.join(format!("{}.stderr", p.name)).display()
+                ));
+            }
+        }
+        if failed.is_some() {
+            break;
+        }
+    }
+    bar.finish();
+    // Stop everyone and wait (children also see a terminal's Ctrl-C themselves).
+    let _ = shutdown.shutdown();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut codes = Vec::new();
+    for p in &mut procs {
+        let status = loop {
+            match p.child.try_wait()? {
+                Some(s) => break Some(s),
+                None if Instant::now() > deadline => {
+                    let _ = p.child.kill();
+                    break p.child.wait().ok();
+                }
+                None => std::thread::sleep(Duration::from_millis(50)),
+            }
+        };
+        codes.push((p.name.clone(), status.and_then(|s| s.code())));
+    }
+    drop((shutdown, control, ipc));
+    let _ = remove_domain(&prefix);
+    let final_eval: Vec<EvalRow> = {
+        let mut last = std::collections::BTreeMap::new();
+        for e in &evals {
+            last.insert(e.actor, e.clone());
+        }
+        last.into_values().collect()
+    };
+    let summary = Summary {
+        task: args.task.clone(),
+        seed: args.seed,
+        actors: args.actors,
+        env_steps: steps.iter().sum(),
+        delay: timing.delay,
+        exec_horizon: timing.exec_horizon,
+        training_episodes: episodes,
+        training_successes: successes,
+        update_calls: calls,
+        seconds: started.elapsed().as_secs_f64(),
+        baseline,
+        evals,
+        final_eval,
+        eval_seed: config.eval.seed,
+        exit_codes: codes.clone(),
+    };
+    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print_table(&summary);
+    }
+    if let Some(f) = failed {
+        bail!(f);
+    }
+    if stop.load(Ordering::SeqCst) {
+        eprintln!("train: interrupted; logs and summary in {}", out.display());
+        return Ok(());
+    }
+    let bad: Vec<_> = codes.iter().filter(|(_, c)| *c != Some(0)).collect();
+    ensure!(bad.is_empty(), "processes did not exit cleanly: {bad:?}");
+    Ok(())
+}
+
+fn baseline(
+    args: &Args,
+    config: &rtexpo_config::TaskConfig,
+    timing: ChunkDelay,
+) -> Result<EvalRow> {
+    let (header, policy) = checkpoint::load(&args.checkpoint, &device::inference())?;
+    let mut task = rtexpo_tasks::make_task(&args.task)?;
+    let n = args.baseline_episodes;
+    let mut bar = progress(n as u64, "pretrained");
+    let mut k = 0;
+    for i in 0..n {
+        let seed = config.eval.seed + i as u64;
+        let mut src = PolicySource::new(&policy, ExecMode::RtcPrefix, ChaCha8Rng::seed_from_u64(seed));
+        k += run_episode(task.as_mut(), &mut src, timing, policy.horizon(), seed)?.success as usize;
+        bar.inc(1);
+    }
+    bar.finish();
+    let ci = wilson95(k, n);
+    Ok(EvalRow {
+        env_steps: 0,
+        actor: 0,
+        weights_version: header.version,
+        episodes: n,
+        successes: k,
+        success_rate: k as f64 / n as f64,
+        ci95: [ci.0, ci.1],
+    })
+}
+
+fn print_table(s: &Summary) {
+    println!(
+        "\n{} chunk-delay d={} C={}, learner seed {}, {} actor(s), {} env steps, {} training episodes ({} successes), {} update calls, {:.0} s",
+        s.task,
+        s.delay,
+        s.exec_horizon,
+        s.seed,
+        s.actors,
+        s.env_steps,
+        s.training_episodes,
+        s.training_successes,
+        s.update_calls,
+        s.seconds
+    );
+    println!("evaluation seeds {}.. (the same for every row)\n", s.eval_seed);
+    println!("| policy | env steps | weights | success | 95% CI |");
+    println!("|---|---:|---:|---:|---|");
+    let row = |name: &str, r: &EvalRow| {
+        println!(
+            "| {name} | {} | {} | {}/{} = {:.0}% | [{:.0}%, {:.0}%] |",
+            r.env_steps,
+            r.weights_version,
+            r.successes,
+            r.episodes,
+            100.0 * r.success_rate,
+            100.0 * r.ci95[0],
+            100.0 * r.ci95[1]
+        )
+    };
+    if let Some(b) = &s.baseline {
+        row("pretrained (rtc-prefix)", b);
+    }
+    for e in &s.evals {
+        row(&format!("RT-EXPO-FT actor {}", e.actor), e);
+    }
+}

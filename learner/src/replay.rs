@@ -1,0 +1,195 @@
+//! The replay buffer: chunk transitions from the demonstrations and from the actors, the
+//! minibatches of an update call, and the BC examples of successful episodes.
+
+use std::collections::HashMap;
+
+use rand::Rng;
+use rand::seq::index::sample;
+use rtexpo_config::PriorData;
+use rtexpo_nets::bc::BcBatch;
+use rtexpo_nets::Normalizer;
+use rtexpo_rollout::ChunkTransition;
+
+/// Every transition, and which of them the critic and the base policy train on.
+pub struct Replay {
+    all: Vec<ChunkTransition>,
+    /// Indices the critic trains on from the demonstrations / from the actors (truncated
+    /// partial windows are left out: their window is shorter than C and they bootstrap).
+    demo_pool: Vec<usize>,
+    online_pool: Vec<usize>,
+    /// Finished episodes BC learns from: transition indices in chunk order.
+    bc_episodes: Vec<Vec<usize>>,
+    /// Online episodes still running, by (actor, episode).
+    open: HashMap<(u32, u64), Vec<usize>>,
+    exec_horizon: usize,
+    success_only: bool,
+    pub online_episodes: u64,
+    pub online_successes: u64,
+}
+
+impl Replay {
+    pub fn new(exec_horizon: usize, success_only: bool) -> Self {
+        Self {
+            all: Vec::new(),
+            demo_pool: Vec::new(),
+            online_pool: Vec::new(),
+            bc_episodes: Vec::new(),
+            open: HashMap::new(),
+            exec_horizon,
+            success_only,
+            online_episodes: 0,
+            online_successes: 0,
+        }
+    }
+
+    /// Online transitions received.
+    pub fn online_len(&self) -> usize {
+        self.online_pool.len()
+    }
+
+    pub fn demo_len(&self) -> usize {
+        self.demo_pool.len()
+    }
+
+    pub fn bc_episodes(&self) -> usize {
+        self.bc_episodes.len()
+    }
+
+    pub fn get(&self, i: usize) -> &ChunkTransition {
+        &self.all[i]
+    }
+
+    fn trainable(&self, t: &ChunkTransition, a: usize) -> bool {
+        t.action.len() == self.exec_horizon * a || t.terminated
+    }
+
+    /// Adds one demonstration episode (its transitions in order).
+    pub fn add_demo_episode(&mut self, ts: Vec<ChunkTransition>, action_dim: usize) {
+        let success = ts.last().is_some_and(|t| t.success);
+        let mut idx = Vec::new();
+        for t in ts {
+            if self.trainable(&t, action_dim) {
+                self.demo_pool.push(self.all.len());
+            }
+            idx.push(self.all.len());
+            self.all.push(t);
+        }
+        if success || !self.success_only {
+            self.bc_episodes.push(idx);
+        }
+    }
+
+    /// Adds one online transition; returns `Some(success)` when it ended its episode.
+    pub fn add_online(&mut self, t: ChunkTransition, action_dim: usize) -> Option<bool> {
+        let i = self.all.len();
+        let key = (t.actor, t.episode);
+        let end = t.terminated || t.truncated;
+        let success = t.success;
+        if self.trainable(&t, action_dim) {
+            self.online_pool.push(i);
+        }
+        self.all.push(t);
+        self.open.entry(key).or_default().push(i);
+        if !end {
+            return None;
+        }
+        let episode = self.open.remove(&key).unwrap_or_default();
+        self.online_episodes += 1;
+        self.online_successes += success as u64;
+        if success || !self.success_only {
+            self.bc_episodes.push(episode);
+        }
+        Some(success)
+    }
+
+    /// `count` disjoint minibatches of `batch` indices for the critic steps of one update
+    /// call. Seeded-in-buffer: drawn from demos and online data alike; half of each batch:
+    /// half from each. Disjoint as long as the pool is large enough (else with replacement).
+    pub fn critic_batches(
+        &self,
+        mode: PriorData,
+        count: usize,
+        batch: usize,
+        rng: &mut impl Rng,
+    ) -> Vec<Vec<usize>> {
+        let draw = |pool_len: usize, n: usize, rng: &mut dyn rand::RngCore| -> Vec<usize> {
+            if pool_len >= n {
+                sample(rng, pool_len, n).into_vec()
+            } else {
+                (0..n).map(|_| rng.random_range(0..pool_len)).collect()
+            }
+        };
+        let mut out = vec![Vec::with_capacity(batch); count];
+        match mode {
+            PriorData::SeededInBuffer => {
+                let (d, o) = (self.demo_pool.len(), self.online_pool.len());
+                let picks = draw(d + o, count * batch, rng);
+                for (k, p) in picks.into_iter().enumerate() {
+                    let i = if p < d {
+                        self.demo_pool[p]
+                    } else {
+                        self.online_pool[p - d]
+                    };
+                    out[k / batch].push(i);
+                }
+            }
+            PriorData::HalfOfEachBatch => {
+                let half = batch / 2;
+                let demo = draw(self.demo_pool.len(), count * half, rng);
+                let online_pool = if self.online_pool.is_empty() {
+                    &self.demo_pool
+                } else {
+                    &self.online_pool
+                };
+                let online = draw(online_pool.len(), count * (batch - half), rng);
+                for (k, mb) in out.iter_mut().enumerate() {
+                    mb.extend(demo[k * half..(k + 1) * half].iter().map(|&p| self.demo_pool[p]));
+                    let h = batch - half;
+                    mb.extend(online[k * h..(k + 1) * h].iter().map(|&p| online_pool[p]));
+                }
+            }
+        }
+        out
+    }
+
+    /// A prefix-conditioned BC batch from the BC episodes: the base policy's input of a
+    /// recorded chunk (its delayed observation and prefix; d = 0 for the first chunk of an
+    /// episode) and the H actions that followed, in normalized space.
+    pub fn bc_batch(
+        &self,
+        batch: usize,
+        horizon: usize,
+        action_dim: usize,
+        norm: &Normalizer,
+        rng: &mut impl Rng,
+    ) -> Option<BcBatch> {
+        if self.bc_episodes.is_empty() {
+            return None;
+        }
+        let (h, a) = (horizon, action_dim);
+        let mut out = BcBatch::default();
+        for _ in 0..batch {
+            let ep = &self.bc_episodes[rng.random_range(0..self.bc_episodes.len())];
+            let k = rng.random_range(0..ep.len());
+            let first = &self.all[ep[k]];
+            let mut obs = first.policy_obs.clone();
+            norm.obs(&mut obs);
+            let mut actions: Vec<f32> = first.prefix.clone();
+            for &j in &ep[k..] {
+                if actions.len() >= h * a {
+                    break;
+                }
+                actions.extend_from_slice(&self.all[j].action);
+            }
+            actions.truncate(h * a);
+            let filled = actions.len() / a;
+            norm.action.normalize(&mut actions);
+            actions.resize(h * a, 0.0);
+            out.obs.extend(obs);
+            out.actions.extend(actions);
+            out.valid.extend((0..h).map(|i| if i < filled { 1.0 } else { 0.0 }));
+            out.prefix_len.push(first.prefix.len() / a);
+        }
+        Some(out)
+    }
+}

@@ -1,0 +1,503 @@
+//! One update call of Real-Time EXPO-FT (paper section 4 and appendix "Detailed Training
+//! Settings"): UTD critic steps on disjoint minibatches, then one base-policy step, one
+//! edit-policy step and one temperature step.
+//!
+//! Critic step, on a minibatch of chunk transitions `(s_t, a, r, s_{t+C}, s_{t+C-d}, a^prev)`:
+//!
+//! ```text
+//! eps_i ~ N(0, I), i = 1..32                                  noise seeds (H x A)
+//! eps*  = argmax_i Q_f(s_{t+C}, s_{t+C-d}, eps_i)             noise filter        (eq. noise)
+//! a'    = [pi_base(s_{t+C-d}, a^prev, eps*)]_{d:d+C}          decoded once, prefix-conditioned
+//! e'    ~ pi_edit(. | s_{t+C}, a')                            one edit
+//! Q*    = max_{x in {a', a'+e'}} min(Q'_i, Q'_k)(s_{t+C}, x)  target ensemble, pair sampled
+//! y     = r + gamma^C (1 - terminated) Q*                     chunk-level TD target
+//! L_Q   = sum_j (Q_j(s_t, a) - y)^2                           every member on the same y
+//! L_f   = sum_f (Q_f(s_{t+C}, s_{t+C-d}, eps*) - sg(Q*))^2    filter regression, no target net
+//! phi'  <- (1 - tau_Q) phi' + tau_Q phi                       Polyak
+//! ```
+//!
+//! Then, once per call:
+//!
+//! ```text
+//! L_base  = prefix-conditioned flow BC on successful episodes   (eq. BC; d = 0 on first chunks)
+//! L_edit  = E[ alpha log pi_edit(e | s, a) - min(Q_i, Q_k)(s, a + e) ],  a = base window
+//! L_alpha = -log(alpha) (log pi_edit + H_target),  H_target = -D/2
+//! ```
+//!
+//! The a' decode and the edit-and-select of the backup go through the same functions as the
+//! actor ([`BasePolicy::sample`], [`edit_and_select`]).
+
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rtexpo_agent::nets::ActorNetsHeader;
+use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair};
+use rtexpo_config::{ObsNoise, RlConfig};
+use rtexpo_nets::bc::BcTrainer;
+use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
+use rtexpo_nets::edit::EditPolicy;
+use rtexpo_nets::select::best_in_groups;
+use rtexpo_nets::{BasePolicy, ChunkRequest, FlowModel, device};
+
+use crate::polyak::soft_update;
+use crate::replay::Replay;
+
+/// What one update call measured (logged by the learner).
+#[derive(Debug, Clone, Default)]
+pub struct UpdateStats {
+    pub critic_loss: f32,
+    pub q_mean: f32,
+    pub target_mean: f32,
+    pub filter_loss: f32,
+    pub edit_loss: f32,
+    pub log_pi: f32,
+    pub alpha: f32,
+    pub bc_loss: Option<f32>,
+    /// Fraction of backups whose argmax was the edited window.
+    pub backup_edit_wins: f32,
+    /// Mean |edit| of the edit step (action units).
+    pub edit_size: f32,
+    pub critic_steps: usize,
+    pub seconds: f64,
+    /// Seconds spent decoding survivors with the base policy.
+    pub decode_seconds: f64,
+}
+
+/// Adam on one scalar (the log temperature).
+struct ScalarAdam {
+    m: f64,
+    v: f64,
+    t: i32,
+}
+
+impl ScalarAdam {
+    fn step(&mut self, x: f32, grad: f32, lr: f64) -> f32 {
+        let (b1, b2, eps) = (0.9, 0.999, 1e-8);
+        self.t += 1;
+        self.m = b1 * self.m + (1.0 - b1) * grad as f64;
+        self.v = b2 * self.v + (1.0 - b2) * (grad as f64).powi(2);
+        let mh = self.m / (1.0 - b1.powi(self.t));
+        let vh = self.v / (1.0 - b2.powi(self.t));
+        (x as f64 - lr * mh / (vh.sqrt() + eps)) as f32
+    }
+}
+
+/// Learner state: every network, optimizer and the update counters.
+pub struct Learner {
+    pub cfg: RlConfig,
+    pub dims: AgentDims,
+    pub norm: InputNorm,
+    /// The live base policy (inference copy): backup decodes, weights for the server.
+    pub base: BasePolicy,
+    base_train: FlowModel,
+    base_trainer: BcTrainer,
+    obs_noise: Vec<ObsNoise>,
+    critic: CriticEnsemble,
+    target: CriticEnsemble,
+    filter: CriticEnsemble,
+    edit: EditPolicy,
+    header: ActorNetsHeader,
+    log_alpha: f32,
+    alpha_opt: ScalarAdam,
+    critic_opt: ModuleOptimizer,
+    filter_opt: ModuleOptimizer,
+    edit_opt: ModuleOptimizer,
+    train: Device,
+    infer: Device,
+    rng: ChaCha8Rng,
+    /// Update calls done.
+    pub calls: u64,
+    pub critic_steps: u64,
+}
+
+/// Standardized tensors of one minibatch.
+struct Minibatch {
+    s: Vec<f32>,
+    a: Vec<f32>,
+    a_base: Vec<f32>,
+    r: Vec<f32>,
+    /// gamma^len (1 - terminated)
+    disc: Vec<f32>,
+    s2: Vec<f32>,
+    p2: Vec<f32>,
+    b: usize,
+}
+
+impl Learner {
+    pub fn new(
+        cfg: RlConfig,
+        dims: AgentDims,
+        norm: InputNorm,
+        base: BasePolicy,
+        action_mask: &[f32],
+        obs_noise: Vec<ObsNoise>,
+        seed: u64,
+    ) -> Result<Self> {
+        let train = device::training();
+        let infer = device::inference();
+        train.seed(seed);
+        let nets = ActorNets::init(
+            dims.clone(),
+            norm.clone(),
+            action_mask,
+            &cfg.hidden,
+            cfg.ensemble,
+            cfg.edit_scale,
+            &train,
+        );
+        let critic = nets.critic;
+        let target = critic.valid();
+        let mut fcfg = CriticConfig::new(dims.filter_input_dim());
+        fcfg.hidden = cfg.hidden.clone();
+        fcfg.ensemble = cfg.filter_ensemble;
+        let filter = fcfg.init(&train);
+        let base_train = base
+            .config
+            .init(&train)
+            .try_load_record(base.model.clone().into_record())
+            .map_err(|e| anyhow!("base policy onto the training device: {e:?}"))?;
+        let adam = || AdamConfig::new().init();
+        Ok(Self {
+            log_alpha: cfg.initial_temperature.ln(),
+            base_trainer: BcTrainer::new(cfg.base_optimizer.clone()),
+            cfg,
+            dims,
+            norm,
+            base,
+            base_train,
+            obs_noise,
+            critic,
+            target,
+            filter,
+            edit: nets.edit,
+            header: nets.header,
+            alpha_opt: ScalarAdam {
+                m: 0.0,
+                v: 0.0,
+                t: 0,
+            },
+            critic_opt: adam(),
+            filter_opt: adam(),
+            edit_opt: adam(),
+            train,
+            infer,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            calls: 0,
+            critic_steps: 0,
+        })
+    }
+
+    pub fn alpha(&self) -> f32 {
+        self.log_alpha.exp()
+    }
+
+    /// The networks actors run: target critics + edit policy, version = `calls + 1`.
+    pub fn actor_nets(&self) -> ActorNets {
+        let mut header = self.header.clone();
+        header.version = self.calls + 1;
+        ActorNets {
+            header,
+            critic: self.target.clone(),
+            edit: self.edit.valid(),
+        }
+    }
+
+    fn t2(&self, v: Vec<f32>, cols: usize, dev: &Device) -> Tensor<2> {
+        let rows = v.len() / cols;
+        Tensor::from_data(TensorData::new(v, [rows, cols]), dev)
+    }
+
+    fn t1(&self, v: Vec<f32>, dev: &Device) -> Tensor<1> {
+        let n = v.len();
+        Tensor::from_data(TensorData::new(v, [n]), dev)
+    }
+
+    /// Standardized window of `C x A` (a shorter terminal window is padded with the mean action).
+    fn window(&self, raw: &[f32]) -> Vec<f32> {
+        let mut w = self.norm.actions(raw);
+        w.resize(self.dims.window_dim(), 0.0);
+        w
+    }
+
+    fn minibatch(&self, replay: &Replay, idx: &[usize]) -> Minibatch {
+        let mut m = Minibatch {
+            s: Vec::new(),
+            a: Vec::new(),
+            a_base: Vec::new(),
+            r: Vec::new(),
+            disc: Vec::new(),
+            s2: Vec::new(),
+            p2: Vec::new(),
+            b: idx.len(),
+        };
+        for &i in idx {
+            let t = replay.get(i);
+            m.s.extend(self.norm.critic_obs(&t.critic_obs));
+            m.a.extend(self.window(&t.action));
+            m.a_base.extend(self.window(&t.base_action));
+            m.r.push(t.reward);
+            let len = (t.action.len() / self.dims.action_dim) as i32;
+            let bootstrap = if t.terminated { 0.0 } else { 1.0 };
+            m.disc.push(self.cfg.gamma.powi(len) * bootstrap);
+            m.s2.extend(self.norm.critic_obs(&t.next_critic_obs));
+            let mut p = t.next_policy_obs.clone();
+            self.base.norm.obs(&mut p);
+            m.p2.extend(p);
+        }
+        m
+    }
+
+    /// One critic + filter step on the transitions `idx`; returns (critic loss, mean Q,
+    /// mean target, filter loss, edited-wins fraction, decode seconds).
+    fn critic_step(&mut self, replay: &Replay, idx: &[usize]) -> Result<[f64; 6]> {
+        let m = self.minibatch(replay, idx);
+        let (b, seeds) = (m.b, self.cfg.backup_seeds);
+        let (o, p, d) = (
+            self.dims.critic_obs_dim,
+            self.dims.policy_obs_dim,
+            self.dims.window_dim(),
+        );
+        let noise_len = self.dims.horizon * self.dims.action_dim;
+        let infer = self.infer.clone();
+
+        // Noise filter: the best of `seeds` raw seeds by Q_f on the delayed next observation.
+        let eps: Vec<f32> = (0..b * seeds * noise_len)
+            .map(|_| self.rng.sample(StandardNormal))
+            .collect();
+        let filter = self.filter.valid();
+        let s2 = self.t2(m.s2.clone(), o, &infer);
+        let p2 = self.t2(m.p2.clone(), p, &infer);
+        let rep = |x: Tensor<2>, k: usize| {
+            let [r, c] = x.dims();
+            x.reshape([r, 1, c]).repeat_dim(1, k).reshape([r * k, c])
+        };
+        let fin = Tensor::cat(
+            vec![
+                rep(s2.clone(), seeds),
+                rep(p2.clone(), seeds),
+                self.t2(eps.clone(), noise_len, &infer),
+            ],
+            1,
+        );
+        let fscore: Vec<f32> = filter_score(&filter, fin)
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow!("filter scores: {e:?}"))?;
+        let best = best_in_groups(&fscore, seeds);
+        let eps_star: Vec<f32> = best
+            .iter()
+            .enumerate()
+            .flat_map(|(g, &i)| {
+                let at = (g * seeds + i) * noise_len;
+                eps[at..at + noise_len].iter().copied()
+            })
+            .collect();
+
+        // Decode each survivor once with the live base policy and the next prefix.
+        let decode_start = Instant::now();
+        let requests: Vec<ChunkRequest> = idx
+            .iter()
+            .enumerate()
+            .map(|(g, &i)| {
+                let t = replay.get(i);
+                ChunkRequest {
+                    obs: &t.next_policy_obs,
+                    prefix: &t.next_prefix,
+                    n: 1,
+                    noise: Some(&eps_star[g * noise_len..(g + 1) * noise_len]),
+                }
+            })
+            .collect();
+        let chunks = self.base.sample(&requests, &mut self.rng)?;
+        let decode_seconds = decode_start.elapsed().as_secs_f64();
+        let a = self.dims.action_dim;
+        let mut next_windows = Vec::with_capacity(b * d);
+        for (c, &i) in chunks.iter().zip(idx) {
+            let dd = replay.get(i).next_prefix.len() / a;
+            next_windows.extend(self.window(&c.actions[dd * a..(dd + self.dims.exec_horizon) * a]));
+        }
+
+        // One edit, argmax of the target pair over {a', a' + e'}.
+        let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
+        let sel = edit_and_select(
+            &self.target,
+            pair,
+            &self.edit.valid(),
+            self.cfg.edit_scale,
+            &self.header.edit_gain,
+            s2,
+            self.t2(next_windows, d, &infer),
+            1,
+            &mut self.rng,
+        )?;
+        let q_next: Vec<f32> = sel
+            .q
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow!("target Q: {e:?}"))?;
+        let edit_wins = sel.best.iter().filter(|&&i| i >= 1).count() as f64 / b as f64;
+        let y: Vec<f32> = (0..b).map(|i| m.r[i] + m.disc[i] * q_next[i]).collect();
+
+        // Critic regression: every member onto y.
+        let train = self.train.clone();
+        let x = Tensor::cat(
+            vec![self.t2(m.s, o, &train), self.t2(m.a, d, &train)],
+            1,
+        );
+        let q_all = self.critic.forward_all(x);
+        let e = q_all.dims()[0] as f32;
+        let q_mean = q_all.clone().mean().into_scalar::<f32>();
+        let yt = self.t1(y.clone(), &train).reshape([1, b]);
+        let diff = q_all - yt;
+        let critic_loss = (diff.clone() * diff).mean() * e;
+        let critic_loss_v = critic_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.critic = self
+            .critic_opt
+            .step(self.cfg.learning_rate, self.critic.clone(), grads);
+
+        // Filter regression onto the survivor's target value (stop-gradient: plain data).
+        let fx = Tensor::cat(
+            vec![
+                self.t2(m.s2, o, &train),
+                self.t2(m.p2, p, &train),
+                self.t2(eps_star, noise_len, &train),
+            ],
+            1,
+        );
+        let f_all = self.filter.forward_all(fx);
+        let nf = f_all.dims()[0] as f32;
+        let ft = self.t1(q_next.clone(), &train).reshape([1, b]);
+        let fd = f_all - ft;
+        let filter_loss = (fd.clone() * fd).mean() * nf;
+        let filter_loss_v = filter_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(filter_loss.backward(), &self.filter);
+        self.filter = self
+            .filter_opt
+            .step(self.cfg.learning_rate, self.filter.clone(), grads);
+
+        self.target = soft_update(self.target.clone(), &self.critic.valid(), self.cfg.tau_q);
+        self.critic_steps += 1;
+        let target_mean = y.iter().sum::<f32>() / b as f32;
+        Ok([
+            critic_loss_v as f64,
+            q_mean as f64,
+            target_mean as f64,
+            filter_loss_v as f64,
+            edit_wins,
+            decode_seconds,
+        ])
+    }
+
+    /// Edit-policy and temperature steps on the transitions `idx`.
+    fn edit_step(&mut self, replay: &Replay, idx: &[usize]) -> Result<(f32, f32, f32)> {
+        let m = self.minibatch(replay, idx);
+        let (o, d) = (self.dims.critic_obs_dim, self.dims.window_dim());
+        let train = self.train.clone();
+        let s = self.t2(m.s, o, &train);
+        let a = self.t2(m.a_base, d, &train);
+        let noise: Vec<f32> = (0..m.b * d).map(|_| self.rng.sample(StandardNormal)).collect();
+        let sample = self
+            .edit
+            .sample(s.clone(), a.clone(), self.t2(noise, d, &train), self.cfg.edit_scale);
+        let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
+        let gain = Tensor::<2>::from_data(
+            TensorData::new(self.header.edit_gain.clone(), [1, d]),
+            &train,
+        );
+        let q = self
+            .critic
+            .min_pair(Tensor::cat(vec![s, a + sample.edit.clone() * gain], 1), pair);
+        let alpha = self.alpha();
+        let log_pi = sample.log_prob.clone().mean().into_scalar::<f32>();
+        let edit_size = sample.edit.clone().abs().mean().into_scalar::<f32>();
+        let loss = (sample.log_prob.mul_scalar(alpha) - q).mean();
+        let loss_v = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.edit);
+        self.edit = self
+            .edit_opt
+            .step(self.cfg.learning_rate, self.edit.clone(), grads);
+        // Temperature: d/d(log alpha) of -log(alpha) (log pi + H_target).
+        let target_entropy = -self.cfg.target_entropy_scale * d as f32;
+        let grad = -(log_pi + target_entropy);
+        self.log_alpha = self
+            .alpha_opt
+            .step(self.log_alpha, grad, self.cfg.learning_rate);
+        Ok((loss_v, log_pi, edit_size))
+    }
+
+    /// One prefix-conditioned BC step of the base policy on successful episodes.
+    fn base_step(&mut self, replay: &Replay) -> Option<f32> {
+        let (h, a) = (self.dims.horizon, self.dims.action_dim);
+        let mut batch = replay.bc_batch(self.cfg.batch_size, h, a, &self.base.norm, &mut self.rng)?;
+        let o = self.dims.policy_obs_dim;
+        for row in batch.obs.chunks_mut(o) {
+            for n in &self.obs_noise {
+                for v in &mut row[n.start..n.end] {
+                    *v += n.std * self.rng.sample::<f32, _>(StandardNormal);
+                }
+            }
+        }
+        let (model, loss) =
+            self.base_trainer
+                .step(self.base_train.clone(), &batch, h, a, &mut self.rng);
+        self.base_train = model;
+        self.base.model = self.base_train.valid();
+        Some(loss)
+    }
+
+    /// One update call: UTD critic steps on disjoint minibatches, then one base, one edit and
+    /// one temperature step.
+    pub fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
+        let start = Instant::now();
+        let (utd, bs) = (self.cfg.utd, self.cfg.batch_size);
+        let batches = replay.critic_batches(self.cfg.prior_data, utd + 1, bs, &mut self.rng);
+        let mut acc = [0f64; 6];
+        for idx in &batches[..utd] {
+            let v = self.critic_step(replay, idx)?;
+            for (a, x) in acc.iter_mut().zip(v) {
+                *a += x;
+            }
+        }
+        let n = utd as f64;
+        let bc_loss = self.base_step(replay);
+        let (edit_loss, log_pi, edit_size) = self.edit_step(replay, &batches[utd])?;
+        self.calls += 1;
+        let stats = UpdateStats {
+            critic_loss: (acc[0] / n) as f32,
+            q_mean: (acc[1] / n) as f32,
+            target_mean: (acc[2] / n) as f32,
+            filter_loss: (acc[3] / n) as f32,
+            backup_edit_wins: (acc[4] / n) as f32,
+            decode_seconds: acc[5],
+            edit_loss,
+            log_pi,
+            alpha: self.alpha(),
+            bc_loss,
+            edit_size,
+            critic_steps: utd,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        anyhow::ensure!(
+            stats.critic_loss.is_finite() && stats.edit_loss.is_finite(),
+            "update call {}: a loss became non-finite (critic {}, edit {})",
+            self.calls,
+            stats.critic_loss,
+            stats.edit_loss
+        );
+        Ok(stats)
+    }
+}
+
+/// Filter score of every row: the minimum over the filter members (one member: its value).
+fn filter_score(filter: &CriticEnsemble, x: Tensor<2>) -> Tensor<1> {
+    if filter.members.len() >= 2 {
+        filter.min_pair(x, (0, 1))
+    } else {
+        filter.members[0].forward(x)
+    }
+}

@@ -1,0 +1,223 @@
+//! The networks the actor runs at every chunk boundary, and their wire format.
+//!
+//! Inputs are standardized: the critic observation with statistics of the demonstrations, the
+//! action windows per action dimension with the base policy's action statistics (tiled over
+//! the C steps of a window). Edits live in the task's action space (every task's actions are
+//! in `[-1, 1]`, as in the paper, so `beta = 0.1` means the same everywhere) and are zero on
+//! masked action dimensions; in the standardized window an edit `e` is `e * mask / std`
+//! ([`ActorNetsHeader::edit_gain`]).
+
+use anyhow::{Context, Result, anyhow, bail, ensure};
+use burn::module::Module;
+use burn::prelude::*;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+use rtexpo_nets::normalize::Stats;
+use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
+use rtexpo_nets::edit::{EditConfig, EditPolicy};
+use serde::{Deserialize, Serialize};
+
+/// Sizes every network of a run is built from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentDims {
+    pub critic_obs_dim: usize,
+    pub policy_obs_dim: usize,
+    pub action_dim: usize,
+    /// Chunk horizon H.
+    pub horizon: usize,
+    /// Execution horizon C.
+    pub exec_horizon: usize,
+    /// Deployment delay d.
+    pub delay: usize,
+}
+
+impl AgentDims {
+    /// D = C x action_dim: the size of an execution window and of an edit.
+    pub fn window_dim(&self) -> usize {
+        self.exec_horizon * self.action_dim
+    }
+    /// Critic input: critic observation ++ window.
+    pub fn critic_input_dim(&self) -> usize {
+        self.critic_obs_dim + self.window_dim()
+    }
+    /// Filter-critic input: next critic observation ++ delayed policy observation ++ noise
+    /// seed (H x A, the base policy's noise space).
+    pub fn filter_input_dim(&self) -> usize {
+        self.critic_obs_dim + self.policy_obs_dim + self.horizon * self.action_dim
+    }
+}
+
+/// Input standardization shared by critic, filter and edit policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputNorm {
+    pub critic_obs: Stats,
+    /// Per action dimension (the base policy's action statistics).
+    pub action: Stats,
+}
+
+impl InputNorm {
+    /// Standardized critic observations (rows concatenated), clipped like policy observations.
+    pub fn critic_obs(&self, raw: &[f32]) -> Vec<f32> {
+        let mut x = raw.to_vec();
+        self.critic_obs.normalize(&mut x);
+        for v in &mut x {
+            *v = v.clamp(-10.0, 10.0);
+        }
+        x
+    }
+    /// Standardized actions (any whole number of actions).
+    pub fn actions(&self, raw: &[f32]) -> Vec<f32> {
+        let mut x = raw.to_vec();
+        self.action.normalize(&mut x);
+        x
+    }
+    /// Raw actions from standardized ones.
+    pub fn raw_actions(&self, normalized: &[f32]) -> Vec<f32> {
+        let mut x = normalized.to_vec();
+        self.action.denormalize(&mut x);
+        x
+    }
+}
+
+/// What the actor needs from the learner: the target critic ensemble (every execution-time Q
+/// evaluation samples two of its members), the edit policy, and how to standardize inputs.
+#[derive(Debug, Clone)]
+pub struct ActorNets {
+    pub header: ActorNetsHeader,
+    pub critic: CriticEnsemble,
+    pub edit: EditPolicy,
+}
+
+/// The JSON header of the actor-weights blob.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorNetsHeader {
+    pub dims: AgentDims,
+    pub critic: CriticConfig,
+    pub edit: EditConfig,
+    pub norm: InputNorm,
+    /// Per window value (D = C x A): how an edit in action units moves the standardized
+    /// window, `mask / std` of its action dimension (0 on masked dimensions).
+    pub edit_gain: Vec<f32>,
+    /// Weights version (update calls done + 1).
+    pub version: u64,
+}
+
+const MAGIC: &[u8; 8] = b"RTXPACTR";
+const FORMAT: u32 = 1;
+
+/// Serialization format code of the actor-weights blob on the weights channel.
+pub const WEIGHTS_FORMAT: u32 = 0x4143_5452; // "ACTR"
+
+fn module_bytes<M: Module>(m: &M) -> Result<Vec<u8>> {
+    m.clone()
+        .into_record()
+        .into_bytes()
+        .map(|b| b.to_vec())
+        .map_err(|e| anyhow!("serializing weights: {e:?}"))
+}
+
+impl ActorNets {
+    /// Fresh networks on `device`.
+    pub fn init(
+        dims: AgentDims,
+        norm: InputNorm,
+        action_mask: &[f32],
+        hidden: &[usize],
+        ensemble: usize,
+        edit_scale: f32,
+        device: &Device,
+    ) -> Self {
+        let mut critic = CriticConfig::new(dims.critic_input_dim());
+        critic.hidden = hidden.to_vec();
+        critic.ensemble = ensemble;
+        let mut edit = EditConfig::new(dims.critic_obs_dim, dims.window_dim(), edit_scale);
+        edit.hidden = hidden.to_vec();
+        assert_eq!(action_mask.len(), dims.action_dim, "one mask value per action dimension");
+        let edit_gain = (0..dims.window_dim())
+            .map(|i| {
+                let j = i % dims.action_dim;
+                action_mask[j] / norm.action.std[j].max(1e-3)
+            })
+            .collect();
+        Self {
+            critic: critic.init(device),
+            edit: edit.init(device),
+            header: ActorNetsHeader {
+                dims,
+                critic,
+                edit,
+                norm,
+                edit_gain,
+                version: 0,
+            },
+        }
+    }
+
+    /// The blob: magic, format, header JSON, critic record, edit record, CRC32 of it all.
+    pub fn encode(&self) -> Result<Vec<u8>> {
+        let header = serde_json::to_vec(&self.header)?;
+        let critic = module_bytes(&self.critic)?;
+        let edit = module_bytes(&self.edit)?;
+        let mut out = Vec::with_capacity(header.len() + critic.len() + edit.len() + 64);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT.to_le_bytes());
+        for part in [&header, &critic, &edit] {
+            out.extend_from_slice(&(part.len() as u64).to_le_bytes());
+            out.extend_from_slice(part);
+        }
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        Ok(out)
+    }
+
+    /// Parses a blob onto `device`; every failure is one line.
+    pub fn decode(bytes: &[u8], device: &Device) -> Result<Self> {
+        ensure!(bytes.len() >= 16, "actor weights: truncated ({} bytes)", bytes.len());
+        let (body, crc) = bytes.split_at(bytes.len() - 4);
+        ensure!(
+            crc32fast::hash(body) == u32::from_le_bytes(crc.try_into()?),
+            "actor weights: checksum mismatch"
+        );
+        if &body[..8] != MAGIC {
+            bail!("actor weights: bad magic number");
+        }
+        let format = u32::from_le_bytes(body[8..12].try_into()?);
+        ensure!(format == FORMAT, "actor weights: unsupported format {format}");
+        let mut at = 12;
+        let mut parts = Vec::new();
+        for what in ["header", "critic", "edit"] {
+            ensure!(body.len() >= at + 8, "actor weights: truncated before the {what}");
+            let len = u64::from_le_bytes(body[at..at + 8].try_into()?) as usize;
+            at += 8;
+            ensure!(body.len() >= at + len, "actor weights: truncated inside the {what}");
+            parts.push(&body[at..at + len]);
+            at += len;
+        }
+        ensure!(at == body.len(), "actor weights: trailing bytes");
+        let header: ActorNetsHeader =
+            serde_json::from_slice(parts[0]).context("actor weights: header")?;
+        let load = |b: &[u8]| {
+            ModuleRecord::from_bytes(Bytes::from_bytes_vec(b.to_vec()))
+                .map_err(|e| anyhow!("actor weights: {e:?}"))
+        };
+        let critic = header
+            .critic
+            .init(device)
+            .try_load_record(load(parts[1])?)
+            .map_err(|e| anyhow!("actor weights: critic does not match its config: {e:?}"))?;
+        let edit = header
+            .edit
+            .init(device)
+            .try_load_record(load(parts[2])?)
+            .map_err(|e| anyhow!("actor weights: edit policy does not match its config: {e:?}"))?;
+        Ok(Self {
+            header,
+            critic,
+            edit,
+        })
+    }
+
+    pub fn version(&self) -> u64 {
+        self.header.version
+    }
+}

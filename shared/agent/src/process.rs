@@ -1,0 +1,56 @@
+//! What the three processes share on the command line and at shutdown.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use rtexpo_ipc::{Ipc, SenderId};
+
+/// Arguments every process of a run takes (the launcher passes the same values to all).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Task name (see `rtexpo rollout --help` for the list).
+    #[arg(long, default_value = "ball_balance")]
+    pub task: String,
+    /// Task configuration (default: the embedded `deploy/config/<task>.toml`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Service namespace of the run: processes of one run use the same one.
+    #[arg(long, default_value = "default")]
+    pub namespace: String,
+    /// iceoryx2 prefix (domain): every shared-memory file of the run starts with it.
+    #[arg(long, default_value = rtexpo_ipc::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// MCAP log file of this process (`<file>.part` until it exits).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+}
+
+impl RunArgs {
+    pub fn ipc(&self, sender: SenderId) -> Result<Ipc> {
+        Ok(Ipc::new(&self.namespace, Some(&self.prefix))
+            .with_context(|| format!("iceoryx2 node in domain {}", self.prefix))?
+            .with_sender(sender))
+    }
+}
+
+/// Set on SIGINT or SIGTERM; processes poll it between waits (every wait is <= 100 ms).
+pub fn shutdown_flag() -> Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    ctrlc::set_handler(move || f.store(true, Ordering::SeqCst))
+        .context("installing the SIGINT/SIGTERM handler")?;
+    Ok(flag)
+}
+
+/// `git rev-parse HEAD` of the working directory, if any (logged in every run's RunInfo).
+pub fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_default()
+}

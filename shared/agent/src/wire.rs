@@ -1,0 +1,137 @@
+//! The transition record on the `transitions` stream: the one place its layout is declared.
+//! One record per executed chunk ([`ChunkTransition`]); episode, chunk index and policy
+//! version travel in the record header ([`RecordMeta`]), the flags below in `flags`.
+
+use anyhow::{Result, anyhow, ensure};
+use rtexpo_ipc::{Record, RecordLayout, RecordMeta, RecordPublisher};
+use rtexpo_rollout::ChunkTransition;
+
+use crate::nets::AgentDims;
+
+/// Layout id of transitions on their stream.
+pub const LAYOUT_ID: u32 = 1;
+/// `flags` bits.
+pub const TERMINATED: u32 = 1;
+pub const TRUNCATED: u32 = 2;
+pub const SUCCESS: u32 = 4;
+
+/// Segments, in order.
+const SEGMENTS: [&str; 10] = [
+    "policy_obs",
+    "prefix",
+    "critic_obs",
+    "action",
+    "base_action",
+    "reward",
+    "next_critic_obs",
+    "next_policy_obs",
+    "next_prefix",
+    "chunk_index",
+];
+
+/// Encodes and decodes transitions of one run's sizes.
+#[derive(Debug, Clone)]
+pub struct TransitionWire {
+    pub layout: RecordLayout,
+}
+
+impl TransitionWire {
+    pub fn new(dims: &AgentDims) -> Self {
+        let (a, p, o) = (dims.action_dim, dims.policy_obs_dim, dims.critic_obs_dim);
+        let prefix = dims.horizon * a;
+        let window = dims.window_dim();
+        let layout = RecordLayout::new(LAYOUT_ID, "transition")
+            .exact(SEGMENTS[0], p)
+            .up_to(SEGMENTS[1], prefix)
+            .exact(SEGMENTS[2], o)
+            .up_to(SEGMENTS[3], window)
+            .up_to(SEGMENTS[4], window)
+            .exact(SEGMENTS[5], 1)
+            .exact(SEGMENTS[6], o)
+            .exact(SEGMENTS[7], p)
+            .up_to(SEGMENTS[8], prefix)
+            .exact(SEGMENTS[9], 1);
+        Self { layout }
+    }
+
+    /// Publishes `t` (chunk `index` of its episode).
+    pub fn publish(
+        &self,
+        publisher: &mut RecordPublisher,
+        t: &ChunkTransition,
+        index: u64,
+    ) -> Result<u64> {
+        let flags = (t.terminated as u32) * TERMINATED
+            | (t.truncated as u32) * TRUNCATED
+            | (t.success as u32) * SUCCESS;
+        let meta = RecordMeta {
+            episode: t.episode,
+            step: index,
+            policy_version: t.policy_version,
+            flags,
+        };
+        let reward = [t.reward];
+        let idx = [index as f32];
+        let segments: [&[f32]; 10] = [
+            &t.policy_obs,
+            &t.prefix,
+            &t.critic_obs,
+            &t.action,
+            &t.base_action,
+            &reward,
+            &t.next_critic_obs,
+            &t.next_policy_obs,
+            &t.next_prefix,
+            &idx,
+        ];
+        publisher
+            .publish(&self.layout, &meta, &segments)
+            .map_err(|e| anyhow!("publishing a transition: {e}"))
+    }
+
+    /// Decodes a received record (already validated against the layout by the subscriber).
+    pub fn decode(&self, r: &Record, action_dim: usize) -> Result<ChunkTransition> {
+        ensure!(
+            r.header.layout == LAYOUT_ID,
+            "record layout {} is not a transition",
+            r.header.layout
+        );
+        let seg = |i: usize| r.segment(i).to_vec();
+        let t = ChunkTransition {
+            policy_obs: seg(0),
+            prefix: seg(1),
+            critic_obs: seg(2),
+            action: seg(3),
+            base_action: seg(4),
+            reward: r.segment(5)[0],
+            next_critic_obs: seg(6),
+            next_policy_obs: seg(7),
+            next_prefix: seg(8),
+            terminated: r.header.flags & TERMINATED != 0,
+            truncated: r.header.flags & TRUNCATED != 0,
+            success: r.header.flags & SUCCESS != 0,
+            episode: r.header.episode,
+            actor: r.sender().index(),
+            policy_version: r.header.msg.policy_version,
+        };
+        for (name, v) in [
+            ("prefix", &t.prefix),
+            ("action", &t.action),
+            ("base_action", &t.base_action),
+            ("next_prefix", &t.next_prefix),
+        ] {
+            ensure!(
+                v.len() % action_dim == 0,
+                "transition {name} has {} values, not whole actions of {action_dim}",
+                v.len()
+            );
+        }
+        ensure!(
+            t.action.len() == t.base_action.len() && !t.action.is_empty(),
+            "transition action ({}) and base action ({}) differ in length or are empty",
+            t.action.len(),
+            t.base_action.len()
+        );
+        Ok(t)
+    }
+}
