@@ -6,15 +6,23 @@ CARGO   ?= cargo
 TASK    ?= ball_balance
 RUNS    ?= runs
 EPISODES ?= 100
+ACTORS  ?= 1
+SEED    ?= 0
 BIN     := target/release/rtexpo
 TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval clean-runs bench-nets
+.PHONY: run build test lint demos pretrain eval clean-runs bench-nets bench-system
 
-## run: demos -> pretrain -> eval table (reuses demos and checkpoint once made)
+## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
+## inference server and $(ACTORS) actor(s) -> evaluation table. Ctrl-C stops all cleanly.
 run: $(CKPT)
+	$(BIN) train --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --actors $(ACTORS) \
+		--seed $(SEED) --out $(TASKDIR)/train-seed$(SEED)
+
+## eval: the pretrained policy alone, every execution mode, d = 0 and 5
+eval: $(CKPT)
 	$(BIN) eval --task $(TASK) --checkpoint $(CKPT) --delay 0,5 --exec-horizon 8 \
 		--mode naive,rtc-guided,rtc-prefix --episodes $(EPISODES)
 
@@ -43,6 +51,9 @@ lint:
 
 bench-nets: build
 	$(BIN) bench nets
+
+bench-system: $(CKPT)
+	$(BIN) bench system --checkpoint $(CKPT)
 
 clean-runs:
 	rm -rf $(RUNS)

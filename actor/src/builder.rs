@@ -56,7 +56,12 @@ impl Builder {
 
     /// A chunk starts executing at its window `base_window` (raw, C x A, before the edit);
     /// closes the window still open, if any (returned).
-    pub fn started(&mut self, latest: &Observation, base_window: &[f32], version: u64) -> Option<ChunkTransition> {
+    pub fn started(
+        &mut self,
+        latest: &Observation,
+        base_window: &[f32],
+        version: u64,
+    ) -> Option<ChunkTransition> {
         let closed = self.close(latest, false, false, false);
         let (policy_obs, prefix) = self
             .requested
@@ -110,7 +115,13 @@ impl Builder {
         }
     }
 
-    fn close(&mut self, next: &Observation, terminated: bool, truncated: bool, success: bool) -> Option<ChunkTransition> {
+    fn close(
+        &mut self,
+        next: &Observation,
+        terminated: bool,
+        truncated: bool,
+        success: bool,
+    ) -> Option<ChunkTransition> {
         let open = self.open.take()?;
         if open.steps == 0 {
             return None;

@@ -10,7 +10,6 @@
 //! [`wallclock`]).
 
 mod builder;
-mod selector;
 mod wallclock;
 
 use std::path::PathBuf;
@@ -25,8 +24,8 @@ use rand_chacha::ChaCha8Rng;
 use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
 use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
 use rtexpo_ipc::{
-    ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher,
-    ControlSubscriber, IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
+    ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher, ControlSubscriber,
+    IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
 };
 use rtexpo_log::{EpisodeEnd, RunInfo, ScalarLog};
 use rtexpo_nets::device;
@@ -34,7 +33,7 @@ use rtexpo_rollout::{ChunkDelay, ChunkSource, ChunkTransition, NextChunk, run_ep
 use rtexpo_tasks::{Observation, Step, Task};
 
 use crate::builder::Builder;
-use crate::selector::Selector;
+use rtexpo_agent::selector::Selector;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Latency {
@@ -45,7 +44,11 @@ enum Latency {
 }
 
 #[derive(Parser, Debug)]
-#[command(name = "rtexpo-actor", version, about = "An actor of Real-Time EXPO-FT")]
+#[command(
+    name = "rtexpo-actor",
+    version,
+    about = "An actor of Real-Time EXPO-FT"
+)]
 struct Args {
     #[command(flatten)]
     run: RunArgs,
@@ -104,14 +107,16 @@ fn main() -> std::process::ExitCode {
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .try_init();
     match run(Args::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("rtexpo-actor: error: {}", format!("{e:#}").replace('\n', " "));
+            eprintln!(
+                "rtexpo-actor: error: {}",
+                format!("{e:#}").replace('\n', " ")
+            );
             std::process::ExitCode::FAILURE
         }
     }
@@ -224,7 +229,8 @@ impl Actor {
         self.rtt_ms.push(resp.rtt_ms);
         let model = resp.header.infer_ms as f64;
         let version = self.version();
-        self.rtt_minus_model_us.push((resp.rtt_ms - model).max(0.0) * 1e3);
+        self.rtt_minus_model_us
+            .push((resp.rtt_ms - model).max(0.0) * 1e3);
         if let Some(log) = &mut self.log {
             let s = self.env_steps;
             let _ = log.scalar("chunk_rtt_ms", resp.rtt_ms, s);
@@ -320,7 +326,10 @@ impl ChunkSource for Actor {
                         return Err(Stopped.into());
                     }
                     if self.client.in_flight() == 0 {
-                        let (o, p, d) = self.last_request.clone().ok_or_else(|| anyhow!("take() before request()"))?;
+                        let (o, p, d) = self
+                            .last_request
+                            .clone()
+                            .ok_or_else(|| anyhow!("take() before request()"))?;
                         let _ = self.send_request(&o, &p, d);
                     }
                 }
@@ -331,7 +340,10 @@ impl ChunkSource for Actor {
                         return Err(Stopped.into());
                     }
                     std::thread::sleep(Duration::from_millis(50));
-                    let (o, p, d) = self.last_request.clone().ok_or_else(|| anyhow!("take() before request()"))?;
+                    let (o, p, d) = self
+                        .last_request
+                        .clone()
+                        .ok_or_else(|| anyhow!("take() before request()"))?;
                     let _ = self.send_request(&o, &p, d);
                 }
             }
@@ -349,7 +361,13 @@ impl ChunkSource for Actor {
 }
 
 /// Runs one chunk-delay episode through the shared timeline.
-fn episode(actor: &mut Actor, task: &mut dyn Task, timing: ChunkDelay, seed: u64, id: u64) -> Result<rtexpo_rollout::EpisodeOutcome> {
+fn episode(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    timing: ChunkDelay,
+    seed: u64,
+    id: u64,
+) -> Result<rtexpo_rollout::EpisodeOutcome> {
     struct Start<'a> {
         actor: &'a mut Actor,
         id: u64,
@@ -538,7 +556,7 @@ fn train_chunk_delay(
         // The learner runs the update calls this episode made due before we go on (it is at
         // most one episode behind).
         if actor.train_enabled {
-            actor.wait_for_learner(sent_at_last_end)?;
+            actor.wait_for_learner(sent_at_last_end.saturating_sub(rl.sync_slack))?;
             sent_at_last_end = actor.sent;
         }
         actor.refresh_weights()?;
@@ -574,7 +592,13 @@ fn evaluate(
     actor.training = false;
     let mut ok = 0;
     for i in 0..episodes {
-        let out = episode(actor, task, timing, config.eval.seed + i as u64, u64::MAX - i as u64);
+        let out = episode(
+            actor,
+            task,
+            timing,
+            config.eval.seed + i as u64,
+            u64::MAX - i as u64,
+        );
         match out {
             Ok(o) => ok += o.success as usize,
             Err(e) => {
@@ -590,7 +614,11 @@ fn evaluate(
         actor.env_steps
     );
     if let Some(log) = &mut actor.log {
-        log.scalar("eval_success_rate", ok as f64 / episodes as f64, actor.env_steps)?;
+        log.scalar(
+            "eval_success_rate",
+            ok as f64 / episodes as f64,
+            actor.env_steps,
+        )?;
         log.flush()?;
     }
     actor.announce.send(
@@ -604,7 +632,11 @@ fn evaluate(
 }
 
 /// The actor's numbers as one JSON line (`--summary FILE`).
-pub(crate) fn write_summary(actor: &Actor, args: &Args, extra: Option<serde_json::Value>) -> Result<()> {
+pub(crate) fn write_summary(
+    actor: &Actor,
+    args: &Args,
+    extra: Option<serde_json::Value>,
+) -> Result<()> {
     let Some(path) = &args.summary else {
         return Ok(());
     };
@@ -622,11 +654,11 @@ pub(crate) fn write_summary(actor: &Actor, args: &Args, extra: Option<serde_json
         "rtt_minus_model_us_p50": percentile(&actor.rtt_minus_model_us, 0.5),
         "rtt_minus_model_us_p99": percentile(&actor.rtt_minus_model_us, 0.99),
     });
-    if let (Some(extra), Some(map)) = (extra, v.as_object_mut()) {
-        if let Some(e) = extra.as_object() {
-            for (k, x) in e {
-                map.insert(k.clone(), x.clone());
-            }
+    if let (Some(extra), Some(map)) = (extra, v.as_object_mut())
+        && let Some(e) = extra.as_object()
+    {
+        for (k, x) in e {
+            map.insert(k.clone(), x.clone());
         }
     }
     std::fs::write(path, format!("{v}\n")).map_err(|e| anyhow!("{}: {e}", path.display()))?;

@@ -40,11 +40,21 @@ struct Stats {
     successes: u64,
 }
 
-pub fn run(actor: &mut Actor, task: &mut dyn Task, args: &Args, config: &TaskConfig, min_delay: usize) -> Result<()> {
+pub fn run(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    args: &Args,
+    config: &TaskConfig,
+    min_delay: usize,
+) -> Result<()> {
     let spec = task.spec().clone();
     let f = spec.control_hz;
     let period = Duration::from_secs_f64(1.0 / f);
-    let (h, a, c) = (actor.dims.horizon, actor.dims.action_dim, actor.dims.exec_horizon);
+    let (h, a, c) = (
+        actor.dims.horizon,
+        actor.dims.action_dim,
+        actor.dims.exec_horizon,
+    );
     let inject = Duration::from_secs_f64(args.inject_latency_ms.max(0.0) / 1e3);
     let hold = vec![0f32; a];
     let budget = args.env_steps.unwrap_or(config.rl.env_steps);
@@ -87,17 +97,29 @@ pub fn run(actor: &mut Actor, task: &mut dyn Task, args: &Args, config: &TaskCon
         for t in 0usize.. {
             let work_start = Instant::now();
             // Ask for the next chunk when d steps of the window remain.
-            let d_now = ((latency_est * f).floor() as usize + 1).max(min_delay).min(c).min(h - c);
+            let d_now = ((latency_est * f).floor() as usize + 1)
+                .max(min_delay)
+                .min(c)
+                .min(h - c);
             if pending.is_none() && requested_for != window_end && t + d_now >= window_end {
                 let off = t - active_start;
                 let mut prefix: Vec<f32> = Vec::with_capacity(d_now * a);
                 for i in off..off + d_now {
-                    prefix.extend_from_slice(if i < h { &active[i * a..(i + 1) * a] } else { &hold });
+                    prefix.extend_from_slice(if i < h {
+                        &active[i * a..(i + 1) * a]
+                    } else {
+                        &hold
+                    });
                 }
                 actor.builder.requested(&obs.policy, &prefix);
                 match actor.send_request(&obs.policy, &prefix, d_now) {
                     Ok(_) => {
-                        pending = Some(Pending { sent: Instant::now(), t_req: t, d: d_now, ready: None });
+                        pending = Some(Pending {
+                            sent: Instant::now(),
+                            t_req: t,
+                            d: d_now,
+                            ready: None,
+                        });
                         requested_for = window_end;
                     }
                     Err(e) => eprintln!("rtexpo-actor: chunk request not sent: {e}"),
@@ -180,7 +202,12 @@ pub fn run(actor: &mut Actor, task: &mut dyn Task, args: &Args, config: &TaskCon
                 next_tick = now;
             } else {
                 std::thread::sleep(next_tick - now);
-                st.jitter_ms.push(Instant::now().saturating_duration_since(next_tick).as_secs_f64() * 1e3);
+                st.jitter_ms.push(
+                    Instant::now()
+                        .saturating_duration_since(next_tick)
+                        .as_secs_f64()
+                        * 1e3,
+                );
             }
         }
         actor.client.cancel_all();
@@ -229,6 +256,12 @@ pub fn run(actor: &mut Actor, task: &mut dyn Task, args: &Args, config: &TaskCon
     });
     write_summary(actor, args, Some(extra))?;
     let v = actor.version();
-    actor.announce.send(rtexpo_ipc::ControlCommand::ActorDone, actor.env_steps, 0.0, 0, v)?;
+    actor.announce.send(
+        rtexpo_ipc::ControlCommand::ActorDone,
+        actor.env_steps,
+        0.0,
+        0,
+        v,
+    )?;
     Ok(())
 }

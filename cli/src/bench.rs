@@ -18,6 +18,8 @@ use serde::Serialize;
 pub enum Command {
     /// Critic train step, chunk sampling and BC step on every CPU backend built in.
     Nets(NetsArgs),
+    /// The running system: selection latency, chunk round trip, update call, env steps/s.
+    System(crate::bench_system::SystemArgs),
 }
 
 #[derive(clap::Args)]
@@ -146,7 +148,10 @@ fn bench_backend(name: &'static str, device: Device, iters: usize) -> Result<Row
 }
 
 pub fn run(cmd: Command) -> Result<()> {
-    let Command::Nets(args) = cmd;
+    let args = match cmd {
+        Command::Nets(args) => args,
+        Command::System(args) => return crate::bench_system::run(args),
+    };
     let rows: Vec<Row> = backends()
         .into_iter()
         .map(|(name, device)| bench_backend(name, device, args.iters))

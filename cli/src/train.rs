@@ -117,13 +117,18 @@ pub fn run(args: Args) -> Result<()> {
     ensure!(args.actors >= 1, "--actors must be >= 1");
     let total = args.env_steps.unwrap_or(config.rl.env_steps);
     let per_actor = total.div_ceil(args.actors as u64);
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!("runs/{}/train-seed{}", args.task, args.seed))
-    });
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}/train-seed{}", args.task, args.seed)));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // Fail early on a bad checkpoint or demo file rather than in a child.
     checkpoint::load(&args.checkpoint, &device::inference())?;
-    ensure!(args.demos.exists(), "{}: no such file", args.demos.display());
+    ensure!(
+        args.demos.exists(),
+        "{}: no such file",
+        args.demos.display()
+    );
 
     let timing = ChunkDelay {
         delay: config.chunk.delay,
@@ -179,7 +184,12 @@ pub fn run(args: Args) -> Result<()> {
     procs.push(spawn("learner", "rtexpo-learner", &a, &out)?);
     let mut a = common.clone();
     a.extend(log("server"));
-    a.extend(["--checkpoint".into(), path(&args.checkpoint), "--seed".into(), args.seed.to_string()]);
+    a.extend([
+        "--checkpoint".into(),
+        path(&args.checkpoint),
+        "--seed".into(),
+        args.seed.to_string(),
+    ]);
     procs.push(spawn("server", "rtexpo-inference-server", &a, &out)?);
     for i in 0..args.actors {
         let mut a = common.clone();
@@ -313,7 +323,10 @@ pub fn run(args: Args) -> Result<()> {
         eval_seed: config.eval.seed,
         exit_codes: codes.clone(),
     };
-    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -343,7 +356,11 @@ fn baseline(
     let mut k = 0;
     for i in 0..n {
         let seed = config.eval.seed + i as u64;
-        let mut src = PolicySource::new(&policy, ExecMode::RtcPrefix, ChaCha8Rng::seed_from_u64(seed));
+        let mut src = PolicySource::new(
+            &policy,
+            ExecMode::RtcPrefix,
+            ChaCha8Rng::seed_from_u64(seed),
+        );
         k += run_episode(task.as_mut(), &mut src, timing, policy.horizon(), seed)?.success as usize;
         bar.inc(1);
     }
@@ -374,7 +391,10 @@ fn print_table(s: &Summary) {
         s.update_calls,
         s.seconds
     );
-    println!("evaluation seeds {}.. (the same for every row)\n", s.eval_seed);
+    println!(
+        "evaluation seeds {}.. (the same for every row)\n",
+        s.eval_seed
+    );
     println!("| policy | env steps | weights | success | 95% CI |");
     println!("|---|---:|---:|---:|---|");
     let row = |name: &str, r: &EvalRow| {

@@ -46,8 +46,7 @@ fn main() -> std::process::ExitCode {
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .try_init();
     match run(Args::parse()) {
@@ -111,7 +110,8 @@ fn run(args: Args) -> Result<()> {
             break;
         }
         // Hot swap between batches.
-        match weights.try_recv_with(|h, bytes| (h.msg.policy_version, checkpoint::decode(bytes, &dev)))
+        match weights
+            .try_recv_with(|h, bytes| (h.msg.policy_version, checkpoint::decode(bytes, &dev)))
         {
             Ok(Some((v, Ok((_, p))))) => {
                 if p.config == policy.config {

@@ -6,8 +6,9 @@
 //! episode ends (the robot is never paused mid-episode), and not before `start_after_episodes`
 //! episodes (calls due until then are skipped). After every episode end the learner announces
 //! how many online transitions its finished calls account for ([`ControlCommand::Progress`]);
-//! actors in chunk-delay mode wait for it at their next episode end, so the learner is never
-//! more than one episode behind and the update-to-data ratio is the configured one.
+//! actors in chunk-delay mode wait for it at their next episode end (less `rl.sync_slack`
+//! transitions, one update call by default), so the learner stays within about one episode and
+//! one call of the actors and the update-to-data ratio is the configured one.
 
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -23,8 +24,8 @@ use rtexpo_learner::replay::Replay;
 use rtexpo_learner::update::{Learner, UpdateStats};
 use rtexpo_log::{RunInfo, ScalarLog};
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
-use rtexpo_nets::normalize::Stats;
 use rtexpo_nets::device;
+use rtexpo_nets::normalize::Stats;
 use rtexpo_rollout::episodes::read_episodes;
 use rtexpo_rollout::transition::from_episode;
 
@@ -32,7 +33,11 @@ use rtexpo_rollout::transition::from_episode;
 const BASE_FORMAT: u32 = 0x434B_5054; // "CKPT"
 
 #[derive(Parser, Debug)]
-#[command(name = "rtexpo-learner", version, about = "The learner process of Real-Time EXPO-FT")]
+#[command(
+    name = "rtexpo-learner",
+    version,
+    about = "The learner process of Real-Time EXPO-FT"
+)]
 struct Args {
     #[command(flatten)]
     run: RunArgs,
@@ -55,14 +60,16 @@ fn main() -> std::process::ExitCode {
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .try_init();
     match run(Args::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("rtexpo-learner: error: {}", format!("{e:#}").replace('\n', " "));
+            eprintln!(
+                "rtexpo-learner: error: {}",
+                format!("{e:#}").replace('\n', " ")
+            );
             std::process::ExitCode::FAILURE
         }
     }
@@ -96,7 +103,11 @@ fn run(args: Args) -> Result<()> {
 
     // Prior data: the demonstrations, cut into chunk transitions with the deployment delay.
     let (_, episodes) = read_episodes(&args.demos)?;
-    ensure!(!episodes.is_empty(), "{}: no episodes", args.demos.display());
+    ensure!(
+        !episodes.is_empty(),
+        "{}: no episodes",
+        args.demos.display()
+    );
     let critic_stats = Stats::fit(
         dims.critic_obs_dim,
         episodes
@@ -280,7 +291,10 @@ fn log_update(log: &mut ScalarLog, s: &UpdateStats, l: &Learner, r: &Replay) -> 
         ("backup_edit_wins", s.backup_edit_wins as f64),
         ("update_seconds", s.seconds),
         ("decode_seconds", s.decode_seconds),
-        ("critic_steps_per_s", s.critic_steps as f64 / s.seconds.max(1e-9)),
+        (
+            "critic_steps_per_s",
+            s.critic_steps as f64 / s.seconds.max(1e-9),
+        ),
         ("online_transitions", r.online_len() as f64),
         ("episodes", r.online_episodes as f64),
     ] {

@@ -6,8 +6,8 @@ use std::collections::HashMap;
 use rand::Rng;
 use rand::seq::index::sample;
 use rtexpo_config::PriorData;
-use rtexpo_nets::bc::BcBatch;
 use rtexpo_nets::Normalizer;
+use rtexpo_nets::bc::BcBatch;
 use rtexpo_rollout::ChunkTransition;
 
 /// Every transition, and which of them the critic and the base policy train on.
@@ -143,7 +143,11 @@ impl Replay {
                 };
                 let online = draw(online_pool.len(), count * (batch - half), rng);
                 for (k, mb) in out.iter_mut().enumerate() {
-                    mb.extend(demo[k * half..(k + 1) * half].iter().map(|&p| self.demo_pool[p]));
+                    mb.extend(
+                        demo[k * half..(k + 1) * half]
+                            .iter()
+                            .map(|&p| self.demo_pool[p]),
+                    );
                     let h = batch - half;
                     mb.extend(online[k * h..(k + 1) * h].iter().map(|&p| online_pool[p]));
                 }
@@ -187,7 +191,8 @@ impl Replay {
             actions.resize(h * a, 0.0);
             out.obs.extend(obs);
             out.actions.extend(actions);
-            out.valid.extend((0..h).map(|i| if i < filled { 1.0 } else { 0.0 }));
+            out.valid
+                .extend((0..h).map(|i| if i < filled { 1.0 } else { 0.0 }));
             out.prefix_len.push(first.prefix.len() / a);
         }
         Some(out)

@@ -344,10 +344,7 @@ impl Learner {
 
         // Critic regression: every member onto y.
         let train = self.train.clone();
-        let x = Tensor::cat(
-            vec![self.t2(m.s, o, &train), self.t2(m.a, d, &train)],
-            1,
-        );
+        let x = Tensor::cat(vec![self.t2(m.s, o, &train), self.t2(m.a, d, &train)], 1);
         let q_all = self.critic.forward_all(x);
         let e = q_all.dims()[0] as f32;
         let q_mean = q_all.clone().mean().into_scalar::<f32>();
@@ -400,18 +397,24 @@ impl Learner {
         let train = self.train.clone();
         let s = self.t2(m.s, o, &train);
         let a = self.t2(m.a_base, d, &train);
-        let noise: Vec<f32> = (0..m.b * d).map(|_| self.rng.sample(StandardNormal)).collect();
-        let sample = self
-            .edit
-            .sample(s.clone(), a.clone(), self.t2(noise, d, &train), self.cfg.edit_scale);
+        let noise: Vec<f32> = (0..m.b * d)
+            .map(|_| self.rng.sample(StandardNormal))
+            .collect();
+        let sample = self.edit.sample(
+            s.clone(),
+            a.clone(),
+            self.t2(noise, d, &train),
+            self.cfg.edit_scale,
+        );
         let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
         let gain = Tensor::<2>::from_data(
             TensorData::new(self.header.edit_gain.clone(), [1, d]),
             &train,
         );
-        let q = self
-            .critic
-            .min_pair(Tensor::cat(vec![s, a + sample.edit.clone() * gain], 1), pair);
+        let q = self.critic.min_pair(
+            Tensor::cat(vec![s, a + sample.edit.clone() * gain], 1),
+            pair,
+        );
         let alpha = self.alpha();
         let log_pi = sample.log_prob.clone().mean().into_scalar::<f32>();
         let edit_size = sample.edit.clone().abs().mean().into_scalar::<f32>();
@@ -421,19 +424,24 @@ impl Learner {
         self.edit = self
             .edit_opt
             .step(self.cfg.learning_rate, self.edit.clone(), grads);
-        // Temperature: d/d(log alpha) of -log(alpha) (log pi + H_target).
+        // Temperature: d/d(log alpha) of -log(alpha) (log pi + H_target), with the entropy of
+        // the edit policy's [-1, 1]^D output (before the edit scale, as in the paper's
+        // appendix): the scaled edit's log-density is larger by D ln(1/beta), which would put
+        // -D/2 out of reach for beta < e^-1/2 and grow alpha without bound.
         let target_entropy = -self.cfg.target_entropy_scale * d as f32;
-        let grad = -(log_pi + target_entropy);
+        let log_pi_unit = log_pi + d as f32 * self.cfg.edit_scale.ln();
+        let grad = -(log_pi_unit + target_entropy);
         self.log_alpha = self
             .alpha_opt
             .step(self.log_alpha, grad, self.cfg.learning_rate);
-        Ok((loss_v, log_pi, edit_size))
+        Ok((loss_v, log_pi_unit, edit_size))
     }
 
     /// One prefix-conditioned BC step of the base policy on successful episodes.
     fn base_step(&mut self, replay: &Replay) -> Option<f32> {
         let (h, a) = (self.dims.horizon, self.dims.action_dim);
-        let mut batch = replay.bc_batch(self.cfg.batch_size, h, a, &self.base.norm, &mut self.rng)?;
+        let mut batch =
+            replay.bc_batch(self.cfg.batch_size, h, a, &self.base.norm, &mut self.rng)?;
         let o = self.dims.policy_obs_dim;
         for row in batch.obs.chunks_mut(o) {
             for n in &self.obs_noise {

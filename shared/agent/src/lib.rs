@@ -14,6 +14,7 @@
 pub mod nets;
 pub mod process;
 pub mod select;
+pub mod selector;
 pub mod wire;
 
 pub use nets::{ActorNets, AgentDims, InputNorm};

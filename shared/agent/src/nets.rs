@@ -12,9 +12,9 @@ use burn::module::Module;
 use burn::prelude::*;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
-use rtexpo_nets::normalize::Stats;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
 use rtexpo_nets::edit::{EditConfig, EditPolicy};
+use rtexpo_nets::normalize::Stats;
 use serde::{Deserialize, Serialize};
 
 /// Sizes every network of a run is built from.
@@ -132,7 +132,11 @@ impl ActorNets {
         critic.ensemble = ensemble;
         let mut edit = EditConfig::new(dims.critic_obs_dim, dims.window_dim(), edit_scale);
         edit.hidden = hidden.to_vec();
-        assert_eq!(action_mask.len(), dims.action_dim, "one mask value per action dimension");
+        assert_eq!(
+            action_mask.len(),
+            dims.action_dim,
+            "one mask value per action dimension"
+        );
         let edit_gain = (0..dims.window_dim())
             .map(|i| {
                 let j = i % dims.action_dim;
@@ -172,7 +176,11 @@ impl ActorNets {
 
     /// Parses a blob onto `device`; every failure is one line.
     pub fn decode(bytes: &[u8], device: &Device) -> Result<Self> {
-        ensure!(bytes.len() >= 16, "actor weights: truncated ({} bytes)", bytes.len());
+        ensure!(
+            bytes.len() >= 16,
+            "actor weights: truncated ({} bytes)",
+            bytes.len()
+        );
         let (body, crc) = bytes.split_at(bytes.len() - 4);
         ensure!(
             crc32fast::hash(body) == u32::from_le_bytes(crc.try_into()?),
@@ -182,14 +190,23 @@ impl ActorNets {
             bail!("actor weights: bad magic number");
         }
         let format = u32::from_le_bytes(body[8..12].try_into()?);
-        ensure!(format == FORMAT, "actor weights: unsupported format {format}");
+        ensure!(
+            format == FORMAT,
+            "actor weights: unsupported format {format}"
+        );
         let mut at = 12;
         let mut parts = Vec::new();
         for what in ["header", "critic", "edit"] {
-            ensure!(body.len() >= at + 8, "actor weights: truncated before the {what}");
+            ensure!(
+                body.len() >= at + 8,
+                "actor weights: truncated before the {what}"
+            );
             let len = u64::from_le_bytes(body[at..at + 8].try_into()?) as usize;
             at += 8;
-            ensure!(body.len() >= at + len, "actor weights: truncated inside the {what}");
+            ensure!(
+                body.len() >= at + len,
+                "actor weights: truncated inside the {what}"
+            );
             parts.push(&body[at..at + len]);
             at += len;
         }

@@ -147,7 +147,10 @@ mod tests {
             assert!((q[g] - max).abs() < 1e-6);
         }
         let e: Vec<f32> = s.edits.try_into_vec_as::<f32>().unwrap();
-        assert!(e.iter().all(|v| v.abs() <= 0.1 + 1e-6), "edits bounded by beta");
+        assert!(
+            e.iter().all(|v| v.abs() <= 0.1 + 1e-6),
+            "edits bounded by beta"
+        );
         let (i, k) = sample_pair(10, &mut rng);
         assert!(i != k && i < 10 && k < 10);
     }

@@ -61,9 +61,9 @@ impl TransitionWire {
         t: &ChunkTransition,
         index: u64,
     ) -> Result<u64> {
-        let flags = (t.terminated as u32) * TERMINATED
-            | (t.truncated as u32) * TRUNCATED
-            | (t.success as u32) * SUCCESS;
+        let bit = |on: bool, b: u32| if on { b } else { 0 };
+        let flags =
+            bit(t.terminated, TERMINATED) | bit(t.truncated, TRUNCATED) | bit(t.success, SUCCESS);
         let meta = RecordMeta {
             episode: t.episode,
             step: index,

@@ -176,6 +176,10 @@ pub struct RlConfig {
     pub batch_size: usize,
     /// Update calls start after this many episodes.
     pub start_after_episodes: u64,
+    /// Chunk-delay mode: at an episode end an actor waits until the learner's finished update
+    /// calls account for all but this many of the transitions it had sent by its previous
+    /// episode end (0: strictly one episode behind; K lets one update call overlap acting).
+    pub sync_slack: u64,
     pub prior_data: PriorData,
     /// Adam learning rate of critic, filter critic, edit policy and temperature.
     pub learning_rate: f64,
@@ -218,6 +222,7 @@ impl Default for RlConfig {
             utd: 20,
             batch_size: 64,
             start_after_episodes: 10,
+            sync_slack: 30,
             prior_data: PriorData::SeededInBuffer,
             learning_rate: 3e-4,
             tau_q: 5e-3,

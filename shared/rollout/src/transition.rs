@@ -144,7 +144,11 @@ mod tests {
         assert_eq!(ts[0].next_policy_obs, vec![5.0], "s_{{t+C-d}} = s_5");
         assert_eq!(ts[0].next_prefix, vec![105.0, 106.0, 107.0]);
         assert!(ts[0].prefix.is_empty() && ts[0].policy_obs == vec![0.0]);
-        assert_eq!(ts[1].policy_obs, vec![5.0], "the second chunk was asked at t = 5");
+        assert_eq!(
+            ts[1].policy_obs,
+            vec![5.0],
+            "the second chunk was asked at t = 5"
+        );
         assert_eq!(ts[1].prefix, ts[0].next_prefix);
         // The last, shorter window ends the episode with the success reward discounted.
         let last = &ts[2];

@@ -1,11 +1,13 @@
-//! Execution-time edit + Q selection over the N base chunks of one response (paper 4.2).
+//! Execution-time edit + Q selection over the N base chunks of one response (paper 4.2):
+//! what the actor runs at every chunk boundary (and `rtexpo bench system` times).
 
 use std::time::Instant;
 
+use crate::nets::ActorNets;
+use crate::select::{edit_and_select, sample_pair};
 use anyhow::{Result, anyhow};
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
-use rtexpo_agent::{ActorNets, edit_and_select, sample_pair};
 
 /// The chunk to execute and how it was chosen.
 #[derive(Debug, Clone)]
@@ -40,7 +42,13 @@ impl Selector {
 
     /// Edits the window `[d, d + C)` of each of the `n` chunks (`n x H x A` raw) on the latest
     /// critic observation and returns the best of the 2n.
-    pub fn choose(&mut self, latest_critic: &[f32], chunks: &[f32], n: usize, d: usize) -> Result<Chosen> {
+    pub fn choose(
+        &mut self,
+        latest_critic: &[f32],
+        chunks: &[f32],
+        n: usize,
+        d: usize,
+    ) -> Result<Chosen> {
         let start = Instant::now();
         let dims = &self.nets.header.dims;
         let (h, a, c) = (dims.horizon, dims.action_dim, dims.exec_horizon);

@@ -1,0 +1,473 @@
+//! `rtexpo bench system`: the latencies and rates of the running system, measured on the real
+//! parts in one run: the actor's edit + Q selection, the actor <-> inference-server round trip
+//! (a real server process; the server's model time subtracted), the learner's update call,
+//! and env steps per second with 1 and 2 actor processes sharing one inference server.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, ensure};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rtexpo_agent::selector::Selector;
+use rtexpo_agent::{ActorNets, AgentDims, InputNorm};
+use rtexpo_ipc::{ChunkRequest, ControlCommand, Ipc, Role, SenderId, names, remove_domain};
+use rtexpo_learner::replay::Replay;
+use rtexpo_learner::update::Learner;
+use rtexpo_nets::{BasePolicy, FlowConfig, Normalizer, Stats, checkpoint, device};
+use rtexpo_rollout::ChunkTransition;
+use serde::Serialize;
+
+#[derive(clap::Args)]
+pub struct SystemArgs {
+    #[arg(long, default_value = "ball_balance")]
+    task: String,
+    /// Base-policy checkpoint for the update call and the env-step rates (the pretrained one;
+    /// `make pretrain` makes it).
+    #[arg(long, default_value = "runs/ball_balance/pretrained.ckpt")]
+    checkpoint: PathBuf,
+    /// Timed selections.
+    #[arg(long, default_value_t = 500)]
+    selections: usize,
+    /// Timed chunk round trips.
+    #[arg(long, default_value_t = 300)]
+    round_trips: usize,
+    /// Timed update calls.
+    #[arg(long, default_value_t = 1)]
+    update_calls: usize,
+    /// Env steps per actor in each env-step-rate measurement.
+    #[arg(long, default_value_t = 480)]
+    steps: u64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct Report {
+    selection_ms_p50: f64,
+    selection_ms_p99: f64,
+    selection_candidates: usize,
+    round_trip_minus_model_us_p50: f64,
+    round_trip_minus_model_us_p99: f64,
+    round_trip_us_p50: f64,
+    round_trip_payload_floats: usize,
+    update_call_s: f64,
+    critic_steps_per_s: f64,
+    utd: usize,
+    env_steps_per_s_1_actor: f64,
+    env_steps_per_s_2_actors: f64,
+    candidates: usize,
+    rayon_threads: Option<String>,
+}
+
+fn pct(v: &[f64], p: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * p).round() as usize]
+}
+
+fn dims(config: &rtexpo_config::TaskConfig, spec: &rtexpo_tasks::TaskSpec) -> AgentDims {
+    AgentDims {
+        critic_obs_dim: spec.critic_obs_dim,
+        policy_obs_dim: spec.policy_obs_dim,
+        action_dim: spec.action_dim,
+        horizon: config.chunk.horizon,
+        exec_horizon: config.chunk.exec_horizon,
+        delay: config.chunk.delay,
+    }
+}
+
+fn actor_nets(config: &rtexpo_config::TaskConfig, spec: &rtexpo_tasks::TaskSpec) -> ActorNets {
+    let d = dims(config, spec);
+    let norm = InputNorm {
+        critic_obs: Stats::identity(d.critic_obs_dim),
+        action: Stats::identity(d.action_dim),
+    };
+    let rl = &config.rl;
+    ActorNets::init(
+        d,
+        norm,
+        &spec.action_mask,
+        &rl.hidden,
+        rl.ensemble,
+        rl.edit_scale,
+        &device::inference(),
+    )
+}
+
+struct Domain {
+    prefix: String,
+    children: Vec<Child>,
+}
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = remove_domain(&self.prefix);
+    }
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let path = std::env::current_exe()?.with_file_name(name);
+    ensure!(path.exists(), "{} not built (make build)", path.display());
+    Ok(path)
+}
+
+fn spawn(bin: &str, args: &[String]) -> Result<Child> {
+    Command::new(sibling(bin)?)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {bin}"))
+}
+
+fn common(ns: &str, prefix: &str, task: &str) -> Vec<String> {
+    ["--task", task, "--namespace", ns, "--prefix", prefix]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+}
+
+/// Round trips against a real server process serving a small model (its model time is
+/// subtracted, so the model size does not matter; the payload is the real N x H x A).
+fn round_trips(
+    args: &SystemArgs,
+    config: &rtexpo_config::TaskConfig,
+    spec: &rtexpo_tasks::TaskSpec,
+    tmp: &Path,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let mut small = FlowConfig::new(spec.policy_obs_dim, spec.action_dim, config.chunk.horizon);
+    (
+        small.channel_dim,
+        small.channel_hidden_dim,
+        small.token_hidden_dim,
+        small.num_blocks,
+    ) = (16, 32, 8, 1);
+    let policy = BasePolicy {
+        model: small.init(&device::inference()),
+        config: small,
+        norm: Normalizer {
+            obs: Stats::identity(spec.policy_obs_dim),
+            action: Stats::identity(spec.action_dim),
+        },
+        flow_steps: 1,
+    };
+    let ckpt = tmp.join("small.ckpt");
+    checkpoint::save(
+        &ckpt,
+        &args.task,
+        &policy,
+        0,
+        serde_json::json!({"bench": true}),
+    )?;
+    let (ns, prefix) = (
+        format!("bench{}", std::process::id()),
+        format!("rtxbench{}_", std::process::id()),
+    );
+    let _ = remove_domain(&prefix);
+    let mut dom = Domain {
+        prefix: prefix.clone(),
+        children: Vec::new(),
+    };
+    let mut a = common(&ns, &prefix, &args.task);
+    a.extend(["--checkpoint".into(), ckpt.display().to_string()]);
+    dom.children.push(spawn("rtexpo-inference-server", &a)?);
+    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(1));
+    let mut client = ipc.chunk_client()?;
+    let obs = vec![0.1f32; spec.policy_obs_dim];
+    let d = config.chunk.delay;
+    let prefix_actions = vec![0.0f32; d * spec.action_dim];
+    let req = ChunkRequest {
+        obs: &obs,
+        prefix: &prefix_actions,
+        d: d as u32,
+        n: config.rl.candidates as u32,
+        horizon: config.chunk.horizon as u32,
+        action_dim: spec.action_dim as u32,
+        policy_version: 0,
+        obs_stamp_ns: 0,
+    };
+    // Wait for the server to come up.
+    let start = Instant::now();
+    loop {
+        match client.call(&req, Duration::from_secs(5)) {
+            Ok(_) => break,
+            Err(_) if start.elapsed() < Duration::from_secs(30) => {
+                std::thread::sleep(Duration::from_millis(100))
+            }
+            Err(e) => return Err(e).context("the inference server did not answer"),
+        }
+    }
+    let (mut net, mut total) = (Vec::new(), Vec::new());
+    for _ in 0..args.round_trips {
+        let r = client.call(&req, Duration::from_secs(5))?;
+        total.push(r.rtt_ms * 1e3);
+        net.push((r.rtt_ms - r.header.infer_ms as f64).max(0.0) * 1e3);
+    }
+    drop(client);
+    drop(ipc);
+    drop(dom);
+    Ok((net, total))
+}
+
+/// Synthetic transitions of the right sizes (the update call's cost does not depend on values).
+fn synthetic_replay(d: &AgentDims, rng: &mut ChaCha8Rng) -> Replay {
+    let mut replay = Replay::new(d.exec_horizon, true);
+    let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-0.5..0.5)).collect() };
+    for e in 0..40u64 {
+        let mut ep = Vec::new();
+        for k in 0..8 {
+            ep.push(ChunkTransition {
+                policy_obs: v(d.policy_obs_dim),
+                prefix: if k == 0 {
+                    vec![]
+                } else {
+                    v(d.delay * d.action_dim)
+                },
+                critic_obs: v(d.critic_obs_dim),
+                action: v(d.window_dim()),
+                base_action: v(d.window_dim()),
+                reward: if k == 7 { 1.0 } else { 0.0 },
+                next_critic_obs: v(d.critic_obs_dim),
+                next_policy_obs: v(d.policy_obs_dim),
+                next_prefix: v(d.delay * d.action_dim),
+                terminated: k == 7,
+                success: k == 7,
+                episode: e,
+                ..Default::default()
+            });
+        }
+        replay.add_demo_episode(ep, d.action_dim);
+    }
+    replay
+}
+
+/// Env steps per second of `n` actor processes (chunk-delay, no training) sharing one server.
+fn env_rate(
+    args: &SystemArgs,
+    config: &rtexpo_config::TaskConfig,
+    spec: &rtexpo_tasks::TaskSpec,
+    n: u32,
+) -> Result<f64> {
+    let (ns, prefix) = (
+        format!("benchenv{}{n}", std::process::id()),
+        format!("rtxbenv{}{n}_", std::process::id()),
+    );
+    let _ = remove_domain(&prefix);
+    let mut dom = Domain {
+        prefix: prefix.clone(),
+        children: Vec::new(),
+    };
+    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(2));
+    let mut control = ipc.control_subscriber()?;
+    let mut shutdown = ipc.control_publisher()?;
+    let blob = actor_nets(config, spec).encode()?;
+    let mut weights = ipc.weights_publisher(names::ACTOR_NETS, blob.len() * 5 / 4)?;
+    weights.publish(1, rtexpo_agent::nets::WEIGHTS_FORMAT, &blob)?;
+    let mut a = common(&ns, &prefix, &args.task);
+    a.extend(["--checkpoint".into(), args.checkpoint.display().to_string()]);
+    dom.children.push(spawn("rtexpo-inference-server", &a)?);
+    let start = Instant::now();
+    for i in 0..n {
+        let mut a = common(&ns, &prefix, &args.task);
+        a.extend([
+            "--index".into(),
+            i.to_string(),
+            "--no-train".into(),
+            "--env-steps".into(),
+            args.steps.to_string(),
+            "--eval-every".into(),
+            "0".into(),
+            "--final-eval-episodes".into(),
+            "0".into(),
+        ]);
+        dom.children.push(spawn("rtexpo-actor", &a)?);
+    }
+    let (mut done, mut steps) = (0, vec![0u64; n as usize]);
+    while done < n {
+        weights.serve()?;
+        let _ = control.wait(Duration::from_millis(100));
+        while let Ok(Some(m)) = control.try_recv() {
+            if m.sender().role() != Role::Actor {
+                continue;
+            }
+            if m.command() == Some(ControlCommand::ActorDone) {
+                done += 1;
+                steps[m.sender().index() as usize] = m.episode;
+            }
+        }
+        ensure!(
+            start.elapsed() < Duration::from_secs(900),
+            "actors did not finish in 15 minutes"
+        );
+    }
+    let rate = steps.iter().sum::<u64>() as f64 / start.elapsed().as_secs_f64();
+    let _ = shutdown.shutdown();
+    std::thread::sleep(Duration::from_millis(500));
+    drop(dom);
+    Ok(rate)
+}
+
+pub fn run(args: SystemArgs) -> Result<()> {
+    let config = rtexpo_config::load(&args.task, None)?;
+    let spec = rtexpo_tasks::make_task(&args.task)?.spec().clone();
+    let tmp = std::env::temp_dir().join(format!("rtexpo-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp)?;
+    let n = config.rl.candidates;
+    let (h, a) = (config.chunk.horizon, spec.action_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+
+    eprintln!(
+        "bench system: selection ({n} edits + {} Q evaluations) x {}",
+        2 * n * 2,
+        args.selections
+    );
+    let mut selector = Selector::new(actor_nets(&config, &spec), ChaCha8Rng::seed_from_u64(1));
+    let chunks: Vec<f32> = (0..n * h * a)
+        .map(|_| rng.random_range(-0.3..0.3))
+        .collect();
+    let obs: Vec<f32> = (0..spec.critic_obs_dim)
+        .map(|_| rng.random_range(-0.3..0.3))
+        .collect();
+    for _ in 0..10 {
+        selector.choose(&obs, &chunks, n, config.chunk.delay)?;
+    }
+    let sel: Vec<f64> = (0..args.selections)
+        .map(|_| {
+            selector
+                .choose(&obs, &chunks, n, config.chunk.delay)
+                .map(|c| c.ms)
+        })
+        .collect::<Result<_>>()?;
+
+    eprintln!(
+        "bench system: {} chunk round trips to a server process",
+        args.round_trips
+    );
+    let (net, total) = round_trips(&args, &config, &spec, &tmp)?;
+
+    eprintln!(
+        "bench system: {} learner update call(s) (UTD {})",
+        args.update_calls, config.rl.utd
+    );
+    let base = match checkpoint::load(&args.checkpoint, &device::inference()) {
+        Ok((_, p)) => p,
+        Err(e) => {
+            eprintln!(
+                "bench system: {e}; timing a freshly initialized base policy of the configured size"
+            );
+            let f = config.flow(spec.policy_obs_dim, spec.action_dim);
+            BasePolicy {
+                model: f.init(&device::inference()),
+                config: f,
+                norm: Normalizer {
+                    obs: Stats::identity(spec.policy_obs_dim),
+                    action: Stats::identity(a),
+                },
+                flow_steps: config.chunk.flow_steps,
+            }
+        }
+    };
+    let d = dims(&config, &spec);
+    let replay = synthetic_replay(&d, &mut rng);
+    let norm = InputNorm {
+        critic_obs: Stats::identity(d.critic_obs_dim),
+        action: base.norm.action.clone(),
+    };
+    let mut learner = Learner::new(
+        config.rl.clone(),
+        d,
+        norm,
+        base,
+        &spec.action_mask,
+        vec![],
+        0,
+    )?;
+    let mut calls = Vec::new();
+    for _ in 0..args.update_calls.max(1) {
+        calls.push(learner.update_call(&replay)?.seconds);
+    }
+    let update_call_s = calls.iter().sum::<f64>() / calls.len() as f64;
+    drop(learner);
+
+    let has_ckpt = args.checkpoint.exists();
+    let (r1, r2) = if has_ckpt {
+        eprintln!("bench system: env steps/s, 1 actor ({} steps)", args.steps);
+        let r1 = env_rate(&args, &config, &spec, 1)?;
+        eprintln!(
+            "bench system: env steps/s, 2 actors ({} steps each)",
+            args.steps
+        );
+        (r1, env_rate(&args, &config, &spec, 2)?)
+    } else {
+        eprintln!(
+            "bench system: {} missing: env-step rates skipped (make pretrain)",
+            args.checkpoint.display()
+        );
+        (f64::NAN, f64::NAN)
+    };
+    let _ = std::fs::remove_dir_all(&tmp);
+    let report = Report {
+        selection_ms_p50: pct(&sel, 0.5),
+        selection_ms_p99: pct(&sel, 0.99),
+        selection_candidates: 2 * n,
+        round_trip_minus_model_us_p50: pct(&net, 0.5),
+        round_trip_minus_model_us_p99: pct(&net, 0.99),
+        round_trip_us_p50: pct(&total, 0.5),
+        round_trip_payload_floats: 2 * n * h * a,
+        update_call_s,
+        critic_steps_per_s: config.rl.utd as f64 / update_call_s,
+        utd: config.rl.utd,
+        env_steps_per_s_1_actor: r1,
+        env_steps_per_s_2_actors: r2,
+        candidates: n,
+        rayon_threads: std::env::var("RAYON_NUM_THREADS").ok(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!("| measurement | p50 | p99 | target |");
+    println!("|---|---:|---:|---|");
+    println!(
+        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates) | {:.2} ms | {:.2} ms | p99 <= 2 ms |",
+        n,
+        4 * n,
+        2 * n,
+        report.selection_ms_p50,
+        report.selection_ms_p99
+    );
+    println!(
+        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back) | {:.0} us | {:.0} us | p99 <= 200 us |",
+        report.round_trip_payload_floats,
+        report.round_trip_minus_model_us_p50,
+        report.round_trip_minus_model_us_p99
+    );
+    println!();
+    println!("| measurement | value |");
+    println!("|---|---:|");
+    println!(
+        "| learner update call (UTD {}, batch {}) | {:.1} s |",
+        config.rl.utd, config.rl.batch_size, update_call_s
+    );
+    println!(
+        "| critic steps/s inside update calls | {:.2} |",
+        report.critic_steps_per_s
+    );
+    println!("| env steps/s, 1 actor (chunk-delay, N={n}) | {:.1} |", r1);
+    println!("| env steps/s, 2 actors sharing one server | {:.1} |", r2);
+    println!(
+        "RAYON_NUM_THREADS={}; {} selections, {} round trips, {} update call(s), {} env steps per actor",
+        report.rayon_threads.as_deref().unwrap_or("unset"),
+        args.selections,
+        args.round_trips,
+        calls.len(),
+        args.steps
+    );
+    Ok(())
+}

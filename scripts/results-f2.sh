@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# Regenerates the [F2] sections of docs/RESULTS.md from commands run here.
+# Usage:
+#   scripts/results-f2.sh learn [SEEDS...]   online RT-EXPO-FT runs (default seeds 0 1 2), then
+#                                            renders the learning table from every
+#                                            runs/f2/seed*/summary.json present
+#   scripts/results-f2.sh render             renders the learning table only
+#   scripts/results-f2.sh bench              rtexpo bench system (table + JSON)
+#   scripts/results-f2.sh wallclock [SECS]   wall-clock mode, 100 ms injected latency, d = 5
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=target/release
+DIR=runs/ball_balance
+RESULTS=docs/RESULTS.md
+OUT=$(mktemp)
+commit=$(git rev-parse --short HEAD)
+dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+stamp="Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores."
+make build >/dev/null
+make pretrain >/dev/null
+
+render() {
+  python3 scripts/render-f2.py runs/f2 > "$OUT"
+  python3 scripts/replace-section.py "$RESULTS" F2-LEARN "$OUT"
+}
+
+case "${1:-learn}" in
+  learn)
+    shift || true
+    seeds=${*:-0 1 2}
+    for s in $seeds; do
+      $BIN/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$s" \
+        --out runs/f2/seed"$s" --json > runs/f2/seed"$s".json 2> runs/f2/seed"$s".log
+      echo "$commit$dirty" > runs/f2/seed"$s"/commit
+    done
+    render
+    ;;
+  render) render ;;
+  bench)
+    {
+      echo "### \`rtexpo bench system\`"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh bench\`; nothing else running."
+      echo
+      echo '```'
+      echo "\$ rtexpo bench system --checkpoint $DIR/pretrained.ckpt"
+      $BIN/rtexpo bench system --checkpoint $DIR/pretrained.ckpt 2>/dev/null
+      echo '```'
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-BENCH "$OUT"
+    ;;
+  wallclock)
+    secs=${2:-300}
+    prefix="rtxwall$$_"; ns="wall$$"; tmp=$(mktemp -d)
+    common=(--namespace "$ns" --prefix "$prefix")
+    $BIN/rtexpo-learner "${common[@]}" --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap \
+      --log "$tmp/learner.mcap" 2> "$tmp/learner.err" & lp=$!
+    $BIN/rtexpo-inference-server "${common[@]}" --checkpoint $DIR/pretrained.ckpt \
+      --log "$tmp/server.mcap" 2> "$tmp/server.err" & sp=$!
+    cmd=(--latency wall-clock --inject-latency-ms 100 --delay 5 --duration-s "$secs")
+    $BIN/rtexpo-actor "${common[@]}" "${cmd[@]}" --log "$tmp/actor.mcap" \
+      --summary "$tmp/actor.json" 2> "$tmp/actor.err" & ap=$!
+    while [ ! -s "$tmp/actor.json" ]; do sleep 2; done
+    kill -INT $ap $lp $sp; wait $ap $lp $sp || true
+    {
+      echo "### Wall-clock mode: 30 Hz on the monotonic clock, 100 ms injected latency, d = 5, $secs s"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh wallclock $secs\` (learner, server and"
+      echo "actor as processes; the actor trains as it runs)."
+      echo
+      echo '```'
+      echo "\$ rtexpo-actor --latency wall-clock --inject-latency-ms 100 --delay 5 --duration-s $secs ..."
+      grep "wall-clock" "$tmp/actor.err"
+      cat "$tmp/actor.json"
+      echo '```'
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-WALLCLOCK "$OUT"
+    rm -rf "$tmp"
+    ;;
+  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS]" >&2; exit 2 ;;
+esac
+cat "$OUT"

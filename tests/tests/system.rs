@@ -1,0 +1,211 @@
+//! The three real processes (learner, inference server, actor) in an isolated iceoryx2 domain:
+//! transitions reach the learner, update calls happen, increasing weight versions reach the
+//! actor and the server, and all three exit 0 on SIGINT leaving finished MCAP files (read back
+//! here with the `mcap` crate directly, not through rtexpo's reader).
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use prost::Message;
+use rtexpo_log::Scalar;
+use rtexpo_tests::{Scratch, bin, ok, rtexpo};
+
+/// A tiny model, tiny networks and a fast update schedule.
+const TINY: &str = r#"
+task = "ball_balance"
+[chunk]
+horizon = 16
+exec_horizon = 8
+delay = 5
+max_prefix = 5
+flow_steps = 3
+[model]
+channel_dim = 32
+channel_hidden_dim = 64
+token_hidden_dim = 16
+num_blocks = 2
+[demos]
+episodes = 6
+[pretrain]
+steps = 20
+batch_size = 16
+[pretrain.optimizer]
+warmup_steps = 10
+[rl]
+env_steps = 1000000
+candidates = 4
+update_every = 3
+utd = 2
+batch_size = 16
+start_after_episodes = 1
+ensemble = 3
+hidden = [32, 32]
+backup_seeds = 4
+eval_every = 0
+final_eval_episodes = 0
+"#;
+
+fn spawn(name: &str, args: &[String], dir: &Scratch) -> Child {
+    let err = std::fs::File::create(dir.path(&format!("{name}.stderr"))).unwrap();
+    Command::new(bin(name))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .unwrap_or_else(|e| panic!("start {name}: {e}"))
+}
+
+fn stderr_of(dir: &Scratch, name: &str) -> String {
+    std::fs::read_to_string(dir.path(&format!("{name}.stderr"))).unwrap_or_default()
+}
+
+/// `(step, value)` of every `rtexpo.Scalar` on `topic`, read with the `mcap` crate.
+fn scalars(path: &Path, topic: &str) -> Vec<(u64, f64)> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).expect("a finished MCAP file") {
+        let m = m.expect("a valid MCAP message");
+        if m.channel.topic == topic {
+            let schema = m.channel.schema.as_ref().expect("schema");
+            assert_eq!(schema.name, "rtexpo.Scalar");
+            assert_eq!(schema.encoding, "protobuf");
+            let s = Scalar::decode(&m.data[..]).expect("protobuf Scalar");
+            out.push((s.step, s.value));
+        }
+    }
+    out
+}
+
+#[test]
+fn three_processes_train_and_exit_cleanly_on_sigint() {
+    let dir = Scratch::new("system");
+    let cfg = dir.path("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let (cfg, demos, ckpt) = (
+        cfg.to_str().unwrap().to_string(),
+        dir.path("demos.mcap").to_str().unwrap().to_string(),
+        dir.path("p.ckpt").to_str().unwrap().to_string(),
+    );
+    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
+    ok(rtexpo(&[
+        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
+    ]));
+
+    let prefix = format!("rtxtest{}_", std::process::id());
+    let _ = rtexpo_ipc::remove_domain(&prefix);
+    let log = |n: &str| dir.path(&format!("{n}.mcap")).to_str().unwrap().to_string();
+    let common = [
+        "--config",
+        &cfg,
+        "--namespace",
+        "system",
+        "--prefix",
+        &prefix,
+    ];
+    let with = |extra: &[&str]| -> Vec<String> {
+        common.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let (ll, sl, al) = (log("learner"), log("server"), log("actor"));
+    let learner_args = with(&["--checkpoint", &ckpt, "--demos", &demos, "--log", &ll]);
+    let server_args = with(&["--checkpoint", &ckpt, "--log", &sl]);
+    let actor_args = with(&["--log", &al]);
+    let mut procs = vec![
+        (
+            "rtexpo-learner",
+            spawn("rtexpo-learner", &learner_args, &dir),
+        ),
+        (
+            "rtexpo-inference-server",
+            spawn("rtexpo-inference-server", &server_args, &dir),
+        ),
+        ("rtexpo-actor", spawn("rtexpo-actor", &actor_args, &dir)),
+    ];
+
+    // Wait for a few update calls.
+    let start = Instant::now();
+    loop {
+        let learner = stderr_of(&dir, "rtexpo-learner");
+        if learner.contains("rtexpo-learner: update 4 ") {
+            break;
+        }
+        for (name, p) in &mut procs {
+            if let Ok(Some(s)) = p.try_wait() {
+                panic!("{name} exited early with {s}: {}", stderr_of(&dir, name));
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no 4th update call within 300 s; learner said: {learner}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // SIGINT to all three; each must finish its log and exit 0.
+    for (_, p) in &procs {
+        let st = Command::new("kill")
+            .args(["-INT", &p.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+    for (name, p) in &mut procs {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let status = loop {
+            if let Some(s) = p.try_wait().unwrap() {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = p.kill();
+                panic!("{name} did not exit within 60 s of SIGINT");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        assert_eq!(status.code(), Some(0), "{name}: {}", stderr_of(&dir, name));
+    }
+    for l in [&ll, &sl, &al] {
+        assert!(Path::new(l).exists(), "{l} finished");
+        assert!(
+            !Path::new(&format!("{l}.part")).exists(),
+            "{l}.part renamed"
+        );
+    }
+
+    // Transitions reached the learner and update calls happened.
+    let online = scalars(Path::new(&ll), "/learner/online_transitions");
+    assert!(online.len() >= 4, "update calls logged: {online:?}");
+    assert!(
+        online.last().unwrap().1 > 0.0,
+        "online transitions: {online:?}"
+    );
+    let critic = scalars(Path::new(&ll), "/learner/critic_loss");
+    assert!(critic.iter().all(|(_, v)| v.is_finite()), "{critic:?}");
+    // Increasing weight versions reached the actor and the server.
+    for (file, topic) in [
+        (&al, "/actor0/weights_version"),
+        (&sl, "/server/weights_version"),
+    ] {
+        let v: Vec<f64> = scalars(Path::new(file), topic)
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        assert!(
+            v.windows(2).all(|w| w[1] > w[0]),
+            "{topic} increases: {v:?}"
+        );
+        assert!(v.len() >= 2 && *v.last().unwrap() >= 3.0, "{topic}: {v:?}");
+    }
+    // The actor selected among edited candidates on its latest observation.
+    let sel = scalars(Path::new(&al), "/actor0/selection_ms");
+    assert!(!sel.is_empty());
+
+    eprintln!("learner: {}", stderr_of(&dir, "rtexpo-learner"));
+    eprintln!(
+        "actor versions: {:?}",
+        scalars(Path::new(&al), "/actor0/weights_version")
+    );
+    // Nothing of the domain is left once the processes are gone.
+    let _ = rtexpo_ipc::remove_domain(&prefix);
+    let left = rtexpo_ipc::leftover_resources(&prefix);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
