@@ -149,3 +149,61 @@ impl Builder {
         Some(t)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obs(t: f32) -> Observation {
+        Observation {
+            policy: vec![t],
+            critic: vec![10.0 + t],
+        }
+    }
+
+    fn step(t: f32, reward: f32, done: bool) -> Step {
+        Step {
+            obs: obs(t),
+            reward,
+            terminated: done,
+            truncated: false,
+            success: done,
+        }
+    }
+
+    #[test]
+    fn windows_of_c_steps_with_the_next_chunks_input() {
+        let mut b = Builder::new(0.5, 2, 1);
+        b.reset(4, &obs(0.0));
+        b.requested(&[0.0], &[]);
+        assert!(b.started(&obs(0.0), &[9.0, 9.0], 1).is_none());
+        assert!(b.stepped(&[1.0], &step(1.0, 0.0, false)).is_none());
+        b.requested(&[1.0], &[2.0]); // next chunk asked at t = 1 with one action in flight
+        let t = b
+            .stepped(&[2.0], &step(2.0, 1.0, false))
+            .expect("window of C = 2 closed");
+        assert_eq!(t.action, vec![1.0, 2.0]);
+        assert_eq!(t.base_action, vec![9.0, 9.0]);
+        assert_eq!(
+            (t.critic_obs.clone(), t.next_critic_obs.clone()),
+            (vec![10.0], vec![12.0])
+        );
+        assert_eq!(
+            (t.next_policy_obs.clone(), t.next_prefix.clone()),
+            (vec![1.0], vec![2.0])
+        );
+        assert!((t.reward - 0.5).abs() < 1e-6, "gamma^1 * r");
+        assert!(t.prefix.is_empty() && t.policy_obs == vec![0.0]);
+        assert!(b.started(&obs(2.0), &[8.0, 8.0], 1).is_none());
+        let last = b
+            .stepped(&[3.0], &step(3.0, 1.0, true))
+            .expect("episode end");
+        assert!(last.terminated && last.success && last.action == vec![3.0]);
+        assert_eq!(last.base_action, vec![8.0], "base window cut to what ran");
+        assert_eq!(
+            (last.policy_obs.clone(), last.prefix.clone()),
+            (vec![1.0], vec![2.0])
+        );
+        assert_eq!(last.episode, 4);
+    }
+}

@@ -6,8 +6,12 @@ use std::path::PathBuf;
 use anyhow::{Result, ensure};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rtexpo_agent::ActorNets;
+use rtexpo_agent::selector::Selector;
+use rtexpo_nets::{BasePolicy, ChunkRequest};
 use rtexpo_nets::{checkpoint, device};
-use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
+use rtexpo_rollout::{ChunkDelay, ChunkSource, ExecMode, NextChunk, PolicySource, run_episode};
+use rtexpo_tasks::Observation;
 use serde::Serialize;
 
 use crate::report::{progress, wilson95};
@@ -35,13 +39,59 @@ pub struct Args {
     /// Print one JSON object per cell.
     #[arg(long)]
     json: bool,
+    /// Also evaluate the execution-time system of a fine-tuned run with these actor networks
+    /// (`<run>/final/actor.nets`; pass the run's `final/base.ckpt` as --checkpoint): N
+    /// prefix-conditioned candidates, edits, min-of-2 Q selection on the latest observation.
+    #[arg(long)]
+    actor_nets: Option<PathBuf>,
+    /// With --actor-nets: what to select among (comma-separated): `edit` (the 2N base and
+    /// edited windows, as the actor does), `base` (the N base windows only, by Q).
+    #[arg(long, value_delimiter = ',', default_value = "edit")]
+    select: Vec<String>,
+    /// With --actor-nets: base candidates per chunk.
+    #[arg(long, default_value_t = 32)]
+    candidates: usize,
+}
+
+/// The actor's execution-time system in-process: N candidates from the base policy, then the
+/// actor's edit + Q selection on the latest observation.
+struct SelectSource<'p> {
+    policy: &'p BasePolicy,
+    selector: Selector,
+    n: usize,
+    rng: ChaCha8Rng,
+    pending: Option<(Vec<f32>, usize)>,
+}
+
+impl ChunkSource for SelectSource<'_> {
+    fn request(&mut self, next: &NextChunk) -> Result<()> {
+        let req = ChunkRequest {
+            obs: &next.obs.policy,
+            prefix: next.prefix,
+            n: self.n,
+            noise: None,
+        };
+        let c = self.policy.sample(&[req], &mut self.rng)?.remove(0);
+        self.pending = Some((c.actions, next.d));
+        Ok(())
+    }
+    fn take(&mut self, latest: &Observation) -> Result<Vec<f32>> {
+        let (chunks, d) = self
+            .pending
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("take() before request()"))?;
+        Ok(self
+            .selector
+            .choose(&latest.critic, &chunks, self.n, d)?
+            .chunk)
+    }
 }
 
 /// One cell of the evaluation table.
 #[derive(Debug, Serialize)]
 pub struct Cell {
     pub task: String,
-    pub mode: &'static str,
+    pub mode: String,
     pub delay: usize,
     pub exec_horizon: usize,
     pub episodes: usize,
@@ -72,7 +122,24 @@ pub fn run(args: Args) -> Result<()> {
         args.checkpoint.display(),
         args.task
     );
-    let cells = args.delay.len() * args.mode.len();
+    let nets = match &args.actor_nets {
+        Some(p) => {
+            let bytes = std::fs::read(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+            Some(
+                ActorNets::decode(&bytes, &device::inference())
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    for s in &args.select {
+        ensure!(
+            s == "edit" || s == "base",
+            "unknown --select '{s}' (known: edit, base)"
+        );
+    }
+    let extra = if nets.is_some() { args.select.len() } else { 0 };
+    let cells = args.delay.len() * (args.mode.len() + extra);
     let mut bar = progress((cells * args.episodes) as u64, "eval");
     let mut rows = Vec::new();
     for &delay in &args.delay {
@@ -101,7 +168,54 @@ pub fn run(args: Args) -> Result<()> {
             let (lo, hi) = wilson95(successes, args.episodes);
             let cell = Cell {
                 task: args.task.clone(),
-                mode: mode.name(),
+                mode: mode.name().to_string(),
+                delay,
+                exec_horizon: args.exec_horizon,
+                episodes: args.episodes,
+                successes,
+                success_rate: successes as f64 / args.episodes as f64,
+                ci95: [lo, hi],
+                mean_length: length as f64 / args.episodes as f64,
+                seed: args.seed,
+                policy_version: header.version,
+                checkpoint: args.checkpoint.display().to_string(),
+            };
+            if args.json {
+                bar.suspend(|| println!("{}", serde_json::to_string(&cell).expect("serializable")));
+            }
+            rows.push(cell);
+        }
+        for sel in args.select.iter().filter(|_| nets.is_some()) {
+            let mut n = nets.clone().expect("filtered");
+            if sel == "base" {
+                n.header.edit_gain.iter_mut().for_each(|g| *g = 0.0);
+            }
+            let mut source = SelectSource {
+                policy: &policy,
+                selector: Selector::new(n, ChaCha8Rng::seed_from_u64(args.seed ^ 0x5E1E)),
+                n: args.candidates,
+                rng: ChaCha8Rng::seed_from_u64(args.seed),
+                pending: None,
+            };
+            let name = format!("rt-expo select={sel} N={}", args.candidates);
+            let (mut successes, mut length) = (0usize, 0usize);
+            for i in 0..args.episodes {
+                let outcome = run_episode(
+                    task.as_mut(),
+                    &mut source,
+                    timing,
+                    policy.horizon(),
+                    args.seed + i as u64,
+                )?;
+                successes += outcome.success as usize;
+                length += outcome.length;
+                bar.inc(1);
+                bar.set_message(format!("{name} d={delay}: {successes}/{}", i + 1));
+            }
+            let (lo, hi) = wilson95(successes, args.episodes);
+            let cell = Cell {
+                task: args.task.clone(),
+                mode: name,
                 delay,
                 exec_horizon: args.exec_horizon,
                 episodes: args.episodes,

@@ -220,7 +220,7 @@ fn run(args: Args) -> Result<()> {
         if replay.online_episodes < rl.start_after_episodes {
             skipped = due;
         }
-        while learner.calls + skipped < due && !stop.load(Ordering::SeqCst) {
+        while learner.calls + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
             let stats = learner.update_call(&replay)?;
             let version = learner.calls + 1;
             base_pub.publish(version, BASE_FORMAT, &base_bytes(&learner)?)?;
@@ -228,6 +228,9 @@ fn run(args: Args) -> Result<()> {
             if let Some(log) = &mut log {
                 log_update(log, &stats, &learner, &replay)?;
                 log.flush()?;
+            }
+            while let Some(m) = control.try_recv().unwrap_or(None) {
+                shutdown |= m.command() == Some(ControlCommand::Shutdown);
             }
             eprintln!(
                 "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions, {} episodes, {:.0}% success]",

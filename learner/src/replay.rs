@@ -4,6 +4,8 @@
 use std::collections::HashMap;
 
 use rand::Rng;
+#[cfg(test)]
+use rand::SeedableRng;
 use rand::seq::index::sample;
 use rtexpo_config::PriorData;
 use rtexpo_nets::Normalizer;
@@ -196,5 +198,71 @@ impl Replay {
             out.prefix_len.push(first.prefix.len() / a);
         }
         Some(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(k: usize, len: usize, end: bool, success: bool) -> ChunkTransition {
+        ChunkTransition {
+            policy_obs: vec![k as f32; 2],
+            prefix: if k == 0 { vec![] } else { vec![-1.0] },
+            action: vec![k as f32; len],
+            base_action: vec![k as f32; len],
+            terminated: end && success,
+            truncated: end && !success,
+            success,
+            episode: 1,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn batches_are_disjoint_and_bc_chunks_follow_the_episode() {
+        let mut r = Replay::new(2, true);
+        r.add_demo_episode((0..6).map(|k| t(k, 2, k == 5, k == 5)).collect(), 1);
+        assert_eq!(r.bc_episodes(), 1);
+        // A failed online episode ending in a truncated partial window: not for BC, and the
+        // partial window is not trained on.
+        for k in 0..3 {
+            assert_eq!(
+                r.add_online(t(k, if k == 2 { 1 } else { 2 }, k == 2, false), 1)
+                    .is_some(),
+                k == 2
+            );
+        }
+        assert_eq!((r.online_len(), r.bc_episodes()), (2, 1));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let b = r.critic_batches(PriorData::SeededInBuffer, 2, 4, &mut rng);
+        let mut all: Vec<usize> = b.concat();
+        all.sort();
+        all.dedup();
+        assert_eq!(
+            all.len(),
+            8,
+            "two disjoint minibatches of 4 from 8 trainable"
+        );
+        let norm = Normalizer {
+            obs: rtexpo_nets::Stats::identity(2),
+            action: rtexpo_nets::Stats::identity(1),
+        };
+        let bc = r.bc_batch(16, 4, 1, &norm, &mut rng).unwrap();
+        for i in 0..16 {
+            let d = bc.prefix_len[i];
+            let first = bc.obs[2 * i];
+            let acts = &bc.actions[4 * i..4 * i + 4];
+            let valid = &bc.valid[4 * i..4 * i + 4];
+            // prefix, then this chunk's window, then the next one's, until H = 4
+            let k = first;
+            assert_eq!(d, if k == 0.0 { 0 } else { 1 });
+            if d == 1 {
+                assert_eq!(acts[0], -1.0);
+            }
+            assert_eq!(acts[d], k);
+            let filled = valid.iter().filter(|&&v| v == 1.0).count();
+            assert!(filled >= d + 2 || k == 5.0, "{acts:?} {valid:?}");
+        }
     }
 }

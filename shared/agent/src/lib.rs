@@ -20,3 +20,8 @@ pub mod wire;
 pub use nets::{ActorNets, AgentDims, InputNorm};
 pub use select::{Selection, edit_and_select, sample_pair};
 pub use wire::TransitionWire;
+
+#[cfg(test)]
+pub(crate) fn tests_device() -> burn::prelude::Device {
+    rtexpo_nets::device::inference()
+}

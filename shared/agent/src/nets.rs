@@ -238,3 +238,54 @@ impl ActorNets {
         self.header.version
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn nets() -> ActorNets {
+        let dims = AgentDims {
+            critic_obs_dim: 5,
+            policy_obs_dim: 4,
+            action_dim: 3,
+            horizon: 6,
+            exec_horizon: 2,
+            delay: 1,
+        };
+        let norm = InputNorm {
+            critic_obs: Stats::identity(5),
+            action: Stats {
+                mean: vec![0.0; 3],
+                std: vec![0.5, 0.25, 1.0],
+            },
+        };
+        ActorNets::init(
+            dims,
+            norm,
+            &[1.0, 1.0, 0.0],
+            &[8],
+            3,
+            0.1,
+            &crate::tests_device(),
+        )
+    }
+
+    #[test]
+    fn blob_round_trips_and_damage_is_one_line() {
+        let n = nets();
+        assert_eq!(n.header.edit_gain, vec![2.0, 4.0, 0.0, 2.0, 4.0, 0.0]);
+        let bytes = n.encode().unwrap();
+        let back = ActorNets::decode(&bytes, &crate::tests_device()).unwrap();
+        assert_eq!(back.header, n.header);
+        let mut bad = bytes.clone();
+        bad[bytes.len() / 2] ^= 0xFF;
+        let e = ActorNets::decode(&bad, &crate::tests_device())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("checksum") && !e.contains('\n'), "{e}");
+        let e = ActorNets::decode(&bytes[..100], &crate::tests_device())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("actor weights:"), "{e}");
+    }
+}

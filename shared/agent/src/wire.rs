@@ -135,3 +135,57 @@ impl TransitionWire {
         Ok(t)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rtexpo_ipc::{Ipc, SenderId, names, remove_domain};
+
+    #[test]
+    fn a_transition_crosses_the_record_stream_unchanged() {
+        let prefix = format!("rtxwire{}_", std::process::id());
+        let dims = AgentDims {
+            critic_obs_dim: 4,
+            policy_obs_dim: 3,
+            action_dim: 2,
+            horizon: 6,
+            exec_horizon: 3,
+            delay: 2,
+        };
+        let wire = TransitionWire::new(&dims);
+        {
+            let ipc = Ipc::new("wire", Some(&prefix))
+                .unwrap()
+                .with_sender(SenderId::actor(3));
+            let mut sub = ipc.record_subscriber(names::TRANSITIONS).unwrap();
+            sub.expect(wire.layout.clone());
+            let mut publ = ipc.record_publisher(names::TRANSITIONS).unwrap();
+            let t = ChunkTransition {
+                policy_obs: vec![1.0, 2.0, 3.0],
+                prefix: vec![0.5; 4],
+                critic_obs: vec![4.0; 4],
+                action: vec![0.1; 6],
+                base_action: vec![0.2; 6],
+                reward: 0.9,
+                next_critic_obs: vec![5.0; 4],
+                next_policy_obs: vec![6.0; 3],
+                next_prefix: vec![0.7; 4],
+                terminated: true,
+                truncated: false,
+                success: true,
+                episode: 11,
+                actor: 3,
+                policy_version: 7,
+            };
+            wire.publish(&mut publ, &t, 2).unwrap();
+            sub.wait(std::time::Duration::from_secs(1)).unwrap();
+            let r = sub.try_recv().unwrap().expect("a record");
+            assert_eq!(wire.decode(&r, 2).unwrap(), t);
+            // A transition that breaks the layout is refused before it is sent.
+            let mut bad = t.clone();
+            bad.critic_obs.push(1.0);
+            assert!(wire.publish(&mut publ, &bad, 3).is_err());
+        }
+        let _ = remove_domain(&prefix);
+    }
+}
