@@ -84,6 +84,9 @@ struct Args {
     /// Base candidates per chunk (default: the config's rl.candidates).
     #[arg(long)]
     candidates: Option<usize>,
+    /// Wall-clock mode: do not ask for real-time (SCHED_FIFO) priority.
+    #[arg(long)]
+    no_realtime: bool,
     /// Do not send transitions (pure evaluation / latency runs).
     #[arg(long)]
     no_train: bool,
@@ -110,7 +113,16 @@ fn main() -> std::process::ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .try_init();
-    match run(Args::parse()) {
+    let args = Args::parse();
+    if args.latency == Latency::WallClock
+        && !args.no_realtime
+        && let Err(e) = wallclock::realtime_priority()
+    {
+        eprintln!(
+            "rtexpo-actor: no real-time priority for the control loop ({e}); jitter will show it"
+        );
+    }
+    match run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!(
