@@ -21,13 +21,13 @@ use anyhow::{Result, anyhow};
 use clap::{Parser, ValueEnum};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
 use rtexpo_ipc::{
     ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher, ControlSubscriber,
     IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
 };
-use rtexpo_log::{EpisodeEnd, RunInfo, ScalarLog};
+use rtexpo_log::{EpisodeEnd, ScalarLog};
 use rtexpo_nets::device;
 use rtexpo_rollout::{ChunkDelay, ChunkSource, ChunkTransition, NextChunk, run_episode};
 use rtexpo_tasks::{Observation, Step, Task};
@@ -106,32 +106,18 @@ impl std::fmt::Display for Stopped {
 impl std::error::Error for Stopped {}
 
 fn main() -> std::process::ExitCode {
-    device::limit_threads();
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .try_init();
-    let args = Args::parse();
-    if args.latency == Latency::WallClock
-        && !args.no_realtime
-        && let Err(e) = wallclock::realtime_priority()
-    {
-        eprintln!(
-            "rtexpo-actor: no real-time priority for the control loop ({e}); jitter will show it"
-        );
-    }
-    match run(args) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
+    rtexpo_agent::process::process_main("rtexpo-actor", || {
+        let args = Args::parse();
+        if args.latency == Latency::WallClock
+            && !args.no_realtime
+            && let Err(e) = wallclock::realtime_priority()
+        {
             eprintln!(
-                "rtexpo-actor: error: {}",
-                format!("{e:#}").replace('\n', " ")
+                "rtexpo-actor: no real-time priority for the control loop ({e}); jitter will show it"
             );
-            std::process::ExitCode::FAILURE
         }
-    }
+        run(args)
+    })
 }
 
 /// Everything an actor holds while it acts.
@@ -453,17 +439,11 @@ fn run(args: Args) -> Result<()> {
         spec.name
     );
     let wire = TransitionWire::new(&dims);
-    let mut log = match &args.run.log {
-        Some(p) => Some(ScalarLog::create(p, &format!("actor{}", args.index))?),
-        None => None,
-    };
+    let mut log = args.run.open_log(
+        &format!("actor{}", args.index),
+        serde_json::to_string(&config)?,
+    )?;
     if let Some(log) = &mut log {
-        log.info(&RunInfo {
-            task: args.run.task.clone(),
-            command: std::env::args().collect::<Vec<_>>().join(" "),
-            config_json: serde_json::to_string(&config)?,
-            git_commit: git_commit(),
-        })?;
         log.scalar("weights_version", nets.version() as f64, 0)?;
     }
     let mut actor = Actor {

@@ -53,6 +53,47 @@ pub struct Args {
     candidates: usize,
 }
 
+/// One cell: `args.episodes` episodes of `source` on the evaluation seeds.
+#[allow(clippy::too_many_arguments)]
+fn run_cell(
+    args: &Args,
+    task: &mut dyn rtexpo_tasks::Task,
+    source: &mut dyn ChunkSource,
+    timing: ChunkDelay,
+    horizon: usize,
+    mode: &str,
+    version: u64,
+    bar: &mut crate::report::Progress,
+) -> Result<Cell> {
+    let (mut successes, mut length) = (0usize, 0usize);
+    for i in 0..args.episodes {
+        let outcome = run_episode(task, source, timing, horizon, args.seed + i as u64)?;
+        successes += outcome.success as usize;
+        length += outcome.length;
+        bar.inc(1);
+        bar.set_message(format!("{mode} d={}: {successes}/{}", timing.delay, i + 1));
+    }
+    let (lo, hi) = wilson95(successes, args.episodes);
+    let cell = Cell {
+        task: args.task.clone(),
+        mode: mode.to_string(),
+        delay: timing.delay,
+        exec_horizon: args.exec_horizon,
+        episodes: args.episodes,
+        successes,
+        success_rate: successes as f64 / args.episodes as f64,
+        ci95: [lo, hi],
+        mean_length: length as f64 / args.episodes as f64,
+        seed: args.seed,
+        policy_version: version,
+        checkpoint: args.checkpoint.display().to_string(),
+    };
+    if args.json {
+        bar.suspend(|| println!("{}", serde_json::to_string(&cell).expect("serializable")));
+    }
+    Ok(cell)
+}
+
 /// The actor's execution-time system in-process: N candidates from the base policy, then the
 /// actor's edit + Q selection on the latest observation.
 struct SelectSource<'p> {
@@ -151,38 +192,16 @@ pub fn run(args: Args) -> Result<()> {
         for &mode in &args.mode {
             // Every cell sees the same episode seeds and sampling noise stream.
             let mut source = PolicySource::new(&policy, mode, ChaCha8Rng::seed_from_u64(args.seed));
-            let (mut successes, mut length) = (0usize, 0usize);
-            for i in 0..args.episodes {
-                let outcome = run_episode(
-                    task.as_mut(),
-                    &mut source,
-                    timing,
-                    policy.horizon(),
-                    args.seed + i as u64,
-                )?;
-                successes += outcome.success as usize;
-                length += outcome.length;
-                bar.inc(1);
-                bar.set_message(format!("{} d={delay}: {successes}/{}", mode.name(), i + 1));
-            }
-            let (lo, hi) = wilson95(successes, args.episodes);
-            let cell = Cell {
-                task: args.task.clone(),
-                mode: mode.name().to_string(),
-                delay,
-                exec_horizon: args.exec_horizon,
-                episodes: args.episodes,
-                successes,
-                success_rate: successes as f64 / args.episodes as f64,
-                ci95: [lo, hi],
-                mean_length: length as f64 / args.episodes as f64,
-                seed: args.seed,
-                policy_version: header.version,
-                checkpoint: args.checkpoint.display().to_string(),
-            };
-            if args.json {
-                bar.suspend(|| println!("{}", serde_json::to_string(&cell).expect("serializable")));
-            }
+            let cell = run_cell(
+                &args,
+                task.as_mut(),
+                &mut source,
+                timing,
+                policy.horizon(),
+                mode.name(),
+                header.version,
+                &mut bar,
+            )?;
             rows.push(cell);
         }
         for sel in args.select.iter().filter(|_| nets.is_some()) {
@@ -198,38 +217,16 @@ pub fn run(args: Args) -> Result<()> {
                 pending: None,
             };
             let name = format!("rt-expo select={sel} N={}", args.candidates);
-            let (mut successes, mut length) = (0usize, 0usize);
-            for i in 0..args.episodes {
-                let outcome = run_episode(
-                    task.as_mut(),
-                    &mut source,
-                    timing,
-                    policy.horizon(),
-                    args.seed + i as u64,
-                )?;
-                successes += outcome.success as usize;
-                length += outcome.length;
-                bar.inc(1);
-                bar.set_message(format!("{name} d={delay}: {successes}/{}", i + 1));
-            }
-            let (lo, hi) = wilson95(successes, args.episodes);
-            let cell = Cell {
-                task: args.task.clone(),
-                mode: name,
-                delay,
-                exec_horizon: args.exec_horizon,
-                episodes: args.episodes,
-                successes,
-                success_rate: successes as f64 / args.episodes as f64,
-                ci95: [lo, hi],
-                mean_length: length as f64 / args.episodes as f64,
-                seed: args.seed,
-                policy_version: header.version,
-                checkpoint: args.checkpoint.display().to_string(),
-            };
-            if args.json {
-                bar.suspend(|| println!("{}", serde_json::to_string(&cell).expect("serializable")));
-            }
+            let cell = run_cell(
+                &args,
+                task.as_mut(),
+                &mut source,
+                timing,
+                policy.horizon(),
+                &name,
+                header.version,
+                &mut bar,
+            )?;
             rows.push(cell);
         }
     }

@@ -12,12 +12,11 @@ use anyhow::Result;
 use clap::Parser;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_ipc::{
     ChunkReply, ChunkShape, ChunkStatus, ControlCommand, IncomingChunkRequest, SenderId, names,
     wait_any,
 };
-use rtexpo_log::{RunInfo, ScalarLog};
 use rtexpo_nets::checkpoint;
 use rtexpo_nets::{BasePolicy, ChunkRequest, device};
 
@@ -42,23 +41,10 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    device::limit_threads();
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .try_init();
-    match run(Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!(
-                "rtexpo-inference-server: error: {}",
-                format!("{e:#}").replace('\n', " ")
-            );
-            std::process::ExitCode::FAILURE
-        }
-    }
+    rtexpo_agent::process::process_main("rtexpo-inference-server", || {
+        let args = Args::parse();
+        run(args)
+    })
 }
 
 fn run(args: Args) -> Result<()> {
@@ -75,18 +61,7 @@ fn run(args: Args) -> Result<()> {
     let mut server = ipc.chunk_server(Some(shape))?;
     let mut weights = ipc.weights_subscriber(names::BASE_POLICY)?;
     let mut control = ipc.control_subscriber()?;
-    let mut log = match &args.run.log {
-        Some(p) => Some(ScalarLog::create(p, "server")?),
-        None => None,
-    };
-    if let Some(log) = &mut log {
-        log.info(&RunInfo {
-            task: args.run.task.clone(),
-            command: std::env::args().collect::<Vec<_>>().join(" "),
-            config_json: String::new(),
-            git_commit: git_commit(),
-        })?;
-    }
+    let mut log = args.run.open_log("server", String::new())?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut batch: Vec<IncomingChunkRequest> = Vec::new();
     let (mut batches, mut served, mut swaps) = (0u64, 0u64, 0u64);

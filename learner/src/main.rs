@@ -17,12 +17,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use rtexpo_agent::nets::WEIGHTS_FORMAT;
-use rtexpo_agent::process::{RunArgs, git_commit, shutdown_flag};
+use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
 use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
 use rtexpo_learner::replay::Replay;
 use rtexpo_learner::update::{Learner, UpdateStats};
-use rtexpo_log::{RunInfo, ScalarLog};
+use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
 use rtexpo_nets::normalize::Stats;
@@ -56,23 +56,10 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    device::limit_threads();
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .try_init();
-    match run(Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!(
-                "rtexpo-learner: error: {}",
-                format!("{e:#}").replace('\n', " ")
-            );
-            std::process::ExitCode::FAILURE
-        }
-    }
+    rtexpo_agent::process::process_main("rtexpo-learner", || {
+        let args = Args::parse();
+        run(args)
+    })
 }
 
 fn run(args: Args) -> Result<()> {
@@ -158,18 +145,9 @@ fn run(args: Args) -> Result<()> {
     base_pub.publish(1, BASE_FORMAT, &first_base)?;
     actor_pub.publish(1, WEIGHTS_FORMAT, &first_actor)?;
 
-    let mut log = match &args.run.log {
-        Some(p) => Some(ScalarLog::create(p, "learner")?),
-        None => None,
-    };
-    if let Some(log) = &mut log {
-        log.info(&RunInfo {
-            task: args.run.task.clone(),
-            command: std::env::args().collect::<Vec<_>>().join(" "),
-            config_json: serde_json::to_string(&config)?,
-            git_commit: git_commit(),
-        })?;
-    }
+    let mut log = args
+        .run
+        .open_log("learner", serde_json::to_string(&config)?)?;
 
     let k = rl.update_every as u64;
     let mut at_episode_end = 0u64; // online transitions when the last episode ended

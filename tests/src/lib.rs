@@ -3,6 +3,29 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// A small model and budget so the pipeline runs in seconds.
+pub const SMALL: &str = r#"
+task = "ball_balance"
+[chunk]
+horizon = 16
+exec_horizon = 8
+delay = 5
+max_prefix = 5
+flow_steps = 4
+[model]
+channel_dim = 32
+channel_hidden_dim = 64
+token_hidden_dim = 16
+num_blocks = 2
+[demos]
+episodes = 6
+[pretrain]
+steps = 40
+batch_size = 16
+[pretrain.optimizer]
+warmup_steps = 10
+"#;
+
 /// Path of a workspace binary next to this test executable (`target/<profile>/<name>`).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

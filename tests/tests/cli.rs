@@ -1,30 +1,7 @@
 //! The user's path through the `rtexpo` command line: demos -> pretrain -> eval, and the errors
 //! a user gets for damaged inputs.
 
-use rtexpo_tests::{Scratch, ok, one_line_error, rtexpo};
-
-/// A small model and budget so the pipeline runs in seconds.
-const SMALL: &str = r#"
-task = "ball_balance"
-[chunk]
-horizon = 16
-exec_horizon = 8
-delay = 5
-max_prefix = 5
-flow_steps = 4
-[model]
-channel_dim = 32
-channel_hidden_dim = 64
-token_hidden_dim = 16
-num_blocks = 2
-[demos]
-episodes = 6
-[pretrain]
-steps = 40
-batch_size = 16
-[pretrain.optimizer]
-warmup_steps = 10
-"#;
+use rtexpo_tests::{SMALL, Scratch, ok, one_line_error, rtexpo};
 
 #[test]
 fn demos_pretrain_eval_pipeline() {

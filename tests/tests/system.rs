@@ -9,29 +9,10 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 use rtexpo_log::Scalar;
-use rtexpo_tests::{Scratch, bin, ok, rtexpo};
+use rtexpo_tests::{SMALL, Scratch, bin, ok, rtexpo};
 
-/// A tiny model, tiny networks and a fast update schedule.
-const TINY: &str = r#"
-task = "ball_balance"
-[chunk]
-horizon = 16
-exec_horizon = 8
-delay = 5
-max_prefix = 5
-flow_steps = 3
-[model]
-channel_dim = 32
-channel_hidden_dim = 64
-token_hidden_dim = 16
-num_blocks = 2
-[demos]
-episodes = 6
-[pretrain]
-steps = 20
-batch_size = 16
-[pretrain.optimizer]
-warmup_steps = 10
+/// Tiny critic and edit networks and a fast update schedule, on top of the small model.
+const FAST_RL: &str = r#"
 [rl]
 env_steps = 1000000
 candidates = 4
@@ -81,7 +62,7 @@ fn scalars(path: &Path, topic: &str) -> Vec<(u64, f64)> {
 fn three_processes_train_and_exit_cleanly_on_sigint() {
     let dir = Scratch::new("system");
     let cfg = dir.path("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, format!("{SMALL}{FAST_RL}")).unwrap();
     let (cfg, demos, ckpt) = (
         cfg.to_str().unwrap().to_string(),
         dir.path("demos.mcap").to_str().unwrap().to_string(),
@@ -208,4 +189,63 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
     let _ = rtexpo_ipc::remove_domain(&prefix);
     let left = rtexpo_ipc::leftover_resources(&prefix);
     assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// `rtexpo train` (what `make run` calls): launches the three processes, stops them when the
+/// actor has used its budget, prints the summary, leaves logs and final weights.
+#[test]
+fn train_launcher_runs_a_budget_and_reports() {
+    let dir = Scratch::new("train");
+    let cfg = dir.path("tiny.toml");
+    let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
+    std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
+    let (cfg, demos, ckpt, out) = (
+        cfg.to_str().unwrap().to_string(),
+        dir.path("demos.mcap").to_str().unwrap().to_string(),
+        dir.path("p.ckpt").to_str().unwrap().to_string(),
+        dir.path("run").to_str().unwrap().to_string(),
+    );
+    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
+    ok(rtexpo(&[
+        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
+    ]));
+    let stdout = ok(rtexpo(&[
+        "train",
+        "--config",
+        &cfg,
+        "--checkpoint",
+        &ckpt,
+        "--demos",
+        &demos,
+        "--env-steps",
+        "150",
+        "--baseline-episodes",
+        "2",
+        "--out",
+        &out,
+        "--json",
+    ]));
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    assert!(s["env_steps"].as_u64().unwrap() >= 150, "{s}");
+    assert!(s["update_calls"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(s["baseline"]["episodes"], 2);
+    assert_eq!(s["final_eval"][0]["episodes"], 2, "{s}");
+    for (name, code) in s["exit_codes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c[0].clone(), c[1].clone()))
+    {
+        assert_eq!(code, 0, "{name} exit code");
+    }
+    for f in [
+        "learner.mcap",
+        "server.mcap",
+        "actor0.mcap",
+        "summary.json",
+        "final/actor.nets",
+        "final/base.ckpt",
+    ] {
+        assert!(Path::new(&out).join(f).exists(), "{f}");
+    }
 }

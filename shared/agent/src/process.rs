@@ -54,3 +54,44 @@ pub fn git_commit() -> String {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_default()
 }
+
+/// The body of every process `main`: the compute pool limited ([`rtexpo_nets::device`]),
+/// warnings to stderr (`RUST_LOG` overrides), an error printed as one line prefixed by the
+/// binary's name, exit code 1.
+pub fn process_main(name: &str, run: impl FnOnce() -> Result<()>) -> std::process::ExitCode {
+    rtexpo_nets::device::limit_threads();
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .try_init();
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {}", format!("{e:#}").replace('\n', " "));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+impl RunArgs {
+    /// The process's MCAP log (`--log`), with the run information written first.
+    pub fn open_log(
+        &self,
+        scope: &str,
+        config_json: String,
+    ) -> Result<Option<rtexpo_log::ScalarLog>> {
+        let Some(path) = &self.log else {
+            return Ok(None);
+        };
+        let mut log = rtexpo_log::ScalarLog::create(path, scope)?;
+        log.info(&rtexpo_log::RunInfo {
+            task: self.task.clone(),
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            config_json,
+            git_commit: git_commit(),
+        })?;
+        Ok(Some(log))
+    }
+}
