@@ -235,7 +235,7 @@ pub fn run(args: Args) -> Result<()> {
                         bar.inc(steps.iter().sum::<u64>() - before);
                     }
                 }
-                Some(ControlCommand::Progress) => calls = m.value as u64,
+                Some(ControlCommand::Progress) => calls = calls.max(m.value as u64),
                 Some(ControlCommand::Eval) => {
                     let (k, n) = (m.value as usize, m.flags as usize);
                     let ci = wilson95(k, n);
@@ -257,7 +257,10 @@ pub fn run(args: Args) -> Result<()> {
                     ));
                     evals.push(row);
                 }
-                Some(ControlCommand::ActorDone) if actor < done.len() => done[actor] = true,
+                Some(ControlCommand::ActorDone) if actor < done.len() => {
+                    done[actor] = true;
+                    steps[actor] = steps[actor].max(m.episode);
+                }
                 _ => {}
             }
         }
@@ -286,6 +289,12 @@ pub fn run(args: Args) -> Result<()> {
     let mut codes = Vec::new();
     for p in &mut procs {
         let status = loop {
+            // The learner's last Progress message carries the final update-call count.
+            while let Ok(Some(m)) = control.try_recv() {
+                if m.command() == Some(ControlCommand::Progress) {
+                    calls = calls.max(m.value as u64);
+                }
+            }
             match p.child.try_wait()? {
                 Some(s) => break Some(s),
                 None if Instant::now() > deadline => {

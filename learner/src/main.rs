@@ -238,6 +238,14 @@ fn run(args: Args) -> Result<()> {
             learner.calls + 1,
         )?;
     }
+    // The final count, for whoever launched the run.
+    let _ = announce.send(
+        ControlCommand::Progress,
+        at_episode_end,
+        learner.calls as f64,
+        0,
+        learner.calls + 1,
+    );
     eprintln!(
         "rtexpo-learner: stopping after {} update calls, {} online transitions ({} dropped) in {:.0} s",
         learner.calls,
