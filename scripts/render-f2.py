@@ -25,6 +25,12 @@ for path in sorted(glob.glob(os.path.join(root, "seed*", "summary.json"))):
     s = json.load(open(path))
     cpath = os.path.join(os.path.dirname(path), "commit")
     s["commit"] = open(cpath).read().strip() if os.path.exists(cpath) else "?"
+    # The learner's own last line has the final update-call count.
+    lpath = os.path.join(os.path.dirname(path), "learner.stderr")
+    if os.path.exists(lpath):
+        for line in open(lpath):
+            if "stopping after" in line:
+                s["update_calls"] = int(line.split("stopping after")[1].split()[0])
     runs.append(s)
 print("### Online RT-EXPO-FT, ball balancing, chunk-delay d = 5, C = 8, H = 16")
 print()

@@ -7,6 +7,9 @@
 #   scripts/results-f2.sh render             renders the learning table only
 #   scripts/results-f2.sh bench              rtexpo bench system (table + JSON)
 #   scripts/results-f2.sh wallclock [SECS]   wall-clock mode, 100 ms injected latency, d = 5
+#   scripts/results-f2.sh diagnose SEED      the fine-tuned run's execution-time system in-process
+#                                            (edit + Q selection vs Q selection among base
+#                                            candidates vs one base sample), 30 episodes each
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release
@@ -62,6 +65,7 @@ case "${1:-learn}" in
       --summary "$tmp/actor.json" 2> "$tmp/actor.err" & ap=$!
     while [ ! -s "$tmp/actor.json" ]; do sleep 2; done
     kill -INT $ap $lp $sp; wait $ap $lp $sp || true
+    $BIN/rtexpo remove-domain "$prefix" 2>/dev/null || true
     {
       echo "### Wall-clock mode: 30 Hz on the monotonic clock, 100 ms injected latency, d = 5, $secs s"
       echo
@@ -77,6 +81,23 @@ case "${1:-learn}" in
     python3 scripts/replace-section.py "$RESULTS" F2-WALLCLOCK "$OUT"
     rm -rf "$tmp"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS]" >&2; exit 2 ;;
+  diagnose)
+    seed=${2:?seed}; run=runs/f2/seed$seed/final
+    {
+      echo "### What the critic's selection does (final weights of seed $seed)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh diagnose $seed\`. The fine-tuned base policy"
+      echo "and actor networks of the run, in-process, chunk-delay d = 5, the evaluation seeds:"
+      echo "\`rtc-prefix\` samples one chunk; \`select=base\` samples 32 and takes the argmax of"
+      echo "min(Q_i, Q_k) among them; \`select=edit\` is the actor's rule (32 base + 32 edited)."
+      echo
+      echo "\`rtexpo eval --checkpoint $run/base.ckpt --actor-nets $run/actor.nets --select edit,base --delay 5 --episodes 30 --seed 1000000\`"
+      echo
+      $BIN/rtexpo eval --checkpoint $run/base.ckpt --actor-nets $run/actor.nets --select edit,base \
+        --delay 5 --episodes 30 --seed 1000000 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-DIAGNOSE "$OUT"
+    ;;
+  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED" >&2; exit 2 ;;
 esac
 cat "$OUT"

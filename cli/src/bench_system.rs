@@ -309,6 +309,8 @@ fn env_rate(
     let rate = steps.iter().sum::<u64>() as f64 / start.elapsed().as_secs_f64();
     let _ = shutdown.shutdown();
     std::thread::sleep(Duration::from_millis(500));
+    // Our ports go first, then `dom` stops the children and removes the domain.
+    drop((shutdown, weights, control, ipc));
     drop(dom);
     Ok(rate)
 }

@@ -38,6 +38,12 @@ enum Command {
     /// Fine-tune online with Real-Time EXPO-FT: launches the learner, the inference server and
     /// the actors, shows progress, prints the evaluation table.
     Train(train::Args),
+    /// Remove what is left of a run's iceoryx2 domain once its processes have exited (the
+    /// launcher and the tests do this themselves; for runs started by hand).
+    RemoveDomain {
+        /// The run's `--prefix`.
+        prefix: String,
+    },
     /// Benchmarks that print tables.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -53,6 +59,9 @@ fn main() -> ExitCode {
         Command::Rollout(args) => rollout::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::RemoveDomain { prefix } => rtexpo_ipc::remove_domain(&prefix)
+            .map(|r| eprintln!("{prefix}: {r:?}"))
+            .map_err(Into::into),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
