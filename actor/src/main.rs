@@ -246,22 +246,8 @@ impl Actor {
     fn choose(&mut self, latest: &Observation, resp: &ChunkResponse, d: usize) -> Result<Vec<f32>> {
         let n = resp.header.n as usize;
         let chosen = self.selector.choose(&latest.critic, &resp.chunks, n, d)?;
-        let (a, c) = (self.dims.action_dim, self.dims.exec_horizon);
-        // The base window this chunk came from, for the transition.
-        let base_window = {
-            let h = self.dims.horizon;
-            // the chosen chunk outside its window is the base chunk verbatim: find it
-            let k = (0..n)
-                .find(|&k| {
-                    let base = &resp.chunks[k * h * a..(k + 1) * h * a];
-                    base[..d * a] == chosen.chunk[..d * a]
-                        && base[(d + c) * a..] == chosen.chunk[(d + c) * a..]
-                })
-                .unwrap_or(0);
-            resp.chunks[k * h * a + d * a..k * h * a + (d + c) * a].to_vec()
-        };
         let version = self.version();
-        let closed = self.builder.started(latest, &base_window, version);
+        let closed = self.builder.started(latest, &chosen.base_window, version);
         self.publish(closed)?;
         self.chunks += 1;
         self.edited_wins += chosen.edited as u64;

@@ -15,6 +15,8 @@ pub struct Chosen {
     /// `H x A` raw actions: the chosen base chunk with its window `[d, d + C)` replaced by the
     /// chosen (possibly edited) window.
     pub chunk: Vec<f32>,
+    /// The base policy's window `[d, d + C)` of that chunk, before any edit (raw).
+    pub base_window: Vec<f32>,
     /// The chosen candidate was an edited window.
     pub edited: bool,
     /// Its score, min of the two sampled critics.
@@ -100,9 +102,11 @@ impl Selector {
             0.0
         };
         let mut chunk = chunks[base * h * a..(base + 1) * h * a].to_vec();
+        let base_window = chunk[d * a..(d + c) * a].to_vec();
         chunk[d * a..(d + c) * a].copy_from_slice(&norm.raw_actions(&window));
         Ok(Chosen {
             chunk,
+            base_window,
             edited: best >= n,
             q,
             edit_size,
