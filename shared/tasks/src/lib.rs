@@ -6,6 +6,7 @@
 //! observation* (adds the privileged state of the paper's "Additional Critic Inputs").
 
 pub mod ball_balance;
+pub mod kinetix;
 
 use anyhow::{Result, bail};
 
@@ -74,24 +75,37 @@ pub trait Demonstrator: Send {
     fn act(&mut self, obs: &Observation) -> Vec<f32>;
 }
 
-/// Names accepted by `--task`.
-pub const TASK_NAMES: &[&str] = &[ball_balance::NAME];
+/// Names accepted by `--task`: `ball_balance` and `kinetix/<level>` for the 10 Kinetix levels.
+pub fn task_names() -> Vec<String> {
+    let mut names = vec![ball_balance::NAME.to_string()];
+    names.extend(kinetix::task_names());
+    names
+}
 
 /// Builds the task named `name`.
 pub fn make_task(name: &str) -> Result<Box<dyn Task>> {
-    match name {
-        ball_balance::NAME => Ok(Box::new(ball_balance::BallBalance::new())),
-        other => bail!("unknown task '{other}' (known: {})", TASK_NAMES.join(", ")),
+    if name == ball_balance::NAME {
+        return Ok(Box::new(ball_balance::BallBalance::new()));
+    }
+    match name.strip_prefix(kinetix::PREFIX) {
+        Some(level) => Ok(Box::new(kinetix::KinetixTask::new(level)?)),
+        None => bail!("unknown task '{name}' (known: {})", task_names().join(", ")),
     }
 }
 
-/// Builds the scripted demonstrator of the task named `name`.
+/// Builds the demonstrator of the task named `name`: a scripted controller for ball balancing,
+/// a sampling planner on a copy of the level's world for Kinetix.
 pub fn make_demonstrator(name: &str) -> Result<Box<dyn Demonstrator>> {
-    match name {
-        ball_balance::NAME => Ok(Box::new(ball_balance::BallBalanceDemonstrator::default())),
-        other => bail!(
-            "no demonstrator for task '{other}' (known: {})",
-            TASK_NAMES.join(", ")
+    if name == ball_balance::NAME {
+        return Ok(Box::new(ball_balance::BallBalanceDemonstrator::default()));
+    }
+    match name.strip_prefix(kinetix::PREFIX) {
+        Some(level) => Ok(Box::new(kinetix::planner::Planner::new(
+            kinetix::load_level(level)?,
+        ))),
+        None => bail!(
+            "no demonstrator for task '{name}' (known: {})",
+            task_names().join(", ")
         ),
     }
 }

@@ -1,0 +1,159 @@
+//! The Kinetix demonstrator: a sampling planner (model-predictive control by random shooting)
+//! on a copy of the level's rapier world.
+//!
+//! Every `KNOT` control steps it restores its model world from the critic observation's raw
+//! shape states, scores `CANDIDATES` piecewise-constant action plans of `KNOTS` knots each
+//! (the previous best plan shifted by one knot, perturbations of it at two scales, and constant
+//! plans), and keeps the best. A plan's score: reaching blue scores high, earlier higher;
+//! touching red scores low, later less low; otherwise minus the closest green-blue distance
+//! reached and a part of the final distance. Planning is noiseless; the executed actions get
+//! the task's noise and the next replan corrects for it.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::level::Level;
+use super::world::{KinetixWorld, STATE_DIM};
+use super::{ACTION_DIM, MAX_EPISODE_STEPS, POLICY_OBS_DIM, action_mask, control_step};
+use crate::{Demonstrator, Observation};
+
+/// Control steps per knot (the planner replans at every knot).
+pub const KNOT: usize = 4;
+/// Knots per plan (horizon KNOT x KNOTS control steps).
+pub const KNOTS: usize = 12;
+pub const CANDIDATES: usize = 32;
+
+type Plan = Vec<[f32; ACTION_DIM]>;
+
+pub struct Planner {
+    initial: KinetixWorld,
+    mask: [f32; ACTION_DIM],
+    low: [f32; ACTION_DIM],
+    best: Plan,
+    step: usize,
+    episode: u64,
+    rng: ChaCha8Rng,
+}
+
+impl Planner {
+    pub fn new(level: Arc<Level>) -> Self {
+        let mut mask = [0.0; ACTION_DIM];
+        mask.copy_from_slice(&action_mask(&level));
+        let low = [-1.0, -1.0, -1.0, -1.0, 0.0, 0.0];
+        Self {
+            initial: KinetixWorld::new(level),
+            mask,
+            low,
+            best: vec![[0.0; ACTION_DIM]; KNOTS],
+            step: 0,
+            episode: 0,
+            rng: ChaCha8Rng::seed_from_u64(0),
+        }
+    }
+
+    fn clip(&self, a: &mut [f32; ACTION_DIM]) {
+        for i in 0..ACTION_DIM {
+            a[i] = a[i].clamp(self.low[i], 1.0) * self.mask[i];
+        }
+    }
+
+    /// Score of `plan` from the model world `start` at episode step `t`.
+    fn score(&self, start: &KinetixWorld, t: usize, plan: &Plan) -> f32 {
+        let mut w = start.clone();
+        let mut closest = w.green_blue_distance();
+        let mut k = 0;
+        for knot in plan {
+            for _ in 0..KNOT {
+                if t + k >= MAX_EPISODE_STEPS {
+                    return -closest - 0.3 * w.green_blue_distance();
+                }
+                let c = control_step(&mut w, knot);
+                k += 1;
+                if c.failure {
+                    return -1000.0 + k as f32;
+                }
+                if c.success {
+                    return 1000.0 - k as f32;
+                }
+                closest = closest.min(w.green_blue_distance());
+            }
+        }
+        -closest - 0.3 * w.green_blue_distance()
+    }
+
+    fn random_action(&mut self) -> [f32; ACTION_DIM] {
+        let mut a = [0.0; ACTION_DIM];
+        for (i, x) in a.iter_mut().enumerate() {
+            *x = self.rng.random_range(self.low[i]..=1.0);
+        }
+        self.clip(&mut a);
+        a
+    }
+
+    fn replan(&mut self, state: &[f32], t: usize) {
+        let mut start = self.initial.clone();
+        start.set_state(state);
+        // Shift the previous best by one knot.
+        let mut shifted = self.best.clone();
+        shifted.rotate_left(1);
+        let last = shifted[KNOTS - 2];
+        shifted[KNOTS - 1] = last;
+        let mut candidates: Vec<Plan> = vec![shifted.clone()];
+        for c in 1..CANDIDATES {
+            let plan: Plan = match c % 4 {
+                0 => {
+                    let a = self.random_action();
+                    vec![a; KNOTS]
+                }
+                1 => (0..KNOTS).map(|_| self.random_action()).collect(),
+                k => {
+                    let std = if k == 2 { 0.2 } else { 0.6 };
+                    let n = Normal::new(0.0, std).expect("valid std");
+                    shifted
+                        .iter()
+                        .map(|knot| {
+                            let mut a = *knot;
+                            for x in a.iter_mut() {
+                                *x += n.sample(&mut self.rng);
+                            }
+                            self.clip(&mut a);
+                            a
+                        })
+                        .collect()
+                }
+            };
+            candidates.push(plan);
+        }
+        let mut best = (f32::NEG_INFINITY, 0);
+        for (i, plan) in candidates.iter().enumerate() {
+            let s = self.score(&start, t, plan);
+            if s > best.0 {
+                best = (s, i);
+            }
+        }
+        self.best = candidates.swap_remove(best.1);
+    }
+}
+
+impl Demonstrator for Planner {
+    fn reset(&mut self) {
+        self.episode += 1;
+        self.rng = ChaCha8Rng::seed_from_u64(self.episode);
+        self.best = vec![[0.0; ACTION_DIM]; KNOTS];
+        self.step = 0;
+    }
+
+    fn act(&mut self, obs: &Observation) -> Vec<f32> {
+        if self.step.is_multiple_of(KNOT) {
+            let state = &obs.critic[POLICY_OBS_DIM..POLICY_OBS_DIM + STATE_DIM];
+            let t = (obs.critic[POLICY_OBS_DIM + STATE_DIM] * MAX_EPISODE_STEPS as f32).round();
+            self.replan(state, t as usize);
+        }
+        // The next replan shifts the plan past this knot.
+        self.step += 1;
+        self.best[0].to_vec()
+    }
+}
