@@ -10,11 +10,24 @@ use rtexpo_nets::FlowConfig;
 use rtexpo_nets::bc::BcConfig;
 use serde::{Deserialize, Serialize};
 
-/// The embedded default configurations, by task name.
-const EMBEDDED: &[(&str, &str)] = &[(
-    "ball_balance",
-    include_str!("../../../deploy/config/ball_balance.toml"),
-)];
+/// The embedded default configurations, by task name (`kinetix` serves every
+/// `kinetix/<level>`).
+const EMBEDDED: &[(&str, &str)] = &[
+    (
+        "ball_balance",
+        include_str!("../../../deploy/config/ball_balance.toml"),
+    ),
+    ("kinetix", include_str!("../../../deploy/config/kinetix.toml")),
+];
+
+/// The config family of a task: `kinetix` for `kinetix/<level>`, else the task itself.
+fn family(task: &str) -> &str {
+    if task.starts_with("kinetix/") {
+        "kinetix"
+    } else {
+        task
+    }
+}
 
 /// Chunking and latency.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -348,7 +361,7 @@ pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
                 .map_err(|e| anyhow!("config {}: cannot read: {e}", path.display()))?;
             parse(&text, &path.display().to_string())?
         }
-        None => match EMBEDDED.iter().find(|(name, _)| *name == task) {
+        None => match EMBEDDED.iter().find(|(name, _)| *name == family(task)) {
             Some((name, text)) => parse(text, &format!("(embedded {name}.toml)"))?,
             None => TaskConfig {
                 task: task.to_string(),
@@ -362,11 +375,14 @@ pub fn load(task: &str, path: Option<&Path>) -> Result<TaskConfig> {
         },
     };
     ensure!(
-        config.task == task,
+        config.task == task || config.task == family(task),
         "config is for task '{}', not '{task}'",
         config.task
     );
-    Ok(config)
+    Ok(TaskConfig {
+        task: task.to_string(),
+        ..config
+    })
 }
 
 #[cfg(test)]

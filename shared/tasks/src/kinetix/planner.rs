@@ -1,8 +1,8 @@
 //! The Kinetix demonstrator: a sampling planner (model-predictive control by random shooting)
 //! on a copy of the level's rapier world.
 //!
-//! Every `KNOT` control steps it restores its model world from the critic observation's raw
-//! shape states, scores `CANDIDATES` piecewise-constant action plans of `KNOTS` knots each
+//! Every `knot` control steps it restores its model world from the critic observation's raw
+//! shape states, scores `candidates` piecewise-constant action plans of `knots` knots each
 //! (the previous best plan shifted by one knot, perturbations of it at two scales, and constant
 //! plans), and keeps the best. A plan's score: reaching blue scores high, earlier higher;
 //! touching red scores low, later less low; otherwise minus the closest green-blue distance
@@ -20,15 +20,47 @@ use super::world::{KinetixWorld, STATE_DIM};
 use super::{ACTION_DIM, MAX_EPISODE_STEPS, POLICY_OBS_DIM, action_mask, control_step};
 use crate::{Demonstrator, Observation};
 
-/// Control steps per knot (the planner replans at every knot).
-pub const KNOT: usize = 4;
-/// Knots per plan (horizon KNOT x KNOTS control steps).
-pub const KNOTS: usize = 12;
-pub const CANDIDATES: usize = 32;
+/// How a planner searches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerParams {
+    /// Control steps per knot (the planner replans at every knot).
+    pub knot: usize,
+    /// Knots per plan (horizon knot x knots control steps).
+    pub knots: usize,
+    /// Plans scored per replan.
+    pub candidates: usize,
+}
+
+impl PlannerParams {
+    /// The setting used for `level` (a longer or finer search where the level needs it).
+    pub fn for_level(level: &str) -> Self {
+        let default = Self {
+            knot: 4,
+            knots: 12,
+            candidates: 32,
+        };
+        match level {
+            // The box must be bounced far: a longer horizon, coarser knots, more plans.
+            "trampoline" => Self {
+                knot: 8,
+                knots: 16,
+                candidates: 48,
+            },
+            // Grasping needs quicker corrections.
+            "grasp_easy" => Self {
+                knot: 2,
+                knots: 16,
+                candidates: 32,
+            },
+            _ => default,
+        }
+    }
+}
 
 type Plan = Vec<[f32; ACTION_DIM]>;
 
 pub struct Planner {
+    params: PlannerParams,
     initial: KinetixWorld,
     mask: [f32; ACTION_DIM],
     low: [f32; ACTION_DIM],
@@ -40,14 +72,21 @@ pub struct Planner {
 
 impl Planner {
     pub fn new(level: Arc<Level>) -> Self {
+        let params = PlannerParams::for_level(&level.name);
+        Self::with_params(level, params)
+    }
+
+    pub fn with_params(level: Arc<Level>, params: PlannerParams) -> Self {
+        assert!(params.knot > 0 && params.knots > 1 && params.candidates > 0);
         let mut mask = [0.0; ACTION_DIM];
         mask.copy_from_slice(&action_mask(&level));
         let low = [-1.0, -1.0, -1.0, -1.0, 0.0, 0.0];
         Self {
+            params,
             initial: KinetixWorld::new(level),
             mask,
             low,
-            best: vec![[0.0; ACTION_DIM]; KNOTS],
+            best: vec![[0.0; ACTION_DIM]; params.knots],
             step: 0,
             episode: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -63,10 +102,11 @@ impl Planner {
     /// Score of `plan` from the model world `start` at episode step `t`.
     fn score(&self, start: &KinetixWorld, t: usize, plan: &Plan) -> f32 {
         let mut w = start.clone();
-        let mut closest = w.green_blue_distance();
+        // (Collider poses follow a restored state only after the first step.)
+        let mut closest = f32::INFINITY;
         let mut k = 0;
         for knot in plan {
-            for _ in 0..KNOT {
+            for _ in 0..self.params.knot {
                 if t + k >= MAX_EPISODE_STEPS {
                     return -closest - 0.3 * w.green_blue_distance();
                 }
@@ -99,16 +139,16 @@ impl Planner {
         // Shift the previous best by one knot.
         let mut shifted = self.best.clone();
         shifted.rotate_left(1);
-        let last = shifted[KNOTS - 2];
-        shifted[KNOTS - 1] = last;
+        let n = self.params.knots;
+        shifted[n - 1] = shifted[n - 2];
         let mut candidates: Vec<Plan> = vec![shifted.clone()];
-        for c in 1..CANDIDATES {
+        for c in 1..self.params.candidates {
             let plan: Plan = match c % 4 {
                 0 => {
                     let a = self.random_action();
-                    vec![a; KNOTS]
+                    vec![a; n]
                 }
-                1 => (0..KNOTS).map(|_| self.random_action()).collect(),
+                1 => (0..n).map(|_| self.random_action()).collect(),
                 k => {
                     let std = if k == 2 { 0.2 } else { 0.6 };
                     let n = Normal::new(0.0, std).expect("valid std");
@@ -142,12 +182,12 @@ impl Demonstrator for Planner {
     fn reset(&mut self) {
         self.episode += 1;
         self.rng = ChaCha8Rng::seed_from_u64(self.episode);
-        self.best = vec![[0.0; ACTION_DIM]; KNOTS];
+        self.best = vec![[0.0; ACTION_DIM]; self.params.knots];
         self.step = 0;
     }
 
     fn act(&mut self, obs: &Observation) -> Vec<f32> {
-        if self.step.is_multiple_of(KNOT) {
+        if self.step.is_multiple_of(self.params.knot) {
             let state = &obs.critic[POLICY_OBS_DIM..POLICY_OBS_DIM + STATE_DIM];
             let t = (obs.critic[POLICY_OBS_DIM + STATE_DIM] * MAX_EPISODE_STEPS as f32).round();
             self.replan(state, t as usize);

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use rapier2d::math::{Pose, Vector};
 use rapier2d::parry::query;
 use rapier2d::prelude::{
-    ColliderBuilder, ColliderHandle, FixedJointBuilder, GenericJoint, Group, InteractionGroups,
+    CoefficientCombineRule, ColliderBuilder, ColliderHandle, FixedJointBuilder, GenericJoint, Group, InteractionGroups,
     InteractionTestMode, MassProperties, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder,
     RigidBodyHandle,
 };
@@ -26,6 +26,7 @@ const BASE_MOTOR_SPEED: f32 = 6.0;
 const BASE_MOTOR_POWER: f32 = 900.0;
 const BASE_THRUSTER_POWER: f32 = 10.0;
 const MOTOR_DECAY: f32 = 0.1;
+const BASE_FRICTION: f32 = 0.4;
 const MOTOR_JOINT_LIMIT: f32 = 0.1;
 /// Kinetix clips velocities after each step.
 const CLIP_VELOCITY: f32 = 100.0;
@@ -140,8 +141,11 @@ impl KinetixWorld {
             };
             let collider = builder
                 .density(0.0)
-                .friction(s.friction)
+                // Jax2D: mu = |(0.4 f_a, 0.4 f_b)|, exact here for equal frictions (rapier
+                // averages); restitution: the smaller of the two.
+                .friction(s.friction * BASE_FRICTION * std::f32::consts::SQRT_2)
                 .restitution(s.restitution)
+                .restitution_combine_rule(CoefficientCombineRule::Min)
                 .collision_groups(groups)
                 .user_data(i as u128);
             colliders[i] = Some(world.insert_collider(collider, Some(handle)));

@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""render-f3.py DIR: the [F3] Kinetix table (markdown) from DIR/{demonstrator,data,eval}."""
+import json
+import os
+import sys
+
+d = sys.argv[1]
+levels = ["car_launch", "cartpole_thrust", "catapult", "catcher_v3", "h17_unicycle",
+          "hard_lunar_lander", "mjc_half_cheetah", "trampoline", "chain_lander", "grasp_easy"]
+
+
+def load(path):
+    return json.load(open(path)) if os.path.exists(path) else None
+
+
+def commit(path):
+    return open(path).read().strip() if os.path.exists(path) else None
+
+
+cols = ["demonstrator d=0", "pretrained d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]
+rows, sums, counts, commits = [], [0.0] * 5, [0] * 5, set()
+for l in levels:
+    cells = [None] * 5
+    demo = load(f"{d}/demonstrator/{l}.json")
+    if demo:
+        cells[0] = (demo["successes"], demo["episodes"])
+        commits.add(commit(f"{d}/demonstrator/{l}.commit"))
+    ev = f"{d}/eval/{l}.jsonl"
+    if os.path.exists(ev):
+        commits.add(commit(f"{d}/eval/{l}.commit"))
+        for line in open(ev):
+            c = json.loads(line)
+            key = {(0, "naive"): 1, (4, "naive"): 2, (4, "rtc-guided"): 3, (4, "rtc-prefix"): 4}.get(
+                (c["delay"], c["mode"]))
+            if key is not None:
+                cells[key] = (c["successes"], c["episodes"])
+    text = []
+    for i, c in enumerate(cells):
+        if c is None:
+            text.append("–")
+        else:
+            text.append(f"{100 * c[0] / c[1]:.0f}%")
+            sums[i] += 100 * c[0] / c[1]
+            counts[i] += 1
+    rows.append(f"| {l} | " + " | ".join(text) + " |")
+avg = [f"**{s / n:.1f}%** ({n} levels)" if n else "–" for s, n in zip(sums, counts)]
+print("| level | " + " | ".join(cols) + " |")
+print("|---|" + "---|" * len(cols))
+print("\n".join(rows))
+print("| average | " + " | ".join(avg) + " |")
+print("| paper average | – | 90.7% (BC d=0) | 55.2% (BC d=4) | – | 80.0% (RTC d=4) |")
+print()
+print(f"Commits: {', '.join(sorted(c for c in commits if c))}. 100 episodes per cell; demonstrator "
+      "episode seeds 0..99, policy evaluation seeds 1000000..1000099; action noise std 0.1 "
+      "(the task's) in every cell.")
+times = [load(f"{d}/data/{l}.json") for l in levels]
+times = [t for t in times if t]
+if times:
+    demos = sum(t["demos_s"] for t in times)
+    pre = sum(t["pretrain_s"] for t in times)
+    print()
+    print(f"Data for {len(times)} level(s): demos {demos / 60:.1f} min in total "
+          f"({', '.join(f'{t['level']} {t['demos_s']} s' for t in times)}); "
+          f"pretraining {pre / 60:.1f} min in total.")

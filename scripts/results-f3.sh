@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# Regenerates the [F3] sections of docs/RESULTS.md (the 10 Kinetix levels) from commands run here.
+# Usage:
+#   scripts/results-f3.sh demonstrator [LEVELS...]  the planner demonstrator, 100 episodes a level
+#                                                 (rtexpo rollout --policy demo --json)
+#   scripts/results-f3.sh data [LEVELS...]          demos + pretrained checkpoint per level
+#                                                 (make demos pretrain TASK=kinetix/L), timed
+#   scripts/results-f3.sh eval [LEVELS...]          the pretrained policy: d = 0 naive; d = 4 naive,
+#                                                 rtc-guided, rtc-prefix (C = 4), 100 episodes a cell
+#   scripts/results-f3.sh render                    renders the table from runs/f3/
+#   scripts/results-f3.sh filmstrips [LEVELS...]    docs/kinetix/<level>.png (pretrained if present)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=target/release/rtexpo
+RESULTS=docs/RESULTS.md
+LEVELS_ALL="car_launch cartpole_thrust catapult catcher_v3 h17_unicycle hard_lunar_lander mjc_half_cheetah trampoline chain_lander grasp_easy"
+commit=$(git rev-parse --short HEAD)
+dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
+make build >/dev/null
+cmd=${1:-render}
+shift || true
+levels=${*:-$LEVELS_ALL}
+mkdir -p runs/f3/demonstrator runs/f3/data runs/f3/eval
+
+render() {
+  out=$(mktemp)
+  python3 scripts/render-f3.py runs/f3 > "$out"
+  python3 scripts/replace-section.py "$RESULTS" F3-KINETIX "$out"
+}
+
+case "$cmd" in
+  demonstrator)
+    for l in $levels; do
+      $BIN rollout --task kinetix/"$l" --policy demo --episodes 100 --seed 0 --json \
+        > runs/f3/demonstrator/"$l".json 2>/dev/null
+      echo "$commit$dirty" > runs/f3/demonstrator/"$l".commit
+      cat runs/f3/demonstrator/"$l".json
+    done
+    render
+    ;;
+  data)
+    for l in $levels; do
+      start=$(date +%s)
+      make --no-print-directory demos TASK=kinetix/"$l" > runs/f3/data/"$l".demos.log 2>&1
+      mid=$(date +%s)
+      make --no-print-directory pretrain TASK=kinetix/"$l" > runs/f3/data/"$l".pretrain.log 2>&1
+      end=$(date +%s)
+      echo "{\"level\": \"$l\", \"demos_s\": $((mid - start)), \"pretrain_s\": $((end - mid)), \"commit\": \"$commit$dirty\"}" \
+        > runs/f3/data/"$l".json
+      cat runs/f3/data/"$l".json
+    done
+    render
+    ;;
+  eval)
+    for l in $levels; do
+      ckpt=runs/kinetix/"$l"/pretrained.ckpt
+      {
+        $BIN eval --task kinetix/"$l" --checkpoint "$ckpt" --delay 0 --exec-horizon 4 \
+          --mode naive --episodes 100 --json 2>/dev/null
+        $BIN eval --task kinetix/"$l" --checkpoint "$ckpt" --delay 4 --exec-horizon 4 \
+          --mode naive,rtc-guided,rtc-prefix --episodes 100 --json 2>/dev/null
+      } > runs/f3/eval/"$l".jsonl
+      echo "$commit$dirty" > runs/f3/eval/"$l".commit
+      cat runs/f3/eval/"$l".jsonl
+    done
+    render
+    ;;
+  render) render ;;
+  filmstrips)
+    mkdir -p docs/kinetix
+    for l in $levels; do
+      ckpt=runs/kinetix/"$l"/pretrained.ckpt
+      extra=()
+      [ -f "$ckpt" ] && extra=(--checkpoint "$ckpt")
+      $BIN render --task kinetix/"$l" "${extra[@]}" --out docs/kinetix/"$l".png
+    done
+    ;;
+  *) echo "unknown subcommand '$cmd'" >&2; exit 2 ;;
+esac
