@@ -17,7 +17,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         "ball_balance",
         include_str!("../../../deploy/config/ball_balance.toml"),
     ),
-    ("kinetix", include_str!("../../../deploy/config/kinetix.toml")),
+    (
+        "kinetix",
+        include_str!("../../../deploy/config/kinetix.toml"),
+    ),
 ];
 
 /// The config family of a task: `kinetix` for `kinetix/<level>`, else the task itself.

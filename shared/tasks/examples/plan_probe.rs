@@ -38,7 +38,14 @@ fn main() {
                 let d = task.world().green_blue_distance();
                 let xs: Vec<String> = (0..16)
                     .filter(|i| st[i * 6] != 0.0)
-                    .map(|i| format!("{i}:({:.2},{:.2},{:.2})", st[i * 6], st[i * 6 + 1], st[i * 6 + 2]))
+                    .map(|i| {
+                        format!(
+                            "{i}:({:.2},{:.2},{:.2})",
+                            st[i * 6],
+                            st[i * 6 + 1],
+                            st[i * 6 + 2]
+                        )
+                    })
                     .collect();
                 println!("t={len} d={d:.2} {}", xs.join(" "));
             }

@@ -230,3 +230,6 @@ impl Task for KinetixTask {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -11,9 +11,9 @@ use std::sync::Arc;
 use rapier2d::math::{Pose, Vector};
 use rapier2d::parry::query;
 use rapier2d::prelude::{
-    CoefficientCombineRule, ColliderBuilder, ColliderHandle, FixedJointBuilder, GenericJoint, Group, InteractionGroups,
-    InteractionTestMode, MassProperties, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder,
-    RigidBodyHandle,
+    CoefficientCombineRule, ColliderBuilder, ColliderHandle, FixedJointBuilder, GenericJoint,
+    Group, InteractionGroups, InteractionTestMode, MassProperties, PhysicsWorld,
+    RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle,
 };
 
 use super::level::{Geometry, Level, NUM_MOTOR_BINDINGS, NUM_SHAPES, Role};
@@ -27,6 +27,9 @@ const BASE_MOTOR_POWER: f32 = 900.0;
 const BASE_THRUSTER_POWER: f32 = 10.0;
 const MOTOR_DECAY: f32 = 0.1;
 const BASE_FRICTION: f32 = 0.4;
+/// Shapes closer than this touch (Kinetix's `slop`); rapier also keeps speculative contacts
+/// a little further apart, which do not count.
+const TOUCH_DISTANCE: f32 = 0.01;
 const MOTOR_JOINT_LIMIT: f32 = 0.1;
 /// Kinetix clips velocities after each step.
 const CLIP_VELOCITY: f32 = 100.0;
@@ -348,7 +351,8 @@ impl KinetixWorld {
         self.world
             .narrow_phase
             .contact_pair(a, b)
-            .is_some_and(|p| p.has_any_active_contact())
+            .and_then(|p| p.find_deepest_contact())
+            .is_some_and(|(_, c)| c.dist <= TOUCH_DISTANCE)
     }
 
     fn shapes_with(&self, role: Role) -> impl Iterator<Item = usize> + '_ {
@@ -394,13 +398,33 @@ impl KinetixWorld {
         }
     }
 
-    /// Places shape `i` at `position` (tests and constructed situations).
+    /// Moves shape `i` to `position` together with every shape joined to it (directly or
+    /// through others), at rest (tests and constructed situations).
     pub fn place(&mut self, i: usize, position: [f32; 2]) {
-        if let Some(h) = self.bodies[i] {
-            let b = &mut self.world.bodies[h];
-            let angle = b.rotation().angle();
-            b.set_position(Pose::new(Vector::from(position), angle), true);
-            b.set_linvel(Vector::ZERO, true);
+        let Some(pose) = self.pose(i) else { return };
+        let delta = Vector::from(position) - pose.translation;
+        let mut group = vec![i];
+        let mut k = 0;
+        while k < group.len() {
+            for j in self.level.joints.iter().filter(|j| j.active) {
+                for (x, y) in [(j.a, j.b), (j.b, j.a)] {
+                    if x == group[k] && !group.contains(&y) {
+                        group.push(y);
+                    }
+                }
+            }
+            k += 1;
+        }
+        for s in group {
+            if let Some(h) = self.bodies[s] {
+                let b = &mut self.world.bodies[h];
+                if b.is_dynamic() {
+                    let p = *b.position();
+                    b.set_position(Pose::from_parts(p.translation + delta, p.rotation), true);
+                    b.set_linvel(Vector::ZERO, true);
+                    b.set_angvel(0.0, true);
+                }
+            }
         }
     }
 }
