@@ -5,6 +5,7 @@ mod bench_system;
 mod demos;
 mod eval;
 mod pretrain;
+mod render;
 mod report;
 mod rollout;
 mod train;
@@ -35,6 +36,8 @@ enum Command {
     /// Run a per-step policy (zero, random, constant, demo) on a task, optionally on delayed
     /// observations.
     Rollout(rollout::Args),
+    /// Draw a filmstrip PNG of one Kinetix episode (demonstrator or base policy).
+    Render(render::Args),
     /// Fine-tune online with Real-Time EXPO-FT: launches the learner, the inference server and
     /// the actors, shows progress, prints the evaluation table.
     Train(train::Args),
@@ -58,6 +61,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Train(args) => train::run(args),
+        Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::RemoveDomain { prefix } => rtexpo_ipc::remove_domain(&prefix)
             .map(|r| eprintln!("{prefix}: {r:?}"))

@@ -118,3 +118,17 @@ mod tests {
         );
     }
 }
+
+/// Makes the embedded font (DejaVu Sans Mono, `cli/assets/fonts/`, its licence beside it) the
+/// "sans-serif" family of every plot and picture.
+pub fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let font: &'static [u8] = include_bytes!("../assets/fonts/DejaVuSansMono.ttf");
+        if plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, font)
+            .is_err()
+        {
+            eprintln!("warning: the embedded font did not load; pictures have no text");
+        }
+    });
+}

@@ -40,13 +40,24 @@ impl PlannerParams {
             candidates: 32,
         };
         match level {
+            // The ball is thrown once: see its whole flight and the plank's fall.
+            "catapult" => Self {
+                knot: 4,
+                knots: 20,
+                candidates: 48,
+            },
             // The box must be bounced far: a longer horizon, coarser knots, more plans.
             "trampoline" => Self {
                 knot: 8,
-                knots: 16,
+                knots: 20,
+                candidates: 64,
+            },
+            // Catching and grasping need quicker corrections.
+            "catcher_v3" => Self {
+                knot: 2,
+                knots: 24,
                 candidates: 48,
             },
-            // Grasping needs quicker corrections.
             "grasp_easy" => Self {
                 knot: 2,
                 knots: 16,
