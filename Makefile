@@ -8,6 +8,8 @@ RUNS    ?= runs
 EPISODES ?= 100
 ACTORS  ?= 1
 SEED    ?= 0
+# The deployment delay of the task's config: 4 for the Kinetix levels, 5 for ball balancing.
+DELAY   ?= $(if $(findstring kinetix/,$(TASK)),4,5)
 BIN     := target/release/rtexpo
 TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
@@ -21,9 +23,10 @@ run: $(CKPT)
 	$(BIN) train --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --actors $(ACTORS) \
 		--seed $(SEED) --out $(TASKDIR)/train-seed$(SEED)
 
-## eval: the pretrained policy alone, every execution mode, d = 0 and 5
+## eval: the pretrained policy alone, every execution mode, d = 0 and the task's delay
+## (C from the task's config)
 eval: $(CKPT)
-	$(BIN) eval --task $(TASK) --checkpoint $(CKPT) --delay 0,5 --exec-horizon 8 \
+	$(BIN) eval --task $(TASK) --checkpoint $(CKPT) --delay 0,$(DELAY) \
 		--mode naive,rtc-guided,rtc-prefix --episodes $(EPISODES)
 
 build:

@@ -25,9 +25,9 @@ pub struct Args {
     /// Inference delay d in control steps (comma-separated for several).
     #[arg(long, value_delimiter = ',', default_value = "0")]
     delay: Vec<usize>,
-    /// Execution horizon C.
-    #[arg(long, default_value_t = 8)]
-    exec_horizon: usize,
+    /// Execution horizon C (default: the task config's).
+    #[arg(long)]
+    exec_horizon: Option<usize>,
     /// naive | rtc-guided | rtc-prefix (comma-separated for several).
     #[arg(long, value_delimiter = ',', default_value = "rtc-prefix")]
     mode: Vec<ExecMode>,
@@ -78,7 +78,7 @@ fn run_cell(
         task: args.task.clone(),
         mode: mode.to_string(),
         delay: timing.delay,
-        exec_horizon: args.exec_horizon,
+        exec_horizon: timing.exec_horizon,
         episodes: args.episodes,
         successes,
         success_rate: successes as f64 / args.episodes as f64,
@@ -156,6 +156,10 @@ pub fn run(args: Args) -> Result<()> {
         args.task
     );
     let mut task = rtexpo_tasks::make_task(&args.task)?;
+    let exec_horizon = match args.exec_horizon {
+        Some(c) => c,
+        None => rtexpo_config::load(&args.task, None)?.chunk.exec_horizon,
+    };
     ensure!(
         task.spec().policy_obs_dim == policy.config.obs_dim
             && task.spec().action_dim == policy.config.action_dim,
@@ -186,7 +190,7 @@ pub fn run(args: Args) -> Result<()> {
     for &delay in &args.delay {
         let timing = ChunkDelay {
             delay,
-            exec_horizon: args.exec_horizon,
+            exec_horizon,
         };
         timing.validate(policy.horizon())?;
         for &mode in &args.mode {

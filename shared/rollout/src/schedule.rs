@@ -113,6 +113,33 @@ struct Active {
     window_end: usize,
 }
 
+/// Asks `source` at time `t` for the chunk that follows `active`: the observation now and the
+/// `d` actions still to run as its prefix.
+fn request_next(
+    source: &mut dyn ChunkSource,
+    obs: &Observation,
+    active: &Active,
+    t: usize,
+    timing: ChunkDelay,
+    a: usize,
+    index: usize,
+) -> Result<Active> {
+    let (d, c) = (timing.delay, timing.exec_horizon);
+    let previous = &active.actions[(t - active.start) * a..];
+    source.request(&NextChunk {
+        obs,
+        prefix: &previous[..d * a],
+        previous,
+        d,
+        index,
+    })?;
+    Ok(Active {
+        actions: Vec::new(),
+        start: t,
+        window_end: t + d + c,
+    })
+}
+
 /// Runs one episode of `task` under the chunk-delay condition.
 pub fn run_episode(
     task: &mut dyn Task,
@@ -152,22 +179,11 @@ pub fn run_episode(
     let mut outcome = EpisodeOutcome::new(seed);
     let mut index = 1;
     for t in 0.. {
-        if t + d == active.window_end {
-            let offset = t - active.start;
-            let previous = &active.actions[offset * a..];
-            source.request(&NextChunk {
-                obs: &obs,
-                prefix: &previous[..d * a],
-                previous,
-                d,
-                index,
-            })?;
+        // The next chunk is requested d steps before the active window ends. With d == C that
+        // step is the boundary itself, after the switch, so check before and after it.
+        if t + d == active.window_end && pending.is_none() {
+            pending = Some(request_next(source, &obs, &active, t, timing, a, index)?);
             index += 1;
-            pending = Some(Active {
-                actions: Vec::new(),
-                start: t,
-                window_end: t + d + c,
-            });
         }
         if t == active.window_end {
             let mut next = pending
@@ -176,6 +192,10 @@ pub fn run_episode(
             next.actions = source.take(&obs)?;
             check(&next.actions)?;
             active = next;
+        }
+        if t + d == active.window_end && pending.is_none() {
+            pending = Some(request_next(source, &obs, &active, t, timing, a, index)?);
+            index += 1;
         }
         let i = t - active.start;
         let action = &active.actions[i * a..(i + 1) * a];
@@ -188,4 +208,104 @@ pub fn run_episode(
         }
     }
     Ok(outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rtexpo_tasks::TaskSpec;
+
+    /// A one-dimensional task that records the actions it is given.
+    struct Tape {
+        spec: TaskSpec,
+        actions: Vec<f32>,
+    }
+
+    impl Task for Tape {
+        fn spec(&self) -> &TaskSpec {
+            &self.spec
+        }
+        fn reset(&mut self, _seed: u64) -> Observation {
+            self.actions.clear();
+            Observation {
+                policy: vec![0.0],
+                critic: vec![0.0],
+            }
+        }
+        fn step(&mut self, action: &[f32]) -> Step {
+            self.actions.push(action[0]);
+            Step {
+                obs: Observation {
+                    policy: vec![self.actions.len() as f32],
+                    critic: vec![0.0],
+                },
+                reward: 0.0,
+                terminated: false,
+                truncated: self.actions.len() == 40,
+                success: false,
+            }
+        }
+    }
+
+    /// Chunks whose action at position i requested at time t is `1000 * t + i`.
+    struct Clock {
+        horizon: usize,
+        requests: Vec<(usize, usize)>,
+        now: usize,
+    }
+
+    impl ChunkSource for Clock {
+        fn request(&mut self, next: &NextChunk) -> Result<()> {
+            self.now = next.obs.policy[0] as usize;
+            self.requests.push((self.now, next.d));
+            Ok(())
+        }
+        fn take(&mut self, _latest: &Observation) -> Result<Vec<f32>> {
+            Ok((0..self.horizon)
+                .map(|i| (1000 * self.now + i) as f32)
+                .collect())
+        }
+    }
+
+    #[test]
+    fn every_window_runs_positions_d_to_d_plus_c_of_a_chunk_asked_d_steps_earlier() {
+        for (d, c, h) in [(4, 4, 8), (5, 8, 16), (0, 4, 8), (1, 3, 8)] {
+            let mut task = Tape {
+                spec: TaskSpec {
+                    name: "tape".into(),
+                    action_dim: 1,
+                    policy_obs_dim: 1,
+                    critic_obs_dim: 1,
+                    action_mask: vec![1.0],
+                    action_low: vec![-1e9],
+                    action_high: vec![1e9],
+                    max_episode_steps: 40,
+                    control_hz: 30.0,
+                },
+                actions: Vec::new(),
+            };
+            let mut source = Clock {
+                horizon: h,
+                requests: Vec::new(),
+                now: 0,
+            };
+            let timing = ChunkDelay {
+                delay: d,
+                exec_horizon: c,
+            };
+            run_episode(&mut task, &mut source, timing, h, 0).unwrap();
+            assert_eq!(task.actions.len(), 40, "d={d} C={c}");
+            for (t, &x) in task.actions.iter().enumerate() {
+                let (asked, pos) = (x as usize / 1000, x as usize % 1000);
+                if t < c {
+                    assert_eq!((asked, pos), (0, t), "first chunk, d={d} C={c} t={t}");
+                } else {
+                    let boundary = c + (t - c) / c * c;
+                    assert_eq!(asked, boundary - d, "asked d before the boundary, t={t}");
+                    assert_eq!(pos, t - asked, "d={d} C={c} t={t}");
+                    assert!((d..d + c).contains(&pos), "window [d, d+C), t={t}");
+                }
+            }
+        }
+    }
 }

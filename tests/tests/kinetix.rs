@@ -1,0 +1,133 @@
+//! The Kinetix levels through the command line: demos -> pretrain -> eval -> render on one
+//! level, the rollout sanity tool, and a damaged level name.
+
+use rtexpo_tests::{Scratch, ok, one_line_error, rtexpo};
+
+/// A small model and budget for `kinetix/<level>` (the family's config).
+const SMALL_KINETIX: &str = r#"
+task = "kinetix"
+[chunk]
+horizon = 8
+exec_horizon = 4
+delay = 4
+max_prefix = 4
+flow_steps = 4
+[model]
+channel_dim = 32
+channel_hidden_dim = 64
+token_hidden_dim = 16
+num_blocks = 2
+[demos]
+episodes = 3
+[pretrain]
+steps = 20
+batch_size = 16
+success_only = false
+[pretrain.optimizer]
+warmup_steps = 5
+"#;
+
+fn is_png(path: &std::path::Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
+}
+
+#[test]
+fn kinetix_level_demos_pretrain_eval_render() {
+    let dir = Scratch::new("kinetix");
+    let cfg = dir.path("small.toml");
+    std::fs::write(&cfg, SMALL_KINETIX).unwrap();
+    let (cfg, demos, ckpt) = (
+        cfg.to_str().unwrap(),
+        dir.path("d.mcap"),
+        dir.path("p.ckpt"),
+    );
+    let (demos, ckpt) = (demos.to_str().unwrap(), ckpt.to_str().unwrap());
+    let task = "kinetix/hard_lunar_lander";
+
+    let out = ok(rtexpo(&[
+        "demos", "--task", task, "--out", demos, "--config", cfg,
+    ]));
+    assert!(out.contains("3 episodes"), "{out}");
+    let out = ok(rtexpo(&[
+        "pretrain", "--task", task, "--demos", demos, "--out", ckpt, "--config", cfg,
+    ]));
+    assert!(out.contains("20 steps"), "{out}");
+    let out = ok(rtexpo(&[
+        "eval",
+        "--task",
+        task,
+        "--checkpoint",
+        ckpt,
+        "--delay",
+        "0,4",
+        "--mode",
+        "naive,rtc-prefix",
+        "--episodes",
+        "2",
+        "--json",
+    ]));
+    let cells: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(cells.len(), 4, "{out}");
+    assert!(
+        cells.iter().all(|c| c["exec_horizon"] == 4),
+        "C from the task config: {out}"
+    );
+
+    for (name, extra) in [("demo.png", None), ("policy.png", Some(ckpt))] {
+        let png = dir.path(name);
+        let mut args = vec!["render", "--task", task, "--frames", "4", "--out"];
+        args.push(png.to_str().unwrap());
+        if let Some(c) = extra {
+            args.extend(["--checkpoint", c]);
+        }
+        let out = ok(rtexpo(&args));
+        assert!(out.contains("4 frames"), "{out}");
+        assert!(is_png(&png), "{name} is a PNG");
+    }
+}
+
+#[test]
+fn rollout_runs_open_loop_policies_on_a_level() {
+    for policy in ["zero", "random", "constant:0,0,0,0,0.6,0.6"] {
+        let out = ok(rtexpo(&[
+            "rollout",
+            "--task",
+            "kinetix/hard_lunar_lander",
+            "--policy",
+            policy,
+            "--episodes",
+            "3",
+            "--json",
+        ]));
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let rates = v["success_rate"].as_f64().unwrap()
+            + v["failure_rate"].as_f64().unwrap()
+            + v["timeout_rate"].as_f64().unwrap();
+        assert!((rates - 1.0).abs() < 1e-9, "{v}");
+        assert!(v["mean_length"].as_f64().unwrap() > 0.0);
+    }
+    let err = one_line_error(rtexpo(&[
+        "rollout",
+        "--task",
+        "kinetix/moon_base",
+        "--episodes",
+        "1",
+    ]));
+    assert!(
+        err.contains("unknown Kinetix level 'moon_base'") && err.contains("car_launch"),
+        "{err}"
+    );
+    let err = one_line_error(rtexpo(&[
+        "rollout",
+        "--task",
+        "kinetix/car_launch",
+        "--policy",
+        "constant:1,2",
+        "--episodes",
+        "1",
+    ]));
+    assert!(err.contains("6 action dims"), "{err}");
+}
