@@ -10,13 +10,28 @@ levels = ["car_launch", "cartpole_thrust", "catapult", "catcher_v3", "h17_unicyc
 
 
 def load(path):
-    return json.load(open(path)) if os.path.exists(path) else None
+    try:
+        return json.load(open(path))
+    except (OSError, ValueError):
+        return None  # not run yet, or still being written
 
 
 def commit(path):
     return open(path).read().strip() if os.path.exists(path) else None
 
 
+print("""## [F3] The 10 Kinetix levels on rapier2d <a id="f3"></a>
+
+Success per level, 100 episodes per cell, action noise std 0.1 (the task's) in every cell.
+Columns: the planner demonstrator at zero delay (`scripts/results-f3.sh demonstrator`, i.e.
+`rtexpo rollout --task kinetix/L --policy demo --episodes 100 --seed 0 --json`); the pretrained
+base policy (`scripts/results-f3.sh data`: `make demos pretrain TASK=kinetix/L`, 100 demos,
+1500 BC steps of batch 64, prefix d ~ U{0..4}) at d = 0 and at d = 4, C = 4 with the three
+execution modes (`scripts/results-f3.sh eval`: `rtexpo eval --task kinetix/L --checkpoint
+runs/kinetix/L/pretrained.ckpt --delay 0 --mode naive`, then `--delay 4 --mode
+naive,rtc-guided,rtc-prefix`, 100 episodes, seeds 1000000..1000099). `render` rebuilds the
+table from `runs/f3/`. A dash: not measured.
+""")
 cols = ["demonstrator d=0", "pretrained d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]
 rows, sums, counts, commits = [], [0.0] * 5, [0] * 5, set()
 for l in levels:
@@ -60,5 +75,5 @@ if times:
     pre = sum(t["pretrain_s"] for t in times)
     print()
     print(f"Data for {len(times)} level(s): demos {demos / 60:.1f} min in total "
-          f"({', '.join(f'{t['level']} {t['demos_s']} s' for t in times)}); "
+          "(" + ", ".join(f"{t['level']} {t['demos_s']} s" for t in times) + "); "
           f"pretraining {pre / 60:.1f} min in total.")
