@@ -106,19 +106,6 @@ pub fn progress(len: u64, what: &str) -> Progress {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn wilson_interval_brackets_the_rate() {
-        let (lo, hi) = super::wilson95(8, 30);
-        assert!(lo < 8.0 / 30.0 && 8.0 / 30.0 < hi);
-        assert!(
-            (lo - 0.142).abs() < 0.01 && (hi - 0.444).abs() < 0.01,
-            "{lo} {hi}"
-        );
-    }
-}
-
 /// Makes the embedded font (DejaVu Sans Mono, `cli/assets/fonts/`, its licence beside it) the
 /// "sans-serif" family of every plot and picture.
 pub fn register_font() {
@@ -131,4 +118,17 @@ pub fn register_font() {
             eprintln!("warning: the embedded font did not load; pictures have no text");
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn wilson_interval_brackets_the_rate() {
+        let (lo, hi) = super::wilson95(8, 30);
+        assert!(lo < 8.0 / 30.0 && 8.0 / 30.0 < hi);
+        assert!(
+            (lo - 0.142).abs() < 0.01 && (hi - 0.444).abs() < 0.01,
+            "{lo} {hi}"
+        );
+    }
 }

@@ -105,8 +105,8 @@ impl Planner {
     }
 
     fn clip(&self, a: &mut [f32; ACTION_DIM]) {
-        for i in 0..ACTION_DIM {
-            a[i] = a[i].clamp(self.low[i], 1.0) * self.mask[i];
+        for ((x, low), mask) in a.iter_mut().zip(self.low).zip(self.mask) {
+            *x = x.clamp(low, 1.0) * mask;
         }
     }
 

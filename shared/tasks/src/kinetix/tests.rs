@@ -33,7 +33,7 @@ fn every_level_loads_in_both_layouts() {
         assert_eq!(obs.critic.len(), CRITIC_OBS_DIM, "{name}");
         assert!(obs.policy.iter().all(|x| x.is_finite() && x.abs() <= 10.0));
         assert!(
-            task.spec().action_mask.iter().any(|&m| m == 1.0),
+            task.spec().action_mask.contains(&1.0),
             "{name}: no actuator"
         );
         if text.contains("\"version\"") {
