@@ -131,3 +131,31 @@ fn rollout_runs_open_loop_policies_on_a_level() {
     ]));
     assert!(err.contains("6 action dims"), "{err}");
 }
+
+#[test]
+fn a_level_file_with_a_bad_field_is_one_line_naming_file_and_field() {
+    let dir = Scratch::new("kinetix-file");
+    let good = include_str!("../../shared/tasks/levels/kinetix/h17_unicycle.json");
+    let file = dir.path("unicycle.json");
+    std::fs::write(&file, good).unwrap();
+    let task = format!("kinetix/{}", file.display());
+    ok(rtexpo(&[
+        "rollout",
+        "--task",
+        &task,
+        "--policy",
+        "zero",
+        "--episodes",
+        "1",
+    ]));
+
+    let mut v: serde_json::Value = serde_json::from_str(good).unwrap();
+    v["env_state"]["joint"][1]["is_fixed_joint"] = "yes".into();
+    std::fs::write(&file, v.to_string()).unwrap();
+    let err = one_line_error(rtexpo(&["rollout", "--task", &task, "--episodes", "1"]));
+    assert!(
+        err.contains(&format!("level {}", file.display()))
+            && err.contains("env_state.joint[1].is_fixed_joint: expected a bool"),
+        "{err}"
+    );
+}

@@ -29,7 +29,7 @@ use crate::{Observation, Step, Task, TaskSpec};
 use level::{Level, NUM_MOTOR_BINDINGS, NUM_THRUSTER_BINDINGS};
 use world::{Contacts, KinetixWorld, STATE_DIM};
 
-/// `--task` names are this prefix and a level name.
+/// `--task` names are this prefix and a level name (or the path of a level file).
 pub const PREFIX: &str = "kinetix/";
 pub const ACTION_DIM: usize = NUM_MOTOR_BINDINGS + NUM_THRUSTER_BINDINGS;
 pub const CONTROL_HZ: f64 = 30.0;
@@ -68,8 +68,18 @@ pub fn task_names() -> Vec<String> {
     LEVELS.iter().map(|(n, _)| format!("{PREFIX}{n}")).collect()
 }
 
-/// Parses the shipped level `name` (without the prefix).
+/// Parses the shipped level `name` (without the prefix), or the level file `name` if it ends
+/// in `.json` (`--task kinetix/path/to/level.json`).
 pub fn load_level(name: &str) -> Result<Arc<Level>> {
+    if name.ends_with(".json") {
+        let text =
+            std::fs::read_to_string(name).map_err(|e| anyhow!("level {name}: cannot read: {e}"))?;
+        let stem = std::path::Path::new(name)
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or(name);
+        return Ok(Arc::new(level::parse_level(&text, name, stem)?));
+    }
     let (_, text) = LEVELS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
         anyhow!(
             "unknown Kinetix level '{name}' (known: {})",
@@ -115,9 +125,11 @@ pub struct KinetixTask {
 }
 
 impl KinetixTask {
-    /// The shipped level `name` (without the prefix).
+    /// The level `name` (without the prefix): a shipped level or a `.json` file.
     pub fn new(name: &str) -> Result<Self> {
-        Ok(Self::from_level(load_level(name)?))
+        let mut task = Self::from_level(load_level(name)?);
+        task.spec.name = format!("{PREFIX}{name}");
+        Ok(task)
     }
 
     pub fn from_level(level: Arc<Level>) -> Self {
