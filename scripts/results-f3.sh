@@ -4,19 +4,29 @@
 #   scripts/results-f3.sh demonstrator [LEVELS...]  the planner demonstrator, 100 episodes a level
 #                                                 (rtexpo rollout --policy demo --json)
 #   scripts/results-f3.sh data [LEVELS...]          demos + pretrained checkpoint per level
-#                                                 (make demos pretrain TASK=kinetix/L), timed
+#                                                 (what make demos pretrain TASK=kinetix/L runs),
+#                                                 timed
+#   scripts/results-f3.sh pipeline [LEVELS...]      data, and eval of each level as soon as its
+#                                                 checkpoint exists (two jobs at a time)
 #   scripts/results-f3.sh eval [LEVELS...]          the pretrained policy: d = 0 naive; d = 4 naive,
 #                                                 rtc-guided, rtc-prefix (C = 4), 100 episodes a cell
 #   scripts/results-f3.sh render                    renders the table from runs/f3/
 #   scripts/results-f3.sh filmstrips [LEVELS...]    docs/kinetix/<level>.png (pretrained if present)
+#
+# The binary is built once and copied to runs/f3/bin-<commit>/, so long runs are not affected by
+# later edits of the tree (and every figure names the commit that made it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release/rtexpo
 RESULTS=docs/RESULTS.md
 LEVELS_ALL="car_launch cartpole_thrust catapult catcher_v3 h17_unicycle hard_lunar_lander mjc_half_cheetah trampoline chain_lander grasp_easy"
 commit=$(git rev-parse --short HEAD)
 dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
-make build >/dev/null
+BIN=runs/f3/bin-$commit$dirty/rtexpo
+if [ ! -x "$BIN" ]; then
+  make build >/dev/null
+  mkdir -p "$(dirname "$BIN")"
+  cp target/release/rtexpo "$BIN"
+fi
 cmd=${1:-render}
 shift || true
 levels=${*:-$LEVELS_ALL}
@@ -40,10 +50,14 @@ case "$cmd" in
     ;;
   data)
     for l in $levels; do
+      dir=runs/kinetix/"$l"
+      mkdir -p "$dir"
       start=$(date +%s)
-      make --no-print-directory demos TASK=kinetix/"$l" > runs/f3/data/"$l".demos.log 2>&1
+      # The commands of `make demos pretrain TASK=kinetix/$l`, with the frozen binary.
+      $BIN demos --task kinetix/"$l" --out "$dir"/demos.mcap > runs/f3/data/"$l".demos.log 2>&1
       mid=$(date +%s)
-      make --no-print-directory pretrain TASK=kinetix/"$l" > runs/f3/data/"$l".pretrain.log 2>&1
+      $BIN pretrain --task kinetix/"$l" --demos "$dir"/demos.mcap --out "$dir"/pretrained.ckpt \
+        > runs/f3/data/"$l".pretrain.log 2>&1
       end=$(date +%s)
       echo "{\"level\": \"$l\", \"demos_s\": $((mid - start)), \"pretrain_s\": $((end - mid)), \"commit\": \"$commit$dirty\"}" \
         > runs/f3/data/"$l".json
@@ -63,6 +77,17 @@ case "$cmd" in
       echo "$commit$dirty" > runs/f3/eval/"$l".commit
       cat runs/f3/eval/"$l".jsonl
     done
+    render
+    ;;
+  pipeline)
+    # Evaluate level k while level k+1 pretrains.
+    prev=""
+    for l in $levels; do
+      "$0" data "$l"
+      [ -n "$prev" ] && wait "$prev"
+      "$0" eval "$l" & prev=$!
+    done
+    [ -n "$prev" ] && wait "$prev"
     render
     ;;
   render) render ;;
