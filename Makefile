@@ -15,7 +15,7 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval clean-runs bench-nets bench-system
+.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system
 
 ## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
 ## inference server and $(ACTORS) actor(s) -> evaluation table. Ctrl-C stops all cleanly.
@@ -28,6 +28,13 @@ run: $(CKPT)
 eval: $(CKPT)
 	$(BIN) eval --task $(TASK) --checkpoint $(CKPT) --delay 0,$(DELAY) \
 		--mode naive,rtc-guided,rtc-prefix --episodes $(EPISODES)
+
+## inspect: `rtexpo inspect summary` of the latest run's logs (the newest folder under $(RUNS)
+## holding MCAP files; LOGDIR=... picks another)
+LOGDIR ?= $(shell ls -td $$(find $(RUNS) -name '*.mcap' -printf '%h\n' 2>/dev/null | sort -u) 2>/dev/null | head -1)
+inspect: build
+	@test -n "$(LOGDIR)" || { echo "no MCAP logs under $(RUNS)/ yet: make run first"; exit 1; }
+	$(BIN) inspect summary $(wildcard $(LOGDIR)/*.mcap $(LOGDIR)/*.mcap.part)
 
 build:
 	$(CARGO) build --release --workspace

@@ -93,6 +93,9 @@ struct Args {
     /// Write a summary JSON line to this file at the end.
     #[arg(long)]
     summary: Option<PathBuf>,
+    /// Do not log the robot scene at every control step (`/actor<i>/scene`).
+    #[arg(long)]
+    no_scene: bool,
 }
 
 /// Why acting stopped early.
@@ -133,6 +136,8 @@ pub struct Actor {
     pub selector: Selector,
     builder: Builder,
     pub log: Option<ScalarLog>,
+    /// Log the robot scene at every control step (`/actor<i>/scene`, for Foxglove).
+    pub log_scene: bool,
     stop: Arc<AtomicBool>,
     shutdown: bool,
     /// Publish transitions (false while evaluating).
@@ -262,6 +267,16 @@ impl Actor {
         Ok(chosen.chunk)
     }
 
+    /// Logs the scene (if scenes are logged).
+    pub fn log_scene(&mut self, primitives: &[rtexpo_tasks::scene::Primitive]) {
+        if let (true, Some(log)) = (self.log_scene, self.log.as_mut()) {
+            let update = rtexpo_rollout::scene::scene_update(primitives, rtexpo_log::now_ns());
+            if let Err(e) = log.scene(&update) {
+                eprintln!("rtexpo-actor: {e:#}");
+            }
+        }
+    }
+
     fn stepped(&mut self, action: &[f32], step: &Step) -> Result<()> {
         self.env_steps += self.training as u64;
         let closed = self.builder.stepped(action, step);
@@ -374,6 +389,12 @@ fn episode(
         fn observe(&mut self, action: &[f32], step: &Step) {
             self.actor.observe(action, step)
         }
+        fn wants_scene(&self) -> bool {
+            self.actor.log_scene && self.actor.log.is_some()
+        }
+        fn scene(&mut self, primitives: Vec<rtexpo_tasks::scene::Primitive>) {
+            self.actor.log_scene(&primitives);
+        }
     }
     let h = actor.dims.horizon;
     let mut src = Start {
@@ -444,6 +465,7 @@ fn run(args: Args) -> Result<()> {
         builder: Builder::new(rl.gamma, dims.exec_horizon, args.index),
         dims,
         log,
+        log_scene: !args.no_scene,
         stop,
         shutdown: false,
         training: true,

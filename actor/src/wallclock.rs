@@ -195,6 +195,9 @@ pub fn run(
             let step = task.step(&action);
             ret += step.reward;
             actor.stepped(&action, &step)?;
+            if actor.log_scene {
+                actor.log_scene(&task.scene());
+            }
             obs = step.obs.clone();
             st.ticks += 1;
             st.work_ms.push(work_start.elapsed().as_secs_f64() * 1e3);
@@ -213,7 +216,8 @@ pub fn run(
             // Wait for the next tick.
             next_tick += period;
             let now = Instant::now();
-            if now > next_tick {
+            let missed = now > next_tick;
+            if missed {
                 st.missed_deadlines += 1;
                 st.jitter_ms.push((now - next_tick).as_secs_f64() * 1e3);
                 next_tick = now;
@@ -225,6 +229,11 @@ pub fn run(
                         .as_secs_f64()
                         * 1e3,
                 );
+            }
+            if let Some(log) = actor.log.as_mut() {
+                let jitter = *st.jitter_ms.last().expect("pushed above");
+                log.scalar("loop_jitter_ms", jitter, st.ticks)?;
+                log.scalar("deadline_missed", f64::from(u8::from(missed)), st.ticks)?;
             }
         }
         actor.client.cancel_all();

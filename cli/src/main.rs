@@ -4,6 +4,7 @@ mod bench;
 mod bench_system;
 mod demos;
 mod eval;
+mod inspect;
 mod pretrain;
 mod render;
 mod report;
@@ -47,6 +48,9 @@ enum Command {
         /// The run's `--prefix`.
         prefix: String,
     },
+    /// What MCAP logs hold: summary, latency, episodes, export, plot, recover.
+    #[command(subcommand)]
+    Inspect(inspect::Command),
     /// Benchmarks that print tables.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -63,6 +67,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(args),
         Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Inspect(cmd) => inspect::run(cmd),
         Command::RemoveDomain { prefix } => rtexpo_ipc::remove_domain(&prefix)
             .map(|r| eprintln!("{prefix}: {r:?}"))
             .map_err(Into::into),

@@ -1,6 +1,7 @@
-//! Compiles `proto/rtexpo.proto` with `protox` (no `protoc` binary needed) into Rust types
-//! (`$OUT_DIR/rtexpo.rs`) and a serialized `FileDescriptorSet` (`$OUT_DIR/rtexpo.fds.bin`) that
-//! every MCAP schema carries.
+//! Compiles `proto/rtexpo.proto` and `proto/foxglove.proto` with `protox` (no `protoc` binary
+//! needed) into Rust types (`$OUT_DIR/rtexpo.rs`, `$OUT_DIR/foxglove.rs`) and one serialized
+//! `FileDescriptorSet` (`$OUT_DIR/rtexpo.fds.bin`, with the imported Google well-known types)
+//! that every MCAP schema carries.
 
 use std::{env, fs, path::PathBuf};
 
@@ -8,8 +9,8 @@ use prost::Message;
 
 fn main() {
     println!("cargo:rerun-if-changed=proto");
-    let fds = protox::compile(["rtexpo.proto"], ["proto"])
-        .unwrap_or_else(|e| panic!("compiling proto/rtexpo.proto: {e}"));
+    let fds = protox::compile(["rtexpo.proto", "foxglove.proto"], ["proto"])
+        .unwrap_or_else(|e| panic!("compiling proto/: {e}"));
 
     // The schema embedded in log files does not need comments and source positions.
     let mut embedded = fds.clone();
@@ -24,5 +25,5 @@ fn main() {
     prost_build::Config::new()
         .enable_type_names()
         .compile_fds(fds)
-        .unwrap_or_else(|e| panic!("generating Rust code for proto/rtexpo.proto: {e}"));
+        .unwrap_or_else(|e| panic!("generating Rust code for proto/: {e}"));
 }

@@ -98,3 +98,91 @@ pub fn one_line_error(out: Output) -> String {
     assert!(lines[0].starts_with("error: "), "{stderr}");
     lines[0].to_string()
 }
+
+/// The repository root (where `scripts/` lives).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ is inside the repository")
+        .to_path_buf()
+}
+
+/// Reads MCAP files with the official Python reader (`scripts/check-mcap.py` in the venv that
+/// `scripts/pyenv.sh` makes once): every message decoded with its embedded protobuf schema,
+/// CRCs validated, counts checked against the file's summary statistics. Returns, per file,
+/// the message count of every topic; panics with the reader's one-line reason otherwise.
+pub fn python_check(files: &[&Path]) -> serde_json::Value {
+    let root = repo_root();
+    let env = Command::new("bash")
+        .arg(root.join("scripts/pyenv.sh"))
+        .output()
+        .expect("run scripts/pyenv.sh");
+    assert!(
+        env.status.success(),
+        "scripts/pyenv.sh: {}",
+        String::from_utf8_lossy(&env.stderr)
+    );
+    let python = String::from_utf8(env.stdout)
+        .expect("utf-8")
+        .trim()
+        .to_string();
+    let out = Command::new(python)
+        .arg(root.join("scripts/check-mcap.py"))
+        .args(files)
+        .output()
+        .expect("run scripts/check-mcap.py");
+    assert!(
+        out.status.success(),
+        "the Python reader refused: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("check-mcap.py prints JSON")
+}
+
+/// Per file, the topic -> message count map of `rtexpo inspect summary --json`.
+pub fn inspect_counts(files: &[&Path]) -> Vec<std::collections::BTreeMap<String, u64>> {
+    let mut args = vec!["inspect", "summary", "--json"];
+    let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    args.extend(names.iter().map(|s| s.as_str()));
+    let out = ok(rtexpo(&args));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("summary JSON");
+    v.as_array()
+        .expect("one summary per file")
+        .iter()
+        .map(|s| {
+            s["channels"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|c| {
+                    (
+                        c["topic"].as_str().unwrap().to_string(),
+                        c["messages"].as_u64().unwrap(),
+                    )
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Asserts that the Python reader and `rtexpo inspect summary` count the same messages per
+/// topic in every file.
+pub fn assert_logs_agree(files: &[&Path]) {
+    let python = python_check(files);
+    let ours = inspect_counts(files);
+    for (file, counts) in files.iter().zip(ours) {
+        let theirs: std::collections::BTreeMap<String, u64> =
+            python[file.display().to_string()]["topics"]
+                .as_object()
+                .unwrap_or_else(|| panic!("{} checked: {python}", file.display()))
+                .iter()
+                .map(|(t, n)| (t.clone(), n.as_u64().unwrap()))
+                .collect();
+        assert_eq!(
+            counts,
+            theirs,
+            "{}: inspect vs Python reader",
+            file.display()
+        );
+    }
+}

@@ -179,6 +179,16 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
     // The actor selected among edited candidates on its latest observation.
     let sel = scalars(Path::new(&al), "/actor0/selection_ms");
     assert!(!sel.is_empty());
+    // An independent reader (Python `mcap` + `mcap-protobuf-support`) decodes every message of
+    // the three logs, CRCs checked, with the counts `rtexpo inspect summary` reports; the
+    // actor logged the robot scene at every control step.
+    let files = [Path::new(&ll), Path::new(&sl), Path::new(&al)];
+    rtexpo_tests::assert_logs_agree(&files);
+    let actor = &rtexpo_tests::inspect_counts(&[Path::new(&al)])[0];
+    assert!(
+        actor.get("/actor0/scene").copied().unwrap_or(0) > 10,
+        "{actor:?}"
+    );
 
     eprintln!("learner: {}", stderr_of(&dir, "rtexpo-learner"));
     eprintln!(

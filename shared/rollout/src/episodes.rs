@@ -32,6 +32,8 @@ pub struct Episode {
     pub final_obs: Option<Observation>,
     pub success: bool,
     pub terminated: bool,
+    /// The scene before each action (empty if the task draws nothing or it was not recorded).
+    pub scenes: Vec<Vec<rtexpo_tasks::scene::Primitive>>,
 }
 
 impl Episode {
@@ -64,6 +66,8 @@ pub struct EpisodeWriter {
     log: LogWriter,
     steps: rtexpo_log::Channel<DemoStep>,
     ends: rtexpo_log::Channel<EpisodeEnd>,
+    /// Added when the first episode with scenes is written.
+    scenes: Option<rtexpo_log::Channel<rtexpo_log::foxglove::SceneUpdate>>,
 }
 
 impl EpisodeWriter {
@@ -73,7 +77,12 @@ impl EpisodeWriter {
         log.write(&info_channel, now_ns(), &info)?;
         let steps = log.channel::<DemoStep>(STEP_TOPIC)?;
         let ends = log.channel::<EpisodeEnd>(EPISODE_TOPIC)?;
-        Ok(Self { log, steps, ends })
+        Ok(Self {
+            log,
+            steps,
+            ends,
+            scenes: None,
+        })
     }
 
     pub fn write(&mut self, episode: &Episode) -> Result<()> {
@@ -95,7 +104,18 @@ impl EpisodeWriter {
                 truncated: t == last && !episode.terminated,
                 success: t == last && episode.success,
             };
-            self.log.write(&self.steps, now_ns(), &msg)?;
+            let t_ns = now_ns();
+            self.log.write(&self.steps, t_ns, &msg)?;
+            if let Some(scene) = episode.scenes.get(t).filter(|s| !s.is_empty()) {
+                let channel = match self.scenes {
+                    Some(c) => c,
+                    None => *self
+                        .scenes
+                        .insert(self.log.channel(crate::scene::SCENE_TOPIC)?),
+                };
+                let update = crate::scene::scene_update(scene, t_ns);
+                self.log.write(&channel, t_ns, &update)?;
+            }
         }
         let end = EpisodeEnd {
             episode: episode.id,

@@ -6,6 +6,7 @@
 //! - [`episodes`]: recorded episodes (demonstrations) as MCAP files.
 
 pub mod episodes;
+pub mod scene;
 pub mod schedule;
 pub mod source;
 pub mod stepwise;

@@ -67,6 +67,12 @@ pub trait ChunkSource {
     /// Called after every control step with the action executed and its outcome (the actor
     /// builds its transitions from these).
     fn observe(&mut self, _action: &[f32], _step: &Step) {}
+    /// Whether [`scene`](Self::scene) wants the task's scene after every step (for logs).
+    fn wants_scene(&self) -> bool {
+        false
+    }
+    /// The task's scene after a control step (only if [`wants_scene`](Self::wants_scene)).
+    fn scene(&mut self, _primitives: Vec<rtexpo_tasks::scene::Primitive>) {}
 }
 
 /// How an episode went.
@@ -201,6 +207,9 @@ pub fn run_episode(
         let action = &active.actions[i * a..(i + 1) * a];
         let step = task.step(action);
         source.observe(action, &step);
+        if source.wants_scene() {
+            source.scene(task.scene());
+        }
         let done = outcome.record(&step);
         obs = step.obs;
         if done {

@@ -58,6 +58,9 @@ pub fn run_stepwise(
             Some(noise) => noise.apply(&intended, task.spec()),
             None => intended.clone(),
         };
+        if let Some(ep) = record.as_deref_mut() {
+            ep.scenes.push(task.scene());
+        }
         let step = task.step(&executed);
         if let Some(ep) = record.as_deref_mut() {
             ep.push(&obs, &intended, &executed, &step);

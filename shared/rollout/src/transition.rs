@@ -129,6 +129,7 @@ mod tests {
             }),
             success: terminated,
             terminated,
+            scenes: Vec::new(),
         }
     }
 

@@ -87,6 +87,7 @@ use rapier3d::prelude::{
     ColliderBuilder, MassProperties, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
 
+use crate::scene::{Primitive, Shape};
 use crate::{Demonstrator, Observation, Step, Task, TaskSpec};
 
 /// Name of the task on the command line.
@@ -580,6 +581,37 @@ fn limit_velocity(v: f32, p: f32, limit: f32, dt: f32) -> f32 {
 impl Task for BallBalance {
     fn spec(&self) -> &TaskSpec {
         &self.spec
+    }
+
+    fn scene(&self) -> Vec<Primitive> {
+        let pose = |h: RigidBodyHandle| {
+            let b = &self.world.bodies[h];
+            let (p, q) = (b.translation(), b.rotation());
+            ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+        };
+        let (plate_p, plate_q) = pose(self.plate);
+        let (ball_p, ball_q) = pose(self.ball);
+        vec![
+            Primitive {
+                id: "plate".into(),
+                position: plate_p,
+                orientation: plate_q,
+                shape: Shape::Cylinder {
+                    diameter: 2.0 * PLATE_RADIUS,
+                    height: 2.0 * PLATE_HALF_THICKNESS,
+                },
+                color: [0.55, 0.55, 0.6, 1.0],
+            },
+            Primitive {
+                id: "ball".into(),
+                position: ball_p,
+                orientation: ball_q,
+                shape: Shape::Sphere {
+                    diameter: 2.0 * BALL_RADIUS,
+                },
+                color: [0.95, 0.55, 0.1, 1.0],
+            },
+        ]
     }
 
     fn reset(&mut self, seed: u64) -> Observation {

@@ -7,6 +7,7 @@
 
 pub mod ball_balance;
 pub mod kinetix;
+pub mod scene;
 
 use anyhow::{Result, bail};
 
@@ -65,6 +66,10 @@ pub trait Task: Send {
     /// Applies `action` (length `spec().action_dim`, clipped to the bounds, masked dimensions
     /// ignored) for one control step.
     fn step(&mut self, action: &[f32]) -> Step;
+    /// The bodies as they are now, for viewers (empty if the task draws nothing).
+    fn scene(&self) -> Vec<scene::Primitive> {
+        Vec::new()
+    }
 }
 
 /// A scripted controller that produces demonstrations. It acts on the critic observation

@@ -25,9 +25,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::scene::{Primitive, Shape, about_z};
 use crate::{Observation, Step, Task, TaskSpec};
-use level::{Level, NUM_MOTOR_BINDINGS, NUM_THRUSTER_BINDINGS};
-use world::{Contacts, KinetixWorld, STATE_DIM};
+use level::{Geometry, Level, NUM_MOTOR_BINDINGS, NUM_THRUSTER_BINDINGS, Role};
+use world::{Contacts, KinetixWorld, STATE_DIM, STATE_PER_SHAPE};
 
 /// `--task` names are this prefix and a level name (or the path of a level file).
 pub const PREFIX: &str = "kinetix/";
@@ -241,6 +242,45 @@ impl Task for KinetixTask {
             success,
         }
     }
+
+    fn scene(&self) -> Vec<Primitive> {
+        let state = self.world.state();
+        let level = &self.world.level;
+        level
+            .shapes
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.active)
+            .map(|(i, s)| {
+                let st = &state[i * STATE_PER_SHAPE..(i + 1) * STATE_PER_SHAPE];
+                Primitive {
+                    id: format!("shape{i}"),
+                    position: [st[0], st[1], 0.0],
+                    orientation: about_z(st[2]),
+                    shape: match &s.geometry {
+                        Geometry::Polygon(vs) => Shape::Polygon { points: vs.clone() },
+                        Geometry::Circle { radius } => Shape::Cylinder {
+                            diameter: 2.0 * radius,
+                            height: 0.05,
+                        },
+                    },
+                    color: role_color(s.role, s.is_static()),
+                }
+            })
+            .collect()
+    }
+}
+
+/// The colour Kinetix draws a role in (static shapes darker).
+pub fn role_color(role: Role, fixed: bool) -> [f32; 4] {
+    let [r, g, b] = match role {
+        Role::Default => [0.59, 0.59, 0.59],
+        Role::Green => [0.24, 0.71, 0.29],
+        Role::Blue => [0.16, 0.43, 0.86],
+        Role::Red => [0.84, 0.2, 0.2],
+    };
+    let k = if fixed { 0.75 } else { 1.0 };
+    [r * k, g * k, b * k, 1.0]
 }
 
 #[cfg(test)]

@@ -1,0 +1,151 @@
+//! Logs a person can inspect: real runs' MCAP files read by an independent reader, and a
+//! writer killed with SIGKILL whose `.part` file `rtexpo inspect recover` turns into a file the
+//! reader decodes whole.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rtexpo_tests::{Scratch, assert_logs_agree, bin, inspect_counts, ok, python_check, rtexpo};
+
+#[test]
+fn demos_logs_of_both_robot_families_decode_with_the_python_reader() {
+    let dir = Scratch::new("logs-demos");
+    let (k, b) = (dir.path("kinetix.mcap"), dir.path("ball.mcap"));
+    for (task, out) in [("kinetix/hard_lunar_lander", &k), ("ball_balance", &b)] {
+        ok(rtexpo(&[
+            "demos",
+            "--task",
+            task,
+            "--episodes",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+    }
+    assert_logs_agree(&[&k, &b]);
+    // One Foxglove scene per control step, next to the recorded steps.
+    for counts in inspect_counts(&[&k, &b]) {
+        assert_eq!(counts["/scene"], counts["/demo/step"], "{counts:?}");
+        assert_eq!(counts["/demo/episode"], 3);
+    }
+    let v = python_check(&[&k]);
+    assert_eq!(
+        v[k.display().to_string()]["schemas"]["/scene"],
+        "foxglove.SceneUpdate"
+    );
+    // The other subcommands run on them.
+    let out = ok(rtexpo(&["inspect", "episodes", k.to_str().unwrap()]));
+    assert!(out.contains("3 episodes"), "{out}");
+    let csv = dir.path("csv");
+    ok(rtexpo(&[
+        "inspect",
+        "export",
+        "--csv",
+        csv.to_str().unwrap(),
+        k.to_str().unwrap(),
+    ]));
+    let episodes = std::fs::read_to_string(csv.join("kinetix/demo_episode.csv")).unwrap();
+    assert_eq!(
+        episodes.lines().count(),
+        4,
+        "header + 3 episodes: {episodes}"
+    );
+    let png = dir.path("plot.png");
+    ok(rtexpo(&[
+        "inspect",
+        "plot",
+        "--out",
+        png.to_str().unwrap(),
+        k.to_str().unwrap(),
+    ]));
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+}
+
+fn episodes_in(file: &Path) -> u64 {
+    let out = rtexpo(&["inspect", "summary", "--json", file.to_str().unwrap()]);
+    if !out.status.success() {
+        return 0;
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+    v[0]["episodes"].as_u64().unwrap_or(0)
+}
+
+#[test]
+fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
+    let dir = Scratch::new("logs-kill");
+    let out = dir.path("demos.mcap");
+    let part = dir.path("demos.mcap.part");
+    let mut child = Command::new(bin("rtexpo"))
+        .args([
+            "demos",
+            "--task",
+            "kinetix/hard_lunar_lander",
+            "--episodes",
+            "100000",
+        ])
+        .args(["--out", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until several episodes are flushed, then kill without warning.
+    let start = Instant::now();
+    let seen = loop {
+        let n = episodes_in(&part);
+        if n >= 4 {
+            break n;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no episodes flushed"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(
+        !out.exists() && part.exists(),
+        "the killed writer left only its .part file"
+    );
+
+    let summary = ok(rtexpo(&["inspect", "summary", part.to_str().unwrap()]));
+    assert!(summary.contains("INCOMPLETE"), "{summary}");
+    let fixed = dir.path("recovered.mcap");
+    let msg = ok(rtexpo(&[
+        "inspect",
+        "recover",
+        part.to_str().unwrap(),
+        fixed.to_str().unwrap(),
+    ]));
+    assert!(msg.contains("messages"), "{msg}");
+    // The Python reader decodes every message of the recovered file (CRCs, summary counts).
+    let v = python_check(&[&fixed]);
+    let topics = &v[fixed.display().to_string()]["topics"];
+    let episodes = topics["/demo/episode"].as_u64().unwrap();
+    assert!(
+        episodes >= seen,
+        "every flushed episode kept: {episodes} < {seen}"
+    );
+    // Each kept episode is whole: its steps (and scenes) precede its end.
+    let rows = ok(rtexpo(&[
+        "inspect",
+        "episodes",
+        "--json",
+        fixed.to_str().unwrap(),
+    ]));
+    let lengths: u64 = rows
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["length"]
+                .as_u64()
+                .unwrap()
+        })
+        .sum();
+    let steps = topics["/demo/step"].as_u64().unwrap();
+    assert!(
+        steps >= lengths,
+        "steps {steps} < the kept episodes' {lengths}"
+    );
+    assert_eq!(topics["/scene"], topics["/demo/step"]);
+}
