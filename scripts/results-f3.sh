@@ -19,14 +19,22 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 RESULTS=docs/RESULTS.md
 LEVELS_ALL="car_launch cartpole_thrust catapult catcher_v3 h17_unicycle hard_lunar_lander mjc_half_cheetah trampoline chain_lander grasp_easy"
-commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
-BIN=runs/f3/bin-$commit$dirty/rtexpo
-if [ ! -x "$BIN" ]; then
-  make build >/dev/null
-  mkdir -p "$(dirname "$BIN")"
-  cp target/release/rtexpo "$BIN"
+# Nested calls (pipeline) inherit the binary and commit of the outermost one.
+if [ -z "${F3_BIN:-}" ]; then
+  commit=$(git rev-parse --short HEAD)
+  dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
+  F3_COMMIT=$commit$dirty
+  F3_BIN=runs/f3/bin-$F3_COMMIT/rtexpo
+  if [ ! -x "$F3_BIN" ]; then
+    make build >/dev/null
+    mkdir -p "$(dirname "$F3_BIN")"
+    cp target/release/rtexpo "$F3_BIN.tmp" && mv "$F3_BIN.tmp" "$F3_BIN"
+  fi
+  export F3_BIN F3_COMMIT
 fi
+BIN=$F3_BIN
+commit=$F3_COMMIT
+dirty=""
 cmd=${1:-render}
 shift || true
 levels=${*:-$LEVELS_ALL}
