@@ -42,9 +42,15 @@ pub fn run(args: Args) -> Result<()> {
             .to_string(),
     };
     let mut writer = EpisodeWriter::create(&args.out, info)?;
+    // SIGINT/SIGTERM: stop after the episode in progress and finish the file.
+    let stop = rtexpo_agent::process::shutdown_flag()?;
     let mut bar = progress(episodes as u64, "demos");
-    let (mut successes, mut steps) = (0usize, 0usize);
+    let (mut successes, mut steps, mut recorded) = (0usize, 0usize, 0usize);
     for i in 0..episodes {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            bar.suspend(|| eprintln!("demos: interrupted after {i} episodes; finishing the file"));
+            break;
+        }
         let seed = seed0 + i as u64;
         let mut episode = Episode {
             id: i as u64,
@@ -68,17 +74,18 @@ pub fn run(args: Args) -> Result<()> {
         successes += outcome.success as usize;
         steps += outcome.length;
         writer.write(&episode)?;
+        recorded += 1;
         bar.inc(1);
         bar.set_message(format!("success {successes}/{}", i + 1));
     }
     bar.finish();
     let path = writer.finish()?;
-    let (lo, hi) = wilson95(successes, episodes);
+    let (lo, hi) = wilson95(successes, recorded);
     println!(
-        "{}: {episodes} episodes, {steps} steps, action noise std {}, demonstrator success {successes}/{episodes} = {:.1}% [95% CI {:.1}-{:.1}%]",
+        "{}: {recorded} episodes, {steps} steps, action noise std {}, demonstrator success {successes}/{recorded} = {:.1}% [95% CI {:.1}-{:.1}%]",
         path.display(),
         config.demos.action_noise,
-        100.0 * successes as f64 / episodes.max(1) as f64,
+        100.0 * successes as f64 / recorded.max(1) as f64,
         100.0 * lo,
         100.0 * hi
     );

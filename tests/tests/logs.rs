@@ -149,3 +149,45 @@ fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
     );
     assert_eq!(topics["/scene"], topics["/demo/step"]);
 }
+
+#[test]
+fn demos_interrupted_with_sigint_or_sigterm_finish_their_file() {
+    let dir = Scratch::new("logs-int");
+    for signal in ["-INT", "-TERM"] {
+        let out = dir.path(&format!("demos{signal}.mcap"));
+        let part = dir.path(&format!("demos{signal}.mcap.part"));
+        let mut child = Command::new(bin("rtexpo"))
+            .args([
+                "demos",
+                "--task",
+                "kinetix/hard_lunar_lander",
+                "--episodes",
+                "100000",
+            ])
+            .args(["--out", out.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let start = Instant::now();
+        while episodes_in(&part) < 2 {
+            assert!(
+                start.elapsed() < Duration::from_secs(120),
+                "no episodes flushed"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        let st = Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(0), "{signal}: exits cleanly");
+        assert!(
+            out.exists() && !part.exists(),
+            "{signal}: finished and renamed"
+        );
+        python_check(&[&out]);
+    }
+}
