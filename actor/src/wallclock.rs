@@ -204,7 +204,17 @@ pub fn run(
             if step.done() {
                 st.episodes += 1;
                 st.successes += step.success as u64;
-                let _ = ret;
+                if let Some(log) = actor.log.as_mut() {
+                    log.episode(&rtexpo_log::EpisodeEnd {
+                        episode: id,
+                        seed,
+                        length: (t + 1) as u32,
+                        episode_return: ret,
+                        success: step.success,
+                        actor_id: args.index,
+                    })?;
+                    log.flush()?;
+                }
                 break;
             }
             if actor.stopping() {
