@@ -91,3 +91,51 @@ pub fn scene_update(primitives: &[Primitive], t_ns: u64) -> SceneUpdate {
         .collect();
     SceneUpdate { entities }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rtexpo_tasks::Task;
+
+    #[test]
+    fn every_kinetix_shape_becomes_one_entity_and_polygons_become_triangle_fans() {
+        let task = rtexpo_tasks::make_task("kinetix/car_launch").unwrap();
+        let prims = task.scene();
+        let update = scene_update(&prims, 1_500_000_000);
+        assert_eq!(update.entities.len(), prims.len());
+        let mut ids: Vec<&str> = update.entities.iter().map(|e| e.id.as_str()).collect();
+        ids.dedup();
+        assert_eq!(ids.len(), prims.len(), "ids are unique");
+        for (e, p) in update.entities.iter().zip(&prims) {
+            assert_eq!(e.frame_id, FRAME);
+            assert_eq!(e.timestamp.unwrap().seconds, 1);
+            match &p.shape {
+                Shape::Polygon { points } => {
+                    assert_eq!(e.triangles[0].points.len(), 3 * (points.len() - 2))
+                }
+                Shape::Cylinder { diameter, .. } => {
+                    assert_eq!(e.cylinders[0].size.unwrap().x, f64::from(*diameter))
+                }
+                _ => {}
+            }
+        }
+    }
+
+    #[test]
+    fn the_ball_balancing_scene_is_a_plate_and_a_ball() {
+        let mut task = rtexpo_tasks::make_task("ball_balance").unwrap();
+        task.reset(3);
+        let update = scene_update(&task.scene(), 0);
+        let ids: Vec<&str> = update.entities.iter().map(|e| e.id.as_str()).collect();
+        assert_eq!(ids, ["plate", "ball"]);
+        assert_eq!(update.entities[0].cylinders.len(), 1);
+        assert_eq!(update.entities[1].spheres.len(), 1);
+        let q = update.entities[0].cylinders[0]
+            .pose
+            .unwrap()
+            .orientation
+            .unwrap();
+        let norm = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w;
+        assert!((norm - 1.0).abs() < 1e-5);
+    }
+}
