@@ -15,6 +15,7 @@ make pretrain >/dev/null
 commit=$(git rev-parse --short HEAD)
 dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
 rm -rf "$LOGS"; mkdir -p "$LOGS"
+load=$(cut -d' ' -f1 /proc/loadavg)
 prefix="rtxf4$$_"; ns="f4$$"
 common=(--namespace "$ns" --prefix "$prefix")
 $BIN/rtexpo-learner "${common[@]}" --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap \
@@ -31,7 +32,9 @@ files=("$LOGS"/actor0.mcap "$LOGS"/learner.mcap "$LOGS"/server.mcap)
 $BIN/rtexpo inspect plot --out docs/inspect.png "${files[@]}" >/dev/null
 out=$(mktemp)
 {
-  echo "From a real run (commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores): \`scripts/results-f4.sh $secs\`"
+  echo "From a real run (commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores, load average"
+  echo "$load at the start; above 1 means other jobs shared the 2 cores and slowed inference):"
+  echo "\`scripts/results-f4.sh $secs\`"
   echo "starts learner, inference server and one actor in wall-clock mode (30 Hz, 100 ms injected"
   echo "latency, ball balancing) for $secs s, stops them with SIGINT, and runs:"
   echo

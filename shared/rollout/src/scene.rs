@@ -95,7 +95,6 @@ pub fn scene_update(primitives: &[Primitive], t_ns: u64) -> SceneUpdate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rtexpo_tasks::Task;
 
     #[test]
     fn every_kinetix_shape_becomes_one_entity_and_polygons_become_triangle_fans() {
