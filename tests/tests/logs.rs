@@ -71,11 +71,10 @@ fn episodes_in(file: &Path) -> u64 {
     v[0]["episodes"].as_u64().unwrap_or(0)
 }
 
-#[test]
-fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
-    let dir = Scratch::new("logs-kill");
-    let out = dir.path("demos.mcap");
-    let part = dir.path("demos.mcap.part");
+/// Starts a long `rtexpo demos` writing `out` and returns once its `.part` file `part` holds at
+/// least `episodes` flushed episodes (and how many it held).
+#[allow(clippy::zombie_processes)] // returned: the caller kills and waits for it
+fn demos_until_flushed(out: &Path, part: &Path, episodes: u64) -> (std::process::Child, u64) {
     let mut child = Command::new(bin("rtexpo"))
         .args([
             "demos",
@@ -89,19 +88,28 @@ fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Wait until several episodes are flushed, then kill without warning.
     let start = Instant::now();
-    let seen = loop {
-        let n = episodes_in(&part);
-        if n >= 4 {
-            break n;
+    loop {
+        let n = episodes_in(part);
+        if n >= episodes {
+            return (child, n);
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "no episodes flushed"
-        );
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("no episodes flushed within 120 s");
+        }
         std::thread::sleep(Duration::from_millis(200));
-    };
+    }
+}
+
+#[test]
+fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
+    let dir = Scratch::new("logs-kill");
+    let out = dir.path("demos.mcap");
+    let part = dir.path("demos.mcap.part");
+    // Kill without warning once several episodes are flushed.
+    let (mut child, seen) = demos_until_flushed(&out, &part, 4);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(
@@ -156,27 +164,7 @@ fn demos_interrupted_with_sigint_or_sigterm_finish_their_file() {
     for signal in ["-INT", "-TERM"] {
         let out = dir.path(&format!("demos{signal}.mcap"));
         let part = dir.path(&format!("demos{signal}.mcap.part"));
-        let mut child = Command::new(bin("rtexpo"))
-            .args([
-                "demos",
-                "--task",
-                "kinetix/hard_lunar_lander",
-                "--episodes",
-                "100000",
-            ])
-            .args(["--out", out.to_str().unwrap()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let start = Instant::now();
-        while episodes_in(&part) < 2 {
-            assert!(
-                start.elapsed() < Duration::from_secs(120),
-                "no episodes flushed"
-            );
-            std::thread::sleep(Duration::from_millis(200));
-        }
+        let (mut child, _) = demos_until_flushed(&out, &part, 2);
         let st = Command::new("kill")
             .args([signal, &child.id().to_string()])
             .status()

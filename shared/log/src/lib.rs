@@ -229,28 +229,31 @@ impl LogWriter {
     }
 
     fn finish_in_place(&mut self) -> Result<()> {
-        let Some(mut mcap) = self.mcap.take() else {
-            return Ok(());
-        };
-        let part = &self.part;
-        mcap.finish()
-            .with_context(|| format!("{}: cannot finish MCAP file", part.display()))?;
-        let file = mcap
-            .into_inner()
-            .into_inner()
-            .map_err(|e| e.into_error())
-            .with_context(|| format!("{}: cannot write log file", part.display()))?;
-        file.sync_all()
-            .with_context(|| format!("{}: cannot sync log file", part.display()))?;
-        drop(file);
-        fs::rename(part, &self.path).with_context(|| {
-            format!(
-                "cannot rename {} to {}",
-                part.display(),
-                self.path.display()
-            )
-        })
+        match self.mcap.take() {
+            Some(mcap) => finish_file(mcap, &self.part, &self.path),
+            None => Ok(()),
+        }
     }
+}
+
+/// Writes the summary of `mcap` (writing `part`), syncs it to disk and renames it to `path`.
+pub(crate) fn finish_file(
+    mut mcap: mcap::Writer<BufWriter<File>>,
+    part: &Path,
+    path: &Path,
+) -> Result<()> {
+    mcap.finish()
+        .with_context(|| format!("{}: cannot finish MCAP file", part.display()))?;
+    let file = mcap
+        .into_inner()
+        .into_inner()
+        .map_err(|e| e.into_error())
+        .with_context(|| format!("{}: cannot write log file", part.display()))?;
+    file.sync_all()
+        .with_context(|| format!("{}: cannot sync log file", part.display()))?;
+    drop(file);
+    fs::rename(part, path)
+        .with_context(|| format!("cannot rename {} to {}", part.display(), path.display()))
 }
 
 impl Drop for LogWriter {

@@ -123,19 +123,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovered> {
         messages += 1;
         Ok(())
     })?;
-    writer
-        .finish()
-        .with_context(|| format!("{}: cannot finish MCAP file", part.display()))?;
-    let file = writer
-        .into_inner()
-        .into_inner()
-        .map_err(|e| e.into_error())
-        .with_context(|| format!("{}: cannot write", part.display()))?;
-    file.sync_all()
-        .with_context(|| format!("{}: cannot sync", part.display()))?;
-    drop(file);
-    fs::rename(&part, output)
-        .with_context(|| format!("cannot rename {} to {}", part.display(), output.display()))?;
+    crate::finish_file(writer, &part, output)?;
     Ok(Recovered {
         output: output.to_path_buf(),
         messages,

@@ -5,6 +5,27 @@
 //! observations: the *policy observation* (what the base policy sees) and the *critic
 //! observation* (adds the privileged state of the paper's "Additional Critic Inputs").
 
+/// A copy of a rapier `PhysicsWorld` (`$world: &PhysicsWorld`, of rapier2d or rapier3d): every
+/// set with state is cloned; the pipelines hold only scratch buffers and start fresh.
+macro_rules! clone_physics_world {
+    ($world:expr, $ty:ident) => {{
+        let w = $world;
+        $ty {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ..$ty::new()
+        }
+    }};
+}
+
 pub mod ball_balance;
 pub mod kinetix;
 pub mod scene;

@@ -57,21 +57,7 @@ pub struct KinetixWorld {
 
 impl Clone for KinetixWorld {
     fn clone(&self) -> Self {
-        let w = &self.world;
-        // The pipelines hold only scratch buffers; every set with state is copied.
-        let world = PhysicsWorld {
-            gravity: w.gravity,
-            integration_parameters: w.integration_parameters,
-            islands: w.islands.clone(),
-            broad_phase: w.broad_phase.clone(),
-            narrow_phase: w.narrow_phase.clone(),
-            bodies: w.bodies.clone(),
-            colliders: w.colliders.clone(),
-            impulse_joints: w.impulse_joints.clone(),
-            multibody_joints: w.multibody_joints.clone(),
-            soft_bodies: w.soft_bodies.clone(),
-            ..PhysicsWorld::new()
-        };
+        let world = clone_physics_world!(&self.world, PhysicsWorld);
         Self {
             level: self.level.clone(),
             world,
