@@ -26,7 +26,8 @@ Success per level, 100 episodes per cell, action noise std 0.1 (the task's) in e
 Columns: the planner demonstrator at zero delay (`scripts/results-f3.sh demonstrator`, i.e.
 `rtexpo rollout --task kinetix/L --policy demo --episodes 100 --seed 0 --json`); the pretrained
 base policy (`scripts/results-f3.sh data`: `make demos pretrain TASK=kinetix/L`, 100 demos,
-1500 BC steps of batch 64, prefix d ~ U{0..4}) at d = 0 and at d = 4, C = 4 with the three
+1500 BC steps of batch 64, prefix d ~ U{0..4}; these checkpoints drew flow times tau ~ U(0, 1):
+the Kinetix config has set the paper's 5 training flow steps only since commit b85ebd9) at d = 0 and at d = 4, C = 4 with the three
 execution modes (`scripts/results-f3.sh eval`: `rtexpo eval --task kinetix/L --checkpoint
 runs/kinetix/L/pretrained.ckpt --delay 0 --mode naive`, then `--delay 4 --mode
 naive,rtc-guided,rtc-prefix`, 100 episodes, seeds 1000000..1000099). `render` rebuilds the
@@ -65,15 +66,17 @@ print("\n".join(rows))
 print("| average | " + " | ".join(avg) + " |")
 print("| paper average | – | 90.7% (BC d=0) | 55.2% (BC d=4) | – | 80.0% (RTC d=4) |")
 print()
-print(f"Commits: {', '.join(sorted(c for c in commits if c))}. 100 episodes per cell; demonstrator "
+print(f"Commits (demonstrator and evaluation runs): {', '.join(sorted(c for c in commits if c))}. 100 episodes per cell; demonstrator "
       "episode seeds 0..99, policy evaluation seeds 1000000..1000099; action noise std 0.1 "
       "(the task's) in every cell.")
 times = [load(f"{d}/data/{l}.json") for l in levels]
 times = [t for t in times if t]
+data_commits = sorted({t["commit"] for t in times})
 if times:
     demos = sum(t["demos_s"] for t in times)
     pre = sum(t["pretrain_s"] for t in times)
     print()
     print(f"Data for {len(times)} level(s): demos {demos / 60:.1f} min in total "
           "(" + ", ".join(f"{t['level']} {t['demos_s']} s" for t in times) + "); "
-          f"pretraining {pre / 60:.1f} min in total.")
+          f"pretraining {pre / 60:.1f} min in total; made at commit(s) {', '.join(data_commits)} "
+          "(demos and pretraining share the machine with the evaluation of the previous level).")
