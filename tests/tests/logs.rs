@@ -62,19 +62,27 @@ fn demos_logs_of_both_robot_families_decode_with_the_python_reader() {
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 }
 
-fn episodes_in(file: &Path) -> u64 {
+/// Episodes and messages readable in `file` now (0, 0 before it exists).
+fn flushed_in(file: &Path) -> (u64, u64) {
     let out = rtexpo(&["inspect", "summary", "--json", file.to_str().unwrap()]);
     if !out.status.success() {
-        return 0;
+        return (0, 0);
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
-    v[0]["episodes"].as_u64().unwrap_or(0)
+    (
+        v[0]["episodes"].as_u64().unwrap_or(0),
+        v[0]["messages"].as_u64().unwrap_or(0),
+    )
 }
 
 /// Starts a long `rtexpo demos` writing `out` and returns once its `.part` file `part` holds at
-/// least `episodes` flushed episodes (and how many it held).
+/// least `episodes` flushed episodes (and the episodes and messages it held then).
 #[allow(clippy::zombie_processes)] // returned: the caller kills and waits for it
-fn demos_until_flushed(out: &Path, part: &Path, episodes: u64) -> (std::process::Child, u64) {
+fn demos_until_flushed(
+    out: &Path,
+    part: &Path,
+    episodes: u64,
+) -> (std::process::Child, (u64, u64)) {
     let mut child = Command::new(bin("rtexpo"))
         .args([
             "demos",
@@ -90,8 +98,8 @@ fn demos_until_flushed(out: &Path, part: &Path, episodes: u64) -> (std::process:
         .unwrap();
     let start = Instant::now();
     loop {
-        let n = episodes_in(part);
-        if n >= episodes {
+        let n = flushed_in(part);
+        if n.0 >= episodes {
             return (child, n);
         }
         if start.elapsed() > Duration::from_secs(120) {
@@ -109,7 +117,7 @@ fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
     let out = dir.path("demos.mcap");
     let part = dir.path("demos.mcap.part");
     // Kill without warning once several episodes are flushed.
-    let (mut child, seen) = demos_until_flushed(&out, &part, 4);
+    let (mut child, (seen, seen_messages)) = demos_until_flushed(&out, &part, 4);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(
@@ -134,6 +142,11 @@ fn a_writer_killed_with_sigkill_is_recovered_up_to_its_last_flush() {
     assert!(
         episodes >= seen,
         "every flushed episode kept: {episodes} < {seen}"
+    );
+    let messages = v[fixed.display().to_string()]["messages"].as_u64().unwrap();
+    assert!(
+        messages >= seen_messages,
+        "every message flushed before the kill kept: {messages} < {seen_messages}"
     );
     // Each kept episode is whole: its steps (and scenes) precede its end.
     let rows = ok(rtexpo(&[
