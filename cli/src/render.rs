@@ -13,7 +13,7 @@ use rtexpo_rollout::stepwise::run_stepwise;
 use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
 use rtexpo_tasks::kinetix::level::{Geometry, Role};
 use rtexpo_tasks::kinetix::world::STATE_PER_SHAPE;
-use rtexpo_tasks::kinetix::{KinetixTask, PREFIX};
+use rtexpo_tasks::kinetix::{KinetixTask, PREFIX, role_color};
 use rtexpo_tasks::{Observation, Step, Task, TaskSpec};
 
 #[derive(clap::Args)]
@@ -64,19 +64,11 @@ impl Task for Recorder {
     }
 }
 
+/// Kinetix's role colour ([`role_color`]) as a plotters colour.
 fn role_colour(role: Role, fixed: bool) -> RGBColor {
-    let c = match role {
-        Role::Default => RGBColor(150, 150, 150),
-        Role::Green => RGBColor(60, 180, 75),
-        Role::Blue => RGBColor(40, 110, 220),
-        Role::Red => RGBColor(215, 50, 50),
-    };
-    if fixed {
-        let dim = |x: u8| (u16::from(x) * 3 / 4) as u8;
-        RGBColor(dim(c.0), dim(c.1), dim(c.2))
-    } else {
-        c
-    }
+    let [r, g, b, _] = role_color(role, fixed);
+    let byte = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
+    RGBColor(byte(r), byte(g), byte(b))
 }
 
 const PANEL: u32 = 240;

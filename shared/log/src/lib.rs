@@ -130,17 +130,7 @@ impl LogWriter {
     pub fn create(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let part = part_path(&path);
-        if let Some(dir) = part.parent().filter(|d| !d.as_os_str().is_empty()) {
-            fs::create_dir_all(dir)
-                .with_context(|| format!("{}: cannot create directory", dir.display()))?;
-        }
-        let file = File::create(&part)
-            .with_context(|| format!("{}: cannot create log file", part.display()))?;
-        let mcap = mcap::WriteOptions::new()
-            // Two cores are shared with the simulator and the learner: no compression threads.
-            .compression_threads(0)
-            .create(BufWriter::new(file))
-            .with_context(|| format!("{}: cannot write MCAP header", part.display()))?;
+        let mcap = create_part_writer(&part)?;
         Ok(Self {
             mcap: Some(mcap),
             path,
@@ -234,6 +224,22 @@ impl LogWriter {
             None => Ok(()),
         }
     }
+}
+
+/// Creates (or truncates) the file `part`, creating missing parent directories, and writes the
+/// MCAP header. Chunks are zstd-compressed on the calling thread.
+pub(crate) fn create_part_writer(part: &Path) -> Result<mcap::Writer<BufWriter<File>>> {
+    if let Some(dir) = part.parent().filter(|d| !d.as_os_str().is_empty()) {
+        fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create directory", dir.display()))?;
+    }
+    let file = File::create(part)
+        .with_context(|| format!("{}: cannot create log file", part.display()))?;
+    mcap::WriteOptions::new()
+        // Two cores are shared with the simulator and the learner: no compression threads.
+        .compression_threads(0)
+        .create(BufWriter::new(file))
+        .with_context(|| format!("{}: cannot write MCAP header", part.display()))
 }
 
 /// Writes the summary of `mcap` (writing `part`), syncs it to disk and renames it to `path`.

@@ -2,8 +2,7 @@
 //! finished file from such a one.
 
 use std::collections::{BTreeMap, HashMap};
-use std::fs::{self, File};
-use std::io::BufWriter;
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -72,14 +71,7 @@ pub struct Recovered {
 /// and renamed when finished.
 pub fn recover(input: &Path, output: &Path) -> Result<Recovered> {
     let part = part_path(output);
-    if let Some(dir) = part.parent().filter(|d| !d.as_os_str().is_empty()) {
-        fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    }
-    let file = File::create(&part).with_context(|| format!("{}: cannot create", part.display()))?;
-    let mut writer = mcap::WriteOptions::new()
-        .compression_threads(0)
-        .create(BufWriter::new(file))
-        .with_context(|| format!("{}: cannot write MCAP header", part.display()))?;
+    let mut writer = crate::create_part_writer(&part)?;
     let mut schemas: HashMap<(String, String, Vec<u8>), u16> = HashMap::new();
     let mut channels: HashMap<u16, u16> = HashMap::new();
     let mut messages = 0;

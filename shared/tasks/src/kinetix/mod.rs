@@ -175,9 +175,10 @@ impl KinetixTask {
     }
 
     pub fn observe(&self) -> Observation {
-        let policy = obs::observe(&self.world);
+        let state = self.world.state();
+        let policy = obs::observe(&self.world, &state);
         let mut critic = policy.clone();
-        critic.extend(self.world.state());
+        critic.extend(state);
         critic.push(self.steps as f32 / MAX_EPISODE_STEPS as f32);
         Observation { policy, critic }
     }

@@ -57,16 +57,16 @@ fn base_features(out: &mut Vec<f32>, level: &Level, state: &[f32], i: usize) {
     out.extend([st[2].sin(), st[2].cos(), s.friction, s.restitution]);
 }
 
-/// The observation of `world` (length [`OBS_DIM`]).
-pub fn observe(world: &KinetixWorld) -> Vec<f32> {
+/// The observation of `world` (length [`OBS_DIM`]) whose shape states are `state`
+/// ([`KinetixWorld::state`]).
+pub fn observe(world: &KinetixWorld, state: &[f32]) -> Vec<f32> {
     let level = &*world.level;
-    let state = world.state();
     let mut out = Vec::with_capacity(OBS_DIM);
     let polygons = std::iter::once(0).chain(NUM_STATIC_FIXATED_POLYS..NUM_POLYGONS);
     for i in polygons {
         let start = out.len();
         if let (true, Geometry::Polygon(vs)) = (level.shapes[i].active, &level.shapes[i].geometry) {
-            base_features(&mut out, level, &state, i);
+            base_features(&mut out, level, state, i);
             out.push(0.0);
             for k in 0..MAX_POLYGON_VERTICES {
                 out.extend(vs.get(k).copied().unwrap_or([-1.0, -1.0]));
@@ -80,7 +80,7 @@ pub fn observe(world: &KinetixWorld) -> Vec<f32> {
         if let (true, Geometry::Circle { radius }) =
             (level.shapes[i].active, &level.shapes[i].geometry)
         {
-            base_features(&mut out, level, &state, i);
+            base_features(&mut out, level, state, i);
             out.extend([*radius, 1.0]);
         }
         out.resize(start + CIRCLE_FEATURES, 0.0);
