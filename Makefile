@@ -15,13 +15,17 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system
+.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn
+
+GRID    ?= quick
+JOBS    ?= 2
+METHOD  ?= rt-expo-ft
 
 ## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
 ## inference server and $(ACTORS) actor(s) -> evaluation table. Ctrl-C stops all cleanly.
 run: $(CKPT)
 	$(BIN) train --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --actors $(ACTORS) \
-		--seed $(SEED) --out $(TASKDIR)/train-seed$(SEED)
+		--seed $(SEED) --method $(METHOD) --out $(TASKDIR)/train-seed$(SEED)
 
 ## eval: the pretrained policy alone, every execution mode, d = 0 and the task's delay
 ## (C from the task's config)
@@ -64,6 +68,11 @@ bench-nets: build
 
 bench-system: $(CKPT)
 	$(BIN) bench system --checkpoint $(CKPT)
+
+## bench-learn: the grid deploy/grids/$(GRID).toml (tasks x methods x seeds), $(JOBS) runs at a
+## time; results/$(GRID)/{table.md,curves.png,runs/*.json}. Finished runs are kept.
+bench-learn: build
+	$(BIN) bench learn --grid deploy/grids/$(GRID).toml --jobs $(JOBS)
 
 clean-runs:
 	rm -rf $(RUNS)

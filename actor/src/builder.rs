@@ -4,6 +4,10 @@
 //! base policy's input of that chunk: its delayed observation and prefix) and closes after C
 //! steps, at the next chunk's start, or at the episode's end. The next base sample's input
 //! (delayed observation and prefix) is whatever request was made during the window.
+//!
+//! The critic observation of a window is the one its selection saw: the latest at the window's
+//! start (Real-Time EXPO-FT) or, for methods whose edit and selection see the base policy's
+//! delayed observation, the one at its request (`critic_at_request`).
 
 use rtexpo_rollout::ChunkTransition;
 use rtexpo_tasks::{Observation, Step};
@@ -20,14 +24,16 @@ pub struct Builder {
     actor: u32,
     episode: u64,
     open: Option<Open>,
-    /// Base-policy input of the chunk requested last: (delayed policy obs, prefix).
-    requested: Option<(Vec<f32>, Vec<f32>)>,
+    /// Base-policy input of the chunk requested last: (delayed policy obs, prefix), and the
+    /// critic observation at that request.
+    requested: Option<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+    critic_at_request: bool,
     last_obs: Option<Observation>,
     pub chunk_index: u64,
 }
 
 impl Builder {
-    pub fn new(gamma: f32, exec_horizon: usize, actor: u32) -> Self {
+    pub fn new(gamma: f32, exec_horizon: usize, actor: u32, critic_at_request: bool) -> Self {
         Self {
             gamma,
             exec_horizon,
@@ -35,6 +41,7 @@ impl Builder {
             episode: 0,
             open: None,
             requested: None,
+            critic_at_request,
             last_obs: None,
             chunk_index: 0,
         }
@@ -49,9 +56,17 @@ impl Builder {
         self.chunk_index = 0;
     }
 
-    /// A chunk was requested from `policy_obs` with `prefix` in flight.
-    pub fn requested(&mut self, policy_obs: &[f32], prefix: &[f32]) {
-        self.requested = Some((policy_obs.to_vec(), prefix.to_vec()));
+    /// A chunk was requested from `obs` with `prefix` in flight.
+    pub fn requested(&mut self, obs: &Observation, prefix: &[f32]) {
+        self.requested = Some((obs.policy.clone(), prefix.to_vec(), obs.critic.clone()));
+    }
+
+    /// The critic observation the selection of the chunk about to start sees.
+    pub fn selection_obs<'a>(&'a self, latest: &'a Observation) -> &'a [f32] {
+        match (&self.requested, self.critic_at_request) {
+            (Some((_, _, critic)), true) => critic,
+            _ => &latest.critic,
+        }
     }
 
     /// A chunk starts executing at its window `base_window` (raw, C x A, before the edit);
@@ -63,15 +78,16 @@ impl Builder {
         version: u64,
     ) -> Option<ChunkTransition> {
         let closed = self.close(latest, false, false, false);
-        let (policy_obs, prefix) = self
+        let critic_obs = self.selection_obs(latest).to_vec();
+        let (policy_obs, prefix, _) = self
             .requested
             .clone()
-            .unwrap_or_else(|| (latest.policy.clone(), Vec::new()));
+            .unwrap_or_else(|| (latest.policy.clone(), Vec::new(), Vec::new()));
         self.open = Some(Open {
             t: ChunkTransition {
                 policy_obs,
                 prefix,
-                critic_obs: latest.critic.clone(),
+                critic_obs,
                 episode: self.episode,
                 actor: self.actor,
                 policy_version: version,
@@ -135,11 +151,11 @@ impl Builder {
             base.resize(len, 0.0);
             base
         };
-        t.next_critic_obs = next.critic.clone();
-        let (p, prefix) = self
+        t.next_critic_obs = self.selection_obs(next).to_vec();
+        let (p, prefix, _) = self
             .requested
             .clone()
-            .unwrap_or_else(|| (next.policy.clone(), Vec::new()));
+            .unwrap_or_else(|| (next.policy.clone(), Vec::new(), Vec::new()));
         t.next_policy_obs = p;
         t.next_prefix = prefix;
         t.terminated = terminated;
@@ -173,12 +189,12 @@ mod tests {
 
     #[test]
     fn windows_of_c_steps_with_the_next_chunks_input() {
-        let mut b = Builder::new(0.5, 2, 1);
+        let mut b = Builder::new(0.5, 2, 1, false);
         b.reset(4, &obs(0.0));
-        b.requested(&[0.0], &[]);
+        b.requested(&obs(0.0), &[]);
         assert!(b.started(&obs(0.0), &[9.0, 9.0], 1).is_none());
         assert!(b.stepped(&[1.0], &step(1.0, 0.0, false)).is_none());
-        b.requested(&[1.0], &[2.0]); // next chunk asked at t = 1 with one action in flight
+        b.requested(&obs(1.0), &[2.0]); // next chunk asked at t = 1 with one action in flight
         let t = b
             .stepped(&[2.0], &step(2.0, 1.0, false))
             .expect("window of C = 2 closed");
@@ -205,5 +221,24 @@ mod tests {
             (vec![1.0], vec![2.0])
         );
         assert_eq!(last.episode, 4);
+    }
+
+    #[test]
+    fn critic_at_request_records_what_the_delayed_selection_saw() {
+        let mut b = Builder::new(0.5, 2, 1, true);
+        b.reset(0, &obs(0.0));
+        b.requested(&obs(0.0), &[]);
+        assert_eq!(b.selection_obs(&obs(0.0)), &[10.0]);
+        assert!(b.started(&obs(0.0), &[9.0, 9.0], 1).is_none());
+        assert!(b.stepped(&[1.0], &step(1.0, 0.0, false)).is_none());
+        b.requested(&obs(1.0), &[1.0]);
+        assert!(b.stepped(&[2.0], &step(2.0, 0.0, false)).is_some());
+        // The next chunk starts at t = 2; its selection saw the request's observation (t = 1).
+        assert_eq!(b.selection_obs(&obs(2.0)), &[11.0]);
+        assert!(b.started(&obs(2.0), &[8.0, 8.0], 1).is_none());
+        assert!(b.stepped(&[3.0], &step(3.0, 0.0, false)).is_none());
+        b.requested(&obs(3.0), &[3.0]);
+        let t = b.stepped(&[4.0], &step(4.0, 0.0, false)).unwrap();
+        assert_eq!((t.critic_obs, t.next_critic_obs), (vec![11.0], vec![13.0]));
     }
 }

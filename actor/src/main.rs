@@ -23,6 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
+use rtexpo_config::Method;
 use rtexpo_ipc::{
     ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher, ControlSubscriber,
     IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
@@ -126,6 +127,7 @@ fn main() -> std::process::ExitCode {
 /// Everything an actor holds while it acts.
 pub struct Actor {
     pub dims: AgentDims,
+    pub method: Method,
     pub candidates: usize,
     client: ChunkClient,
     weights: WeightsSubscriber,
@@ -144,7 +146,7 @@ pub struct Actor {
     pub training: bool,
     pub train_enabled: bool,
     /// What the last request asked for (re-sent if the server lost it).
-    last_request: Option<(Vec<f32>, Vec<f32>, usize)>,
+    last_request: Option<(Vec<f32>, Vec<f32>)>,
     pending_d: usize,
     pub sent: u64,
     learner_accounted: u64,
@@ -199,12 +201,15 @@ impl Actor {
         self.selector.nets.version()
     }
 
-    /// Sends a chunk request (the server answers asynchronously).
-    fn send_request(&mut self, obs: &[f32], prefix: &[f32], d: usize) -> Result<u64, IpcError> {
+    /// Sends a chunk request (the server answers asynchronously). Methods without prefix
+    /// inpainting send none (d = 0 to the base policy; the window still starts at the
+    /// timeline's d).
+    fn send_request(&mut self, obs: &[f32], prefix: &[f32]) -> Result<u64, IpcError> {
+        let prefix = if self.method.prefix() { prefix } else { &[] };
         let req = ChunkRequest {
             obs,
             prefix,
-            d: d as u32,
+            d: (prefix.len() / self.dims.action_dim) as u32,
             n: self.candidates as u32,
             horizon: self.dims.horizon as u32,
             action_dim: self.dims.action_dim as u32,
@@ -247,10 +252,12 @@ impl Actor {
         }
     }
 
-    /// Chooses among the response's chunks on the latest observation; opens the transition.
+    /// Chooses among the response's chunks on the latest observation (or, for the delayed
+    /// methods, on the one the request was made from); opens the transition.
     fn choose(&mut self, latest: &Observation, resp: &ChunkResponse, d: usize) -> Result<Vec<f32>> {
         let n = resp.header.n as usize;
-        let chosen = self.selector.choose(&latest.critic, &resp.chunks, n, d)?;
+        let seen = self.builder.selection_obs(latest).to_vec();
+        let chosen = self.selector.choose(&seen, &resp.chunks, n, d)?;
         let version = self.version();
         let closed = self.builder.started(latest, &chosen.base_window, version);
         self.publish(closed)?;
@@ -299,11 +306,11 @@ impl Actor {
 impl ChunkSource for Actor {
     fn request(&mut self, next: &NextChunk) -> Result<()> {
         self.refresh_weights()?;
-        self.builder.requested(&next.obs.policy, next.prefix);
-        self.last_request = Some((next.obs.policy.clone(), next.prefix.to_vec(), next.d));
+        self.builder.requested(next.obs, next.prefix);
+        self.last_request = Some((next.obs.policy.clone(), next.prefix.to_vec()));
         self.pending_d = next.d;
         loop {
-            match self.send_request(&next.obs.policy, next.prefix, next.d) {
+            match self.send_request(&next.obs.policy, next.prefix) {
                 Ok(_) => return Ok(()),
                 Err(IpcError::NoServer(_)) => {
                     if self.stopping() {
@@ -325,11 +332,11 @@ impl ChunkSource for Actor {
                         return Err(Stopped.into());
                     }
                     if self.client.in_flight() == 0 {
-                        let (o, p, d) = self
+                        let (o, p) = self
                             .last_request
                             .clone()
                             .ok_or_else(|| anyhow!("take() before request()"))?;
-                        let _ = self.send_request(&o, &p, d);
+                        let _ = self.send_request(&o, &p);
                     }
                 }
                 Err(e) => {
@@ -339,11 +346,11 @@ impl ChunkSource for Actor {
                         return Err(Stopped.into());
                     }
                     std::thread::sleep(Duration::from_millis(50));
-                    let (o, p, d) = self
+                    let (o, p) = self
                         .last_request
                         .clone()
                         .ok_or_else(|| anyhow!("take() before request()"))?;
-                    let _ = self.send_request(&o, &p, d);
+                    let _ = self.send_request(&o, &p);
                 }
             }
         };
@@ -409,6 +416,11 @@ fn run(args: Args) -> Result<()> {
     let stop = shutdown_flag()?;
     let config = rtexpo_config::load(&args.run.task, args.run.config.as_deref())?;
     let rl = config.rl.clone();
+    let method = args.run.method;
+    anyhow::ensure!(
+        method.learns(),
+        "method {method} fine-tunes nothing: `rtexpo train --method {method}` evaluates it in-process"
+    );
     let mut task = rtexpo_tasks::make_task(&args.run.task)?;
     let spec = task.spec().clone();
     let delay = args.delay.unwrap_or(config.chunk.delay);
@@ -462,8 +474,14 @@ fn run(args: Args) -> Result<()> {
         transitions: ipc.record_publisher(names::TRANSITIONS)?,
         wire,
         selector: Selector::new(nets, ChaCha8Rng::seed_from_u64(0xAC70 + args.index as u64)),
-        builder: Builder::new(rl.gamma, dims.exec_horizon, args.index),
+        builder: Builder::new(
+            rl.gamma,
+            dims.exec_horizon,
+            args.index,
+            !method.acts_on_latest(),
+        ),
         dims,
+        method,
         log,
         log_scene: !args.no_scene,
         stop,

@@ -93,8 +93,8 @@ pub fn run(
         actor.builder.reset(id, &obs);
         // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
         // clock starts.
-        actor.builder.requested(&obs.policy, &[]);
-        actor.send_request(&obs.policy, &[], 0)?;
+        actor.builder.requested(&obs, &[]);
+        actor.send_request(&obs.policy, &[])?;
         let first = loop {
             if actor.stopping() {
                 return Err(Stopped.into());
@@ -128,8 +128,8 @@ pub fn run(
                         &hold
                     });
                 }
-                actor.builder.requested(&obs.policy, &prefix);
-                match actor.send_request(&obs.policy, &prefix, d_now) {
+                actor.builder.requested(&obs, &prefix);
+                match actor.send_request(&obs.policy, &prefix) {
                     Ok(_) => {
                         pending = Some(Pending {
                             sent: Instant::now(),

@@ -20,6 +20,8 @@ pub enum Command {
     Nets(NetsArgs),
     /// The running system: selection latency, chunk round trip, update call, env steps/s.
     System(crate::bench_system::SystemArgs),
+    /// A grid of tasks x methods x seeds: runs, a table in the paper's layout, learning curves.
+    Learn(crate::bench_learn::LearnArgs),
 }
 
 #[derive(clap::Args)]
@@ -151,6 +153,7 @@ pub fn run(cmd: Command) -> Result<()> {
     let args = match cmd {
         Command::Nets(args) => args,
         Command::System(args) => return crate::bench_system::run(args),
+        Command::Learn(args) => return crate::bench_learn::run(args),
     };
     let rows: Vec<Row> = backends()
         .into_iter()

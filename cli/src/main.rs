@@ -1,6 +1,7 @@
 //! `rtexpo`: the user command line.
 
 mod bench;
+mod bench_learn;
 mod bench_system;
 mod demos;
 mod eval;

@@ -2,6 +2,10 @@
 //! inference server and `--actors` actors) in a fresh iceoryx2 domain, shows progress from
 //! their control messages, stops them when every actor has used its env-step budget (or on
 //! Ctrl-C), and prints the evaluation table.
+//!
+//! `--method` picks the member of the paper's comparison: the EXPO-FT family runs as the three
+//! processes; `bc`, `bc-rtc-prefix` and `rtc` fine-tune nothing, so the run is the pretrained
+//! checkpoint evaluated in-process under the same delay (the same summary either way).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -12,6 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail, ensure};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rtexpo_config::Method;
 use rtexpo_ipc::{ControlCommand, Ipc, Role, SenderId, remove_domain};
 use rtexpo_nets::{checkpoint, device};
 use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
@@ -47,25 +52,45 @@ pub struct Args {
     /// seeds first, for the table (0: skip).
     #[arg(long, default_value_t = 30)]
     baseline_episodes: usize,
+    /// Method of the paper's comparison: rt-expo-ft, expo-ft-rtc, expo-ft, bc, bc-rtc-prefix,
+    /// rtc.
+    #[arg(long, default_value = "rt-expo-ft")]
+    method: Method,
+    /// Ablation: the learner decodes every backup noise seed instead of filtering with Q_f.
+    #[arg(long)]
+    no_noise_filter: bool,
+    /// Evaluate every this many env steps (default: rl.eval_every).
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Episodes per intermediate evaluation (default: rl.eval_episodes).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Episodes of the final evaluation (default: rl.final_eval_episodes).
+    #[arg(long)]
+    final_eval_episodes: Option<usize>,
     /// Print the summary as one JSON line on stdout instead of the table.
     #[arg(long)]
     json: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
-struct EvalRow {
-    env_steps: u64,
-    actor: u32,
-    weights_version: u64,
-    episodes: usize,
-    successes: usize,
-    success_rate: f64,
-    ci95: [f64; 2],
+pub struct EvalRow {
+    pub env_steps: u64,
+    /// Learner compute (update calls) behind these weights, in seconds.
+    pub learner_seconds: f64,
+    pub actor: u32,
+    pub weights_version: u64,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub ci95: [f64; 2],
 }
 
 #[derive(Debug, Serialize)]
 struct Summary {
     task: String,
+    method: Method,
+    noise_filter: bool,
     seed: u64,
     actors: u32,
     env_steps: u64,
@@ -134,8 +159,18 @@ pub fn run(args: Args) -> Result<()> {
         delay: config.chunk.delay,
         exec_horizon: config.chunk.exec_horizon,
     };
+    if let Some(mode) = args.method.eval_mode() {
+        return run_pretrained(&args, &config, timing, mode.parse()?, &out);
+    }
     let baseline = if args.baseline_episodes > 0 {
-        Some(baseline(&args, &config, timing)?)
+        let n = args.baseline_episodes;
+        Some(evaluate_pretrained(
+            &args,
+            &config,
+            timing,
+            ExecMode::RtcPrefix,
+            n,
+        )?)
     } else {
         None
     };
@@ -151,6 +186,8 @@ pub fn run(args: Args) -> Result<()> {
         namespace.clone(),
         "--prefix".into(),
         prefix.clone(),
+        "--method".into(),
+        args.method.to_string(),
     ];
     if let Some(c) = &args.config {
         common.extend(["--config".into(), c.display().to_string()]);
@@ -181,6 +218,9 @@ pub fn run(args: Args) -> Result<()> {
         "--out".into(),
         path(&out.join("final")),
     ]);
+    if args.no_noise_filter {
+        a.push("--no-noise-filter".into());
+    }
     procs.push(spawn("learner", "rtexpo-learner", &a, &out)?);
     let mut a = common.clone();
     a.extend(log("server"));
@@ -200,11 +240,24 @@ pub fn run(args: Args) -> Result<()> {
             "--env-steps".into(),
             per_actor.to_string(),
         ]);
+        for (flag, v) in [
+            ("--eval-every", args.eval_every.map(|v| v.to_string())),
+            ("--eval-episodes", args.eval_episodes.map(|v| v.to_string())),
+            (
+                "--final-eval-episodes",
+                args.final_eval_episodes.map(|v| v.to_string()),
+            ),
+        ] {
+            if let Some(v) = v {
+                a.extend([flag.to_string(), v]);
+            }
+        }
         procs.push(spawn(&format!("actor{i}"), "rtexpo-actor", &a, &out)?);
     }
     eprintln!(
-        "train {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
+        "train {} {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
         args.task,
+        args.method,
         args.actors,
         timing.delay,
         timing.exec_horizon,
@@ -241,6 +294,7 @@ pub fn run(args: Args) -> Result<()> {
                     let ci = wilson95(k, n);
                     let row = EvalRow {
                         env_steps: m.episode,
+                        learner_seconds: 0.0,
                         actor: sender.index(),
                         weights_version: m.msg.policy_version,
                         episodes: n,
@@ -308,6 +362,18 @@ pub fn run(args: Args) -> Result<()> {
     }
     drop((shutdown, control, ipc));
     let _ = remove_domain(&prefix);
+    match update_seconds(&out.join("learner.mcap")) {
+        Ok(secs) => {
+            for e in &mut evals {
+                // Weights version v is the result of update calls 1..v-1.
+                e.learner_seconds = secs
+                    .iter()
+                    .take(e.weights_version.saturating_sub(1) as usize)
+                    .sum();
+            }
+        }
+        Err(e) => eprintln!("train: no learner compute times ({e:#})"),
+    }
     let final_eval: Vec<EvalRow> = {
         let mut last = std::collections::BTreeMap::new();
         for e in &evals {
@@ -317,6 +383,8 @@ pub fn run(args: Args) -> Result<()> {
     };
     let summary = Summary {
         task: args.task.clone(),
+        method: args.method,
+        noise_filter: !args.no_noise_filter,
         seed: args.seed,
         actors: args.actors,
         env_steps: steps.iter().sum(),
@@ -353,23 +421,85 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-fn baseline(
+/// Seconds of every update call in a learner log, in call order.
+fn update_seconds(log: &Path) -> Result<Vec<f64>> {
+    let mut v: Vec<(u64, f64)> =
+        rtexpo_log::read_messages::<rtexpo_log::Scalar>(log, "/learner/update_seconds")?
+            .into_iter()
+            .map(|(_, s)| (s.step, s.value))
+            .collect();
+    v.sort_by_key(|(step, _)| *step);
+    Ok(v.into_iter().map(|(_, s)| s).collect())
+}
+
+/// A method that fine-tunes nothing: the pretrained checkpoint in its execution mode under the
+/// run's delay, on the final-evaluation episodes; the same summary as a training run.
+fn run_pretrained(
     args: &Args,
     config: &rtexpo_config::TaskConfig,
     timing: ChunkDelay,
+    mode: ExecMode,
+    out: &Path,
+) -> Result<()> {
+    let started = Instant::now();
+    let n = args
+        .final_eval_episodes
+        .unwrap_or(config.rl.final_eval_episodes);
+    eprintln!(
+        "train {} {}: nothing to fine-tune; the pretrained policy ({}) on {n} episodes, d = {}, C = {}",
+        args.task,
+        args.method,
+        mode.name(),
+        timing.delay,
+        timing.exec_horizon
+    );
+    let row = evaluate_pretrained(args, config, timing, mode, n)?;
+    let summary = Summary {
+        task: args.task.clone(),
+        method: args.method,
+        noise_filter: !args.no_noise_filter,
+        seed: args.seed,
+        actors: 0,
+        env_steps: 0,
+        delay: timing.delay,
+        exec_horizon: timing.exec_horizon,
+        training_episodes: 0,
+        training_successes: 0,
+        update_calls: 0,
+        seconds: started.elapsed().as_secs_f64(),
+        baseline: None,
+        evals: vec![row.clone()],
+        final_eval: vec![row],
+        eval_seed: config.eval.seed,
+        exit_codes: Vec::new(),
+    };
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print_table(&summary);
+    }
+    Ok(())
+}
+
+/// The pretrained checkpoint in `mode` on `n` evaluation episodes.
+fn evaluate_pretrained(
+    args: &Args,
+    config: &rtexpo_config::TaskConfig,
+    timing: ChunkDelay,
+    mode: ExecMode,
+    n: usize,
 ) -> Result<EvalRow> {
     let (header, policy) = checkpoint::load(&args.checkpoint, &device::inference())?;
     let mut task = rtexpo_tasks::make_task(&args.task)?;
-    let n = args.baseline_episodes;
     let mut bar = progress(n as u64, "pretrained");
     let mut k = 0;
     for i in 0..n {
         let seed = config.eval.seed + i as u64;
-        let mut src = PolicySource::new(
-            &policy,
-            ExecMode::RtcPrefix,
-            ChaCha8Rng::seed_from_u64(seed),
-        );
+        let mut src = PolicySource::new(&policy, mode, ChaCha8Rng::seed_from_u64(seed));
         k += run_episode(task.as_mut(), &mut src, timing, policy.horizon(), seed)?.success as usize;
         bar.inc(1);
     }
@@ -377,6 +507,7 @@ fn baseline(
     let ci = wilson95(k, n);
     Ok(EvalRow {
         env_steps: 0,
+        learner_seconds: 0.0,
         actor: 0,
         weights_version: header.version,
         episodes: n,
@@ -422,6 +553,6 @@ fn print_table(s: &Summary) {
         row("pretrained (rtc-prefix)", b);
     }
     for e in &s.evals {
-        row(&format!("RT-EXPO-FT actor {}", e.actor), e);
+        row(&format!("{} actor {}", s.method, e.actor), e);
     }
 }

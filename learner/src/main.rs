@@ -21,7 +21,7 @@ use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
 use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
 use rtexpo_learner::replay::Replay;
-use rtexpo_learner::update::{Learner, UpdateStats};
+use rtexpo_learner::update::{Learner, UpdateStats, Variant};
 use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
@@ -53,6 +53,9 @@ struct Args {
     /// Write the final base checkpoint and actor networks here on exit.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Ablation: decode every backup noise seed instead of filtering them with Q_f.
+    #[arg(long)]
+    no_noise_filter: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -66,6 +69,15 @@ fn run(args: Args) -> Result<()> {
     let stop = shutdown_flag()?;
     let config = rtexpo_config::load(&args.run.task, args.run.config.as_deref())?;
     let rl = config.rl.clone();
+    let method = args.run.method;
+    ensure!(
+        method.learns(),
+        "method {method} fine-tunes nothing: `rtexpo train --method {method}` evaluates it in-process"
+    );
+    let variant = Variant {
+        method,
+        noise_filter: !args.no_noise_filter,
+    };
     let spec = rtexpo_tasks::make_task(&args.run.task)?.spec().clone();
     let (header, base) = checkpoint::load(&args.checkpoint, &device::inference())?;
     ensure!(
@@ -107,10 +119,22 @@ fn run(args: Args) -> Result<()> {
     };
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
     for e in &episodes {
-        replay.add_demo_episode(from_episode(e, dims.delay, dims.exec_horizon, rl.gamma), a);
+        let ts = from_episode(
+            e,
+            dims.delay,
+            dims.exec_horizon,
+            rl.gamma,
+            !method.acts_on_latest(),
+        );
+        replay.add_demo_episode(ts, a);
     }
     eprintln!(
-        "rtexpo-learner: {} demo transitions from {} episodes ({} for BC), K = {}, UTD = {}",
+        "rtexpo-learner: {method}{}: {} demo transitions from {} episodes ({} for BC), K = {}, UTD = {}",
+        if variant.noise_filter {
+            ""
+        } else {
+            " without the noise filter"
+        },
         replay.demo_len(),
         episodes.len(),
         replay.bc_episodes(),
@@ -125,7 +149,8 @@ fn run(args: Args) -> Result<()> {
         &spec.action_mask,
         config.pretrain.obs_noise.clone(),
         args.seed,
-    )?;
+    )?
+    .with_variant(variant);
 
     let ipc = args.run.ipc(SenderId::learner())?;
     let wire = TransitionWire::new(&dims);

@@ -167,6 +167,7 @@ impl Replay {
         horizon: usize,
         action_dim: usize,
         norm: &Normalizer,
+        use_prefix: bool,
         rng: &mut impl Rng,
     ) -> Option<BcBatch> {
         if self.bc_episodes.is_empty() {
@@ -195,7 +196,12 @@ impl Replay {
             out.actions.extend(actions);
             out.valid
                 .extend((0..h).map(|i| if i < filled { 1.0 } else { 0.0 }));
-            out.prefix_len.push(first.prefix.len() / a);
+            // Without prefix inpainting the whole chunk (prefix included) is the target.
+            out.prefix_len.push(if use_prefix {
+                first.prefix.len() / a
+            } else {
+                0
+            });
         }
         Some(out)
     }
@@ -248,7 +254,7 @@ mod tests {
             obs: rtexpo_nets::Stats::identity(2),
             action: rtexpo_nets::Stats::identity(1),
         };
-        let bc = r.bc_batch(16, 4, 1, &norm, &mut rng).unwrap();
+        let bc = r.bc_batch(16, 4, 1, &norm, true, &mut rng).unwrap();
         for i in 0..16 {
             let d = bc.prefix_len[i];
             let first = bc.obs[2 * i];

@@ -26,6 +26,11 @@
 //!
 //! The a' decode and the edit-and-select of the backup go through the same functions as the
 //! actor ([`BasePolicy::sample`], [`edit_and_select`]).
+//!
+//! Variants ([`Variant`]): a method without prefix inpainting (`expo-ft`) decodes the backup
+//! and trains BC with d = 0 (the chunk from the stale observation alone; the window it
+//! executes still starts at the timeline's d); `--no-noise-filter` decodes all 32 seeds
+//! and takes the argmax of the target pair over their 64 windows and edits (no Q_f).
 
 use std::time::Instant;
 
@@ -38,7 +43,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use rtexpo_agent::nets::ActorNetsHeader;
 use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair};
-use rtexpo_config::{ObsNoise, RlConfig};
+use rtexpo_config::{Method, ObsNoise, RlConfig};
 use rtexpo_nets::bc::BcTrainer;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
 use rtexpo_nets::edit::EditPolicy;
@@ -69,6 +74,23 @@ pub struct UpdateStats {
     pub decode_seconds: f64,
 }
 
+/// Which member of the EXPO-FT family the learner trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Variant {
+    pub method: Method,
+    /// Pre-filter the backup's noise seeds with Q_f (paper); `false` decodes every seed.
+    pub noise_filter: bool,
+}
+
+impl Default for Variant {
+    fn default() -> Self {
+        Self {
+            method: Method::RtExpoFt,
+            noise_filter: true,
+        }
+    }
+}
+
 /// Adam on one scalar (the log temperature).
 struct ScalarAdam {
     m: f64,
@@ -91,6 +113,7 @@ impl ScalarAdam {
 /// Learner state: every network, optimizer and the update counters.
 pub struct Learner {
     pub cfg: RlConfig,
+    pub variant: Variant,
     pub dims: AgentDims,
     pub norm: InputNorm,
     /// The live base policy (inference copy): backup decodes, weights for the server.
@@ -167,6 +190,7 @@ impl Learner {
             log_alpha: cfg.initial_temperature.ln(),
             base_trainer: BcTrainer::new(cfg.base_optimizer.clone()),
             cfg,
+            variant: Variant::default(),
             dims,
             norm,
             base,
@@ -191,6 +215,12 @@ impl Learner {
             calls: 0,
             critic_steps: 0,
         })
+    }
+
+    /// Trains `variant` instead of Real-Time EXPO-FT with the noise filter.
+    pub fn with_variant(mut self, variant: Variant) -> Self {
+        self.variant = variant;
+        self
     }
 
     pub fn alpha(&self) -> f32 {
@@ -266,40 +296,47 @@ impl Learner {
         let noise_len = self.dims.horizon * self.dims.action_dim;
         let infer = self.infer.clone();
 
-        // Noise filter: the best of `seeds` raw seeds by Q_f on the delayed next observation.
+        let s2 = self.t2(m.s2.clone(), o, &infer);
         let eps: Vec<f32> = (0..b * seeds * noise_len)
             .map(|_| self.rng.sample(StandardNormal))
             .collect();
-        let filter = self.filter.valid();
-        let s2 = self.t2(m.s2.clone(), o, &infer);
-        let p2 = self.t2(m.p2.clone(), p, &infer);
-        let rep = |x: Tensor<2>, k: usize| {
-            let [r, c] = x.dims();
-            x.reshape([r, 1, c]).repeat_dim(1, k).reshape([r * k, c])
+        // Noise filter: the best of `seeds` raw seeds by Q_f on the delayed next observation
+        // (without the filter every seed survives).
+        let survivors = if self.variant.noise_filter {
+            let filter = self.filter.valid();
+            let p2 = self.t2(m.p2.clone(), p, &infer);
+            let rep = |x: Tensor<2>, k: usize| {
+                let [r, c] = x.dims();
+                x.reshape([r, 1, c]).repeat_dim(1, k).reshape([r * k, c])
+            };
+            let fin = Tensor::cat(
+                vec![
+                    rep(s2.clone(), seeds),
+                    rep(p2, seeds),
+                    self.t2(eps.clone(), noise_len, &infer),
+                ],
+                1,
+            );
+            let fscore: Vec<f32> = filter_score(&filter, fin)
+                .try_into_vec_as::<f32>()
+                .map_err(|e| anyhow!("filter scores: {e:?}"))?;
+            let best = best_in_groups(&fscore, seeds);
+            best.iter()
+                .enumerate()
+                .flat_map(|(g, &i)| {
+                    let at = (g * seeds + i) * noise_len;
+                    eps[at..at + noise_len].iter().copied()
+                })
+                .collect()
+        } else {
+            eps
         };
-        let fin = Tensor::cat(
-            vec![
-                rep(s2.clone(), seeds),
-                rep(p2.clone(), seeds),
-                self.t2(eps.clone(), noise_len, &infer),
-            ],
-            1,
-        );
-        let fscore: Vec<f32> = filter_score(&filter, fin)
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow!("filter scores: {e:?}"))?;
-        let best = best_in_groups(&fscore, seeds);
-        let eps_star: Vec<f32> = best
-            .iter()
-            .enumerate()
-            .flat_map(|(g, &i)| {
-                let at = (g * seeds + i) * noise_len;
-                eps[at..at + noise_len].iter().copied()
-            })
-            .collect();
+        let per = survivors.len() / (b * noise_len);
 
-        // Decode each survivor once with the live base policy and the next prefix.
+        // Decode each survivor once with the live base policy and the next prefix (none for a
+        // method without prefix inpainting).
         let decode_start = Instant::now();
+        let use_prefix = self.variant.method.prefix();
         let requests: Vec<ChunkRequest> = idx
             .iter()
             .enumerate()
@@ -307,19 +344,22 @@ impl Learner {
                 let t = replay.get(i);
                 ChunkRequest {
                     obs: &t.next_policy_obs,
-                    prefix: &t.next_prefix,
-                    n: 1,
-                    noise: Some(&eps_star[g * noise_len..(g + 1) * noise_len]),
+                    prefix: if use_prefix { &t.next_prefix } else { &[] },
+                    n: per,
+                    noise: Some(&survivors[g * per * noise_len..(g + 1) * per * noise_len]),
                 }
             })
             .collect();
         let chunks = self.base.sample(&requests, &mut self.rng)?;
         let decode_seconds = decode_start.elapsed().as_secs_f64();
-        let a = self.dims.action_dim;
-        let mut next_windows = Vec::with_capacity(b * d);
+        let (a, h) = (self.dims.action_dim, self.dims.horizon);
+        let mut next_windows = Vec::with_capacity(b * per * d);
         for (c, &i) in chunks.iter().zip(idx) {
             let dd = replay.get(i).next_prefix.len() / a;
-            next_windows.extend(self.window(&c.actions[dd * a..(dd + self.dims.exec_horizon) * a]));
+            for k in 0..per {
+                let at = k * h * a + dd * a;
+                next_windows.extend(self.window(&c.actions[at..at + self.dims.exec_horizon * a]));
+            }
         }
 
         // One edit, argmax of the target pair over {a', a' + e'}.
@@ -332,14 +372,14 @@ impl Learner {
             &self.header.edit_gain,
             s2,
             self.t2(next_windows, d, &infer),
-            1,
+            per,
             &mut self.rng,
         )?;
         let q_next: Vec<f32> = sel
             .q
             .try_into_vec_as::<f32>()
             .map_err(|e| anyhow!("target Q: {e:?}"))?;
-        let edit_wins = sel.best.iter().filter(|&&i| i >= 1).count() as f64 / b as f64;
+        let edit_wins = sel.best.iter().filter(|&&i| i >= per).count() as f64 / b as f64;
         let y: Vec<f32> = (0..b).map(|i| m.r[i] + m.disc[i] * q_next[i]).collect();
 
         // Critic regression: every member onto y.
@@ -358,24 +398,29 @@ impl Learner {
             .step(self.cfg.learning_rate, self.critic.clone(), grads);
 
         // Filter regression onto the survivor's target value (stop-gradient: plain data).
-        let fx = Tensor::cat(
-            vec![
-                self.t2(m.s2, o, &train),
-                self.t2(m.p2, p, &train),
-                self.t2(eps_star, noise_len, &train),
-            ],
-            1,
-        );
-        let f_all = self.filter.forward_all(fx);
-        let nf = f_all.dims()[0] as f32;
-        let ft = self.t1(q_next.clone(), &train).reshape([1, b]);
-        let fd = f_all - ft;
-        let filter_loss = (fd.clone() * fd).mean() * nf;
-        let filter_loss_v = filter_loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(filter_loss.backward(), &self.filter);
-        self.filter = self
-            .filter_opt
-            .step(self.cfg.learning_rate, self.filter.clone(), grads);
+        let filter_loss_v = if self.variant.noise_filter {
+            let fx = Tensor::cat(
+                vec![
+                    self.t2(m.s2, o, &train),
+                    self.t2(m.p2, p, &train),
+                    self.t2(survivors, noise_len, &train),
+                ],
+                1,
+            );
+            let f_all = self.filter.forward_all(fx);
+            let nf = f_all.dims()[0] as f32;
+            let ft = self.t1(q_next.clone(), &train).reshape([1, b]);
+            let fd = f_all - ft;
+            let filter_loss = (fd.clone() * fd).mean() * nf;
+            let v = filter_loss.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(filter_loss.backward(), &self.filter);
+            self.filter = self
+                .filter_opt
+                .step(self.cfg.learning_rate, self.filter.clone(), grads);
+            v
+        } else {
+            0.0
+        };
 
         self.target = soft_update(self.target.clone(), &self.critic.valid(), self.cfg.tau_q);
         self.critic_steps += 1;
@@ -440,8 +485,15 @@ impl Learner {
     /// One prefix-conditioned BC step of the base policy on successful episodes.
     fn base_step(&mut self, replay: &Replay) -> Option<f32> {
         let (h, a) = (self.dims.horizon, self.dims.action_dim);
-        let mut batch =
-            replay.bc_batch(self.cfg.batch_size, h, a, &self.base.norm, &mut self.rng)?;
+        let use_prefix = self.variant.method.prefix();
+        let mut batch = replay.bc_batch(
+            self.cfg.batch_size,
+            h,
+            a,
+            &self.base.norm,
+            use_prefix,
+            &mut self.rng,
+        )?;
         let o = self.dims.policy_obs_dim;
         for row in batch.obs.chunks_mut(o) {
             for n in &self.obs_noise {
@@ -454,16 +506,20 @@ impl Learner {
             self.base_trainer
                 .step(self.base_train.clone(), &batch, h, a, &mut self.rng);
         self.base_train = model;
-        self.base.model = self.base_train.valid();
+        self.base.model = soft_update(
+            self.base.model.clone(),
+            &self.base_train.valid(),
+            self.cfg.base_polyak,
+        );
         Some(loss)
     }
 
-    /// One update call: UTD critic steps on disjoint minibatches, then one base, one edit and
-    /// one temperature step.
+    /// One update call: UTD critic steps on disjoint minibatches, then one base step and
+    /// `edit_steps` (paper: 1) edit and temperature steps.
     pub fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
         let start = Instant::now();
-        let (utd, bs) = (self.cfg.utd, self.cfg.batch_size);
-        let batches = replay.critic_batches(self.cfg.prior_data, utd + 1, bs, &mut self.rng);
+        let (utd, bs, edits) = (self.cfg.utd, self.cfg.batch_size, self.cfg.edit_steps);
+        let batches = replay.critic_batches(self.cfg.prior_data, utd + edits, bs, &mut self.rng);
         let mut acc = [0f64; 6];
         for idx in &batches[..utd] {
             let v = self.critic_step(replay, idx)?;
@@ -473,7 +529,14 @@ impl Learner {
         }
         let n = utd as f64;
         let bc_loss = self.base_step(replay);
-        let (edit_loss, log_pi, edit_size) = self.edit_step(replay, &batches[utd])?;
+        let mut edit_acc = [0f32; 3];
+        for idx in &batches[utd..] {
+            let v = self.edit_step(replay, idx)?;
+            for (a, x) in edit_acc.iter_mut().zip([v.0, v.1, v.2]) {
+                *a += x / edits as f32;
+            }
+        }
+        let [edit_loss, log_pi, edit_size] = edit_acc;
         self.calls += 1;
         let stats = UpdateStats {
             critic_loss: (acc[0] / n) as f32,

@@ -26,6 +26,22 @@ batch_size = 16
 warmup_steps = 10
 "#;
 
+/// Online-learning settings small enough for a test run (append to [`SMALL`]).
+pub const FAST_RL: &str = r#"
+[rl]
+env_steps = 1000000
+candidates = 4
+update_every = 3
+utd = 2
+batch_size = 16
+start_after_episodes = 1
+ensemble = 3
+hidden = [32, 32]
+backup_seeds = 4
+eval_every = 0
+final_eval_episodes = 0
+"#;
+
 /// Path of a workspace binary next to this test executable (`target/<profile>/<name>`).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

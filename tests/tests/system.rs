@@ -9,23 +9,7 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 use rtexpo_log::Scalar;
-use rtexpo_tests::{SMALL, Scratch, bin, ok, rtexpo};
-
-/// Tiny critic and edit networks and a fast update schedule, on top of the small model.
-const FAST_RL: &str = r#"
-[rl]
-env_steps = 1000000
-candidates = 4
-update_every = 3
-utd = 2
-batch_size = 16
-start_after_episodes = 1
-ensemble = 3
-hidden = [32, 32]
-backup_seeds = 4
-eval_every = 0
-final_eval_episodes = 0
-"#;
+use rtexpo_tests::{FAST_RL, SMALL, Scratch, bin, ok, rtexpo};
 
 fn spawn(name: &str, args: &[String], dir: &Scratch) -> Child {
     let err = std::fs::File::create(dir.path(&format!("{name}.stderr"))).unwrap();

@@ -25,6 +25,10 @@ pub struct RunArgs {
     /// MCAP log file of this process (`<file>.part` until it exits).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// The method the processes run (the EXPO-FT family; `bc`, `bc-rtc-prefix` and `rtc`
+    /// train nothing and are evaluated by `rtexpo train --method` in-process).
+    #[arg(long, default_value = "rt-expo-ft")]
+    pub method: rtexpo_config::Method,
 }
 
 impl RunArgs {
@@ -44,14 +48,26 @@ pub fn shutdown_flag() -> Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
-/// `git rev-parse HEAD` of the working directory, if any (logged in every run's RunInfo).
+/// `git rev-parse --short HEAD` of the working directory, else of the folder the binary is in
+/// (a run started outside the checkout), if either is a git checkout (logged in every run's
+/// RunInfo).
 pub fn git_commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "--short", "HEAD"])
-        .output()
+    let exe_dir = std::env::current_exe()
         .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .and_then(|p| p.parent().map(std::path::Path::to_path_buf));
+    let dirs = [Some(PathBuf::from(".")), exe_dir];
+    dirs.iter()
+        .flatten()
+        .find_map(|dir| {
+            std::process::Command::new("git")
+                .arg("-C")
+                .arg(dir)
+                .args(["rev-parse", "--short", "HEAD"])
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        })
         .unwrap_or_default()
 }
 

@@ -10,6 +10,9 @@ use rtexpo_nets::FlowConfig;
 use rtexpo_nets::bc::BcConfig;
 use serde::{Deserialize, Serialize};
 
+mod method;
+pub use method::Method;
+
 /// The embedded default configurations, by task name (`kinetix` serves every
 /// `kinetix/<level>`).
 const EMBEDDED: &[(&str, &str)] = &[
@@ -215,6 +218,12 @@ pub struct RlConfig {
     pub base_success_only: bool,
     /// Base-policy optimizer (AdamW, warmup) for the online BC step.
     pub base_optimizer: BcConfig,
+    /// Polyak rate tau_pi of the deployed base policy (served to actors and decoding backups)
+    /// towards the one the BC step trains (paper: "Base-policy Polyak copy", 1e-3; 1 deploys
+    /// every BC step as it is).
+    pub base_polyak: f32,
+    /// Edit-policy and temperature steps per update call, each on its own minibatch (paper: 1).
+    pub edit_steps: usize,
     /// Evaluate every this many env steps (0: only at the end).
     pub eval_every: u64,
     /// Episodes per intermediate evaluation.
@@ -250,6 +259,8 @@ impl Default for RlConfig {
             backup_seeds: 32,
             base_success_only: true,
             base_optimizer: BcConfig::default(),
+            base_polyak: 1e-3,
+            edit_steps: 1,
             eval_every: 3000,
             eval_episodes: 10,
             final_eval_episodes: 30,
@@ -333,6 +344,10 @@ impl TaskConfig {
         ensure!(
             rl.tau_q > 0.0 && rl.tau_q <= 1.0 && rl.initial_temperature > 0.0,
             "rl: tau_q must be in (0, 1] and initial_temperature > 0"
+        );
+        ensure!(
+            rl.base_polyak > 0.0 && rl.base_polyak <= 1.0 && rl.edit_steps >= 1,
+            "rl: base_polyak must be in (0, 1] and edit_steps >= 1"
         );
         Ok(())
     }

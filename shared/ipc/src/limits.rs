@@ -28,7 +28,8 @@ pub struct Limits {
     pub record_max_publishers: usize,
     /// Record subscribers per stream (2: the learner plus a monitor).
     pub record_max_subscribers: usize,
-    /// Largest serialized weights blob in bytes (16 MiB).
+    /// Largest serialized weights blob in bytes (64 MiB; the Kinetix actor networks, with their
+    /// 776-value critic input, are 19 MB).
     pub weights_max_bytes: usize,
     /// Weights subscribers per channel (6: server + 4 actors + 1 spare).
     pub weights_max_subscribers: usize,
@@ -54,7 +55,7 @@ impl Default for Limits {
             record_buffer: 128,
             record_max_publishers: 8,
             record_max_subscribers: 2,
-            weights_max_bytes: 16 << 20,
+            weights_max_bytes: 64 << 20,
             weights_max_subscribers: 6,
             weights_max_publishers: 2,
             control_max_ports: 16,

@@ -161,7 +161,7 @@ fn malformed_weights_are_rejected() {
         assert_eq!((w.version(), w.bytes.as_slice()), (6, &[1u8, 2, 3][..]));
         assert!(ipc.weights_publisher("bad/name", 10).is_err());
         assert!(ipc.weights_publisher("x", 0).is_err());
-        assert!(ipc.weights_publisher("x", (16 << 20) + 1).is_err());
+        assert!(ipc.weights_publisher("x", (64 << 20) + 1).is_err());
     }
     common::assert_clean(&prefix);
 }

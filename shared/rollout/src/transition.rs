@@ -40,11 +40,14 @@ pub struct ChunkTransition {
 /// Cuts a recorded per-step episode into chunk transitions of `exec_horizon` steps with the
 /// deployment delay `delay`: the executed and the base window are the recorded actions.
 /// A last, shorter window is kept only if it ends the episode by termination.
+/// `critic_at_request`: the critic observations are the ones at each chunk's request (d steps
+/// before its window), for methods whose selection sees the base policy's delayed observation.
 pub fn from_episode(
     episode: &crate::episodes::Episode,
     delay: usize,
     exec_horizon: usize,
     gamma: f32,
+    critic_at_request: bool,
 ) -> Vec<ChunkTransition> {
     let (c, d, len) = (exec_horizon, delay, episode.len());
     let final_obs = episode.final_obs.as_ref();
@@ -68,10 +71,15 @@ pub fn from_episode(
                 (false, None) => (&episode.critic_obs[len - 1], &episode.policy_obs[len - 1]),
             }
         };
-        let next_critic = at(end).0.to_vec();
         let next_policy = at(end.saturating_sub(d)).1.to_vec();
         // This chunk was requested d steps before its window (the first one at t = 0, d = 0).
         let own_d = if t == 0 { 0 } else { d.min(t) };
+        let (critic_at, next_critic_at) = if critic_at_request {
+            (t - own_d, end.saturating_sub(d))
+        } else {
+            (t, end)
+        };
+        let next_critic = at(next_critic_at).0.to_vec();
         let own_prefix: Vec<f32> = episode.actions[t - own_d..t]
             .iter()
             .flatten()
@@ -86,7 +94,7 @@ pub fn from_episode(
         out.push(ChunkTransition {
             policy_obs: episode.policy_obs[t - own_d].clone(),
             prefix: own_prefix,
-            critic_obs: episode.critic_obs[t].clone(),
+            critic_obs: episode.critic_obs[critic_at].clone(),
             action: window.clone(),
             base_action: window,
             reward,
@@ -135,7 +143,7 @@ mod tests {
 
     #[test]
     fn windows_tile_the_episode_with_delayed_next_observations() {
-        let ts = from_episode(&episode(20, true), 3, 8, 0.5);
+        let ts = from_episode(&episode(20, true), 3, 8, 0.5, false);
         assert_eq!(ts.len(), 3);
         assert_eq!(
             ts[0].action,
@@ -159,8 +167,20 @@ mod tests {
     }
 
     #[test]
+    fn critic_observations_at_the_requests_for_the_delayed_methods() {
+        let ts = from_episode(&episode(20, true), 3, 8, 0.5, true);
+        assert_eq!(ts[0].critic_obs, vec![10.0], "first chunk: asked at t = 0");
+        assert_eq!(
+            ts[0].next_critic_obs,
+            vec![15.0],
+            "next chunk asked at t = 5"
+        );
+        assert_eq!(ts[1].critic_obs, ts[0].next_critic_obs);
+    }
+
+    #[test]
     fn a_truncated_partial_window_is_dropped() {
-        let ts = from_episode(&episode(20, false), 3, 8, 0.99);
+        let ts = from_episode(&episode(20, false), 3, 8, 0.99, false);
         assert_eq!(ts.len(), 2);
         assert!(!ts[1].terminated && !ts[1].truncated);
     }

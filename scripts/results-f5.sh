@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Regenerates an [F5] section of docs/RESULTS.md from a benchmark grid run here:
+#   scripts/results-f5.sh [GRID] [JOBS]     (default: quick 2)
+# runs `rtexpo bench learn --grid deploy/grids/GRID.toml --jobs JOBS` from a frozen copy of the
+# binaries (runs/f5/bin-<commit>/, so later edits of the tree do not change a long run), copies
+# its curves to docs/f5-GRID-curves.png and puts its table, command, commit and wall time into
+# the section F5-GRID. Finished runs under results/GRID/runs/ are kept (delete them to redo).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+grid=${1:-quick}
+jobs=${2:-2}
+commit=$(git rev-parse --short HEAD)
+dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
+bin=runs/f5/bin-$commit$dirty
+if [ ! -x "$bin/rtexpo" ]; then
+  make build >/dev/null
+  mkdir -p "$bin"
+  for b in rtexpo rtexpo-actor rtexpo-learner rtexpo-inference-server; do
+    cp target/release/$b "$bin/$b"
+  done
+fi
+mkdir -p results/"$grid"
+start=$(date +%s)
+status=0
+"$bin"/rtexpo bench learn --grid deploy/grids/"$grid".toml --jobs "$jobs" --json \
+  > results/"$grid"/bench.json 2> results/"$grid"/bench.log || status=$?
+secs=$(( $(date +%s) - start ))
+ran=$(grep -c '^bench learn: \[' results/"$grid"/bench.log || true)
+cp results/"$grid"/curves.png docs/f5-"$grid"-curves.png
+out=$(mktemp)
+{
+  echo "## [F5] Benchmark grid \`$grid\`"
+  echo
+  echo "Commit \`$commit$dirty\`, $(date -u +%Y-%m-%d), $(nproc) cores. Regenerate with \`scripts/results-f5.sh $grid $jobs\`:"
+  echo
+  echo '```'
+  echo "rtexpo bench learn --grid deploy/grids/$grid.toml --jobs $jobs"
+  echo '```'
+  echo
+  echo "This call ran $ran run(s) in $((secs / 60)) min $((secs % 60)) s of wall time (exit status $status; load average at the end: $(cut -d' ' -f1-3 /proc/loadavg))."
+  echo "The grid file states the tasks, methods, seeds, env-step budget and evaluation episodes;"
+  echo "evaluation episodes use the seeds 1000000.. of each task's config, the same for every method."
+  echo
+  cat results/"$grid"/table.md
+  echo
+  echo "![learning curves of the $grid grid](f5-$grid-curves.png)"
+  if [ "$status" -ne 0 ]; then
+    echo
+    echo "Failed runs (their logs are under \`results/$grid/work/\`):"
+    echo
+    grep 'FAILED' results/"$grid"/bench.log | sed 's/^/    /'
+  fi
+} > "$out"
+python3 scripts/replace-section.py docs/RESULTS.md "F5-${grid^^}" "$out"
+cat "$out"

@@ -1,0 +1,116 @@
+//! The methods of the paper's comparison, selectable as `--method` (appendix "Baseline
+//! Implementations"): how the base policy is sampled under the delay, which observation the
+//! edit and the critic's selection see, and whether anything is fine-tuned.
+
+use std::fmt;
+use std::str::FromStr;
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The pretrained policy, no fine-tuning, naive execution (stale observation, no prefix).
+    Bc,
+    /// The pretrained policy with prefix inpainting (the paper's "SFT w/ RTC").
+    BcRtcPrefix,
+    /// The pretrained policy with inference-time guided inpainting (Black et al. 2025).
+    Rtc,
+    /// Delay-unaware EXPO-FT: trained and acting as if d = 0 (no prefix, edit and selection on
+    /// the base policy's stale observation) while the delay applies.
+    ExpoFt,
+    /// EXPO-FT with prefix inpainting; edit and selection see the base policy's delayed
+    /// observation.
+    ExpoFtRtc,
+    /// Real-Time EXPO-FT: prefix inpainting, edit and selection on the latest observation.
+    RtExpoFt,
+}
+
+impl Method {
+    pub const ALL: [Method; 6] = [
+        Self::Bc,
+        Self::BcRtcPrefix,
+        Self::Rtc,
+        Self::ExpoFt,
+        Self::ExpoFtRtc,
+        Self::RtExpoFt,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Bc => "bc",
+            Self::BcRtcPrefix => "bc-rtc-prefix",
+            Self::Rtc => "rtc",
+            Self::ExpoFt => "expo-ft",
+            Self::ExpoFtRtc => "expo-ft-rtc",
+            Self::RtExpoFt => "rt-expo-ft",
+        }
+    }
+
+    /// Fine-tuned online by the learner (the others evaluate the pretrained checkpoint).
+    pub fn learns(self) -> bool {
+        matches!(self, Self::ExpoFt | Self::ExpoFtRtc | Self::RtExpoFt)
+    }
+
+    /// The base policy is conditioned on the in-flight actions as a clean prefix (sampling,
+    /// backups and BC); otherwise it samples from the stale observation alone and BC targets
+    /// the whole chunk (d = 0).
+    pub fn prefix(self) -> bool {
+        matches!(self, Self::BcRtcPrefix | Self::ExpoFtRtc | Self::RtExpoFt)
+    }
+
+    /// The edit and the selection see the latest observation (else the observation the base
+    /// policy's request was made from, d steps old).
+    pub fn acts_on_latest(self) -> bool {
+        self == Self::RtExpoFt
+    }
+
+    /// The execution mode of `rtexpo eval` a non-learning method is (`naive`, `rtc-prefix`,
+    /// `rtc-guided`).
+    pub fn eval_mode(self) -> Option<&'static str> {
+        match self {
+            Self::Bc => Some("naive"),
+            Self::BcRtcPrefix => Some("rtc-prefix"),
+            Self::Rtc => Some("rtc-guided"),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Method {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match Self::ALL.iter().find(|m| m.name() == s) {
+            Some(m) => Ok(*m),
+            None => {
+                let known: Vec<_> = Self::ALL.iter().map(|m| m.name()).collect();
+                bail!("unknown method '{s}' (known: {})", known.join(", "))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_unknown_ones_are_listed() {
+        for m in Method::ALL {
+            assert_eq!(m.name().parse::<Method>().unwrap(), m);
+            assert_eq!(m.eval_mode().is_some(), !m.learns(), "{m}");
+        }
+        let e = "sac".parse::<Method>().unwrap_err().to_string();
+        assert!(
+            e.contains("unknown method 'sac'") && e.contains("rt-expo-ft"),
+            "{e}"
+        );
+    }
+}
