@@ -27,6 +27,8 @@ pub struct Builder {
     /// Base-policy input of the chunk requested last: (delayed policy obs, prefix), and the
     /// critic observation at that request.
     requested: Option<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+    /// DSRL: the noise-space action of the request made last.
+    requested_latent: Vec<f32>,
     critic_at_request: bool,
     last_obs: Option<Observation>,
     pub chunk_index: u64,
@@ -41,6 +43,7 @@ impl Builder {
             episode: 0,
             open: None,
             requested: None,
+            requested_latent: Vec::new(),
             critic_at_request,
             last_obs: None,
             chunk_index: 0,
@@ -59,6 +62,11 @@ impl Builder {
     /// A chunk was requested from `obs` with `prefix` in flight.
     pub fn requested(&mut self, obs: &Observation, prefix: &[f32]) {
         self.requested = Some((obs.policy.clone(), prefix.to_vec(), obs.critic.clone()));
+    }
+
+    /// DSRL: the noise-space action the request made last was sent with.
+    pub fn requested_latent(&mut self, latent: &[f32]) {
+        self.requested_latent = latent.to_vec();
     }
 
     /// The critic observation the selection of the chunk about to start sees.
@@ -88,6 +96,7 @@ impl Builder {
                 policy_obs,
                 prefix,
                 critic_obs,
+                latent: self.requested_latent.clone(),
                 episode: self.episode,
                 actor: self.actor,
                 policy_version: version,

@@ -147,6 +147,8 @@ pub struct Actor {
     pub train_enabled: bool,
     /// What the last request asked for (re-sent if the server lost it).
     last_request: Option<(Vec<f32>, Vec<f32>)>,
+    /// DSRL: the initial noise of the request made last (sent with it and with any resend).
+    request_noise: Option<Vec<f32>>,
     pending_d: usize,
     pub sent: u64,
     learner_accounted: u64,
@@ -201,6 +203,18 @@ impl Actor {
         self.selector.nets.version()
     }
 
+    /// Notes a request about to be made from `obs` with `prefix` in flight; DSRL picks the
+    /// noise it is sent with.
+    fn prepare_request(&mut self, obs: &Observation, prefix: &[f32]) -> Result<()> {
+        self.builder.requested(obs, prefix);
+        if self.method.noise_space() {
+            let (latent, noise) = self.selector.latent(&obs.critic)?;
+            self.builder.requested_latent(&latent);
+            self.request_noise = Some(noise);
+        }
+        Ok(())
+    }
+
     /// Sends a chunk request (the server answers asynchronously). Methods without prefix
     /// inpainting send none (d = 0 to the base policy; the window still starts at the
     /// timeline's d).
@@ -215,6 +229,7 @@ impl Actor {
             action_dim: self.dims.action_dim as u32,
             policy_version: self.version(),
             obs_stamp_ns: 0,
+            noise: self.request_noise.as_deref(),
         };
         self.client.request(&req)
     }
@@ -255,6 +270,22 @@ impl Actor {
     /// Chooses among the response's chunks on the latest observation (or, for the delayed
     /// methods, on the one the request was made from); opens the transition.
     fn choose(&mut self, latest: &Observation, resp: &ChunkResponse, d: usize) -> Result<Vec<f32>> {
+        if self.method.noise_space() {
+            // DSRL: the one chunk decoded from the noise policy's noise runs as it is.
+            let (h, a, c) = (
+                self.dims.horizon,
+                self.dims.action_dim,
+                self.dims.exec_horizon,
+            );
+            let chunk = resp.chunks[..h * a].to_vec();
+            let version = self.version();
+            let closed = self
+                .builder
+                .started(latest, &chunk[d * a..(d + c) * a], version);
+            self.publish(closed)?;
+            self.chunks += 1;
+            return Ok(chunk);
+        }
         let n = resp.header.n as usize;
         let seen = self.builder.selection_obs(latest).to_vec();
         let chosen = self.selector.choose(&seen, &resp.chunks, n, d)?;
@@ -306,7 +337,7 @@ impl Actor {
 impl ChunkSource for Actor {
     fn request(&mut self, next: &NextChunk) -> Result<()> {
         self.refresh_weights()?;
-        self.builder.requested(next.obs, next.prefix);
+        self.prepare_request(next.obs, next.prefix)?;
         self.last_request = Some((next.obs.policy.clone(), next.prefix.to_vec()));
         self.pending_d = next.d;
         loop {
@@ -466,7 +497,11 @@ fn run(args: Args) -> Result<()> {
         log.scalar("weights_version", nets.version() as f64, 0)?;
     }
     let mut actor = Actor {
-        candidates: args.candidates.unwrap_or(rl.candidates),
+        candidates: if method.noise_space() {
+            1
+        } else {
+            args.candidates.unwrap_or(rl.candidates)
+        },
         client: ipc.chunk_client()?,
         weights,
         control,
@@ -489,6 +524,7 @@ fn run(args: Args) -> Result<()> {
         training: true,
         train_enabled: !args.no_train,
         last_request: None,
+        request_noise: None,
         pending_d: 0,
         sent: 0,
         learner_accounted: 0,

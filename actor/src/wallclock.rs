@@ -93,7 +93,7 @@ pub fn run(
         actor.builder.reset(id, &obs);
         // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
         // clock starts.
-        actor.builder.requested(&obs, &[]);
+        actor.prepare_request(&obs, &[])?;
         actor.send_request(&obs.policy, &[])?;
         let first = loop {
             if actor.stopping() {
@@ -128,7 +128,7 @@ pub fn run(
                         &hold
                     });
                 }
-                actor.builder.requested(&obs, &prefix);
+                actor.prepare_request(&obs, &prefix)?;
                 match actor.send_request(&obs.policy, &prefix) {
                     Ok(_) => {
                         pending = Some(Pending {

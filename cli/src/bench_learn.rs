@@ -109,8 +109,8 @@ impl Variant {
         };
         let method: Method = name.parse()?;
         ensure!(
-            filter || method.learns(),
-            "'{s}': {name} has no learner, so no noise filter to switch off"
+            filter || (method.learns() && !method.noise_space()),
+            "'{s}': {name} has no backup noise filter to switch off"
         );
         Ok(Self {
             method: method.name(),
@@ -638,6 +638,14 @@ fn render_table(
     }
     t.push_str(&line);
     t.push('\n');
+    let secs: f64 = results.iter().map(|(_, r)| r.seconds).sum();
+    let longest = results.iter().map(|(_, r)| r.seconds).fold(0.0, f64::max);
+    t.push_str(&format!(
+        "\n{} runs; their wall times add up to {:.0} min (longest {:.0} min; with --jobs J the grid takes about 1/J of the sum).\n",
+        results.len(),
+        secs / 60.0,
+        longest / 60.0
+    ));
     t
 }
 

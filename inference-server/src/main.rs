@@ -176,7 +176,7 @@ fn sample(
             obs: r.obs(),
             prefix: r.prefix(),
             n: r.header().n as usize,
-            noise: None,
+            noise: r.noise(),
         })
         .collect();
     policy.sample(&requests, rng)

@@ -19,9 +19,11 @@ use clap::Parser;
 use rtexpo_agent::nets::WEIGHTS_FORMAT;
 use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
+use rtexpo_config::PriorData;
 use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
+use rtexpo_learner::dsrl::Dsrl;
 use rtexpo_learner::replay::Replay;
-use rtexpo_learner::update::{Learner, UpdateStats, Variant};
+use rtexpo_learner::update::{Learner, Update, UpdateStats, Variant};
 use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
@@ -118,7 +120,9 @@ fn run(args: Args) -> Result<()> {
         action: base.norm.action.clone(),
     };
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
-    for e in &episodes {
+    // DSRL learns from its own data only (the demonstrations just standardize its inputs).
+    let prior: &[_] = if method.noise_space() { &[] } else { &episodes };
+    for e in prior {
         let ts = from_episode(
             e,
             dims.delay,
@@ -141,16 +145,22 @@ fn run(args: Args) -> Result<()> {
         rl.update_every,
         rl.utd
     );
-    let mut learner = Learner::new(
-        rl.clone(),
-        dims.clone(),
-        norm,
-        base,
-        &spec.action_mask,
-        config.pretrain.obs_noise.clone(),
-        args.seed,
-    )?
-    .with_variant(variant);
+    let mut learner: Box<dyn Update> = if method.noise_space() {
+        let mut rl = rl.clone();
+        rl.prior_data = PriorData::SeededInBuffer;
+        Box::new(Dsrl::new(rl, dims.clone(), norm, base, args.seed))
+    } else {
+        let l = Learner::new(
+            rl.clone(),
+            dims.clone(),
+            norm,
+            base,
+            &spec.action_mask,
+            config.pretrain.obs_noise.clone(),
+            args.seed,
+        )?;
+        Box::new(l.with_variant(variant))
+    };
 
     let ipc = args.run.ipc(SenderId::learner())?;
     let wire = TransitionWire::new(&dims);
@@ -158,12 +168,12 @@ fn run(args: Args) -> Result<()> {
     transitions.expect(wire.layout.clone());
     let mut control = ipc.control_subscriber()?;
     let mut announce = ipc.control_publisher()?;
-    let base_bytes = |l: &Learner| -> Result<Vec<u8>> {
+    let base_bytes = |l: &dyn Update| -> Result<Vec<u8>> {
         let mut h: CheckpointHeader = header.clone();
-        h.version = l.calls + 1;
-        checkpoint::encode(&h, &l.base)
+        h.version = l.calls() + 1;
+        checkpoint::encode(&h, l.base())
     };
-    let first_base = base_bytes(&learner)?;
+    let first_base = base_bytes(learner.as_ref())?;
     let first_actor = learner.actor_nets().encode()?;
     let mut base_pub = ipc.weights_publisher(names::BASE_POLICY, first_base.len() * 5 / 4)?;
     let mut actor_pub = ipc.weights_publisher(names::ACTOR_NETS, first_actor.len() * 5 / 4)?;
@@ -194,7 +204,7 @@ fn run(args: Args) -> Result<()> {
             match transitions.try_recv() {
                 Ok(Some(r)) => match wire.decode(&r, a) {
                     Ok(t) => {
-                        let lag = learner.calls + 1 - t.policy_version.min(learner.calls + 1);
+                        let lag = learner.calls() + 1 - t.policy_version.min(learner.calls() + 1);
                         if let Some(log) = &mut log {
                             log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
                         }
@@ -223,13 +233,13 @@ fn run(args: Args) -> Result<()> {
         if replay.online_episodes < rl.start_after_episodes {
             skipped = due;
         }
-        while learner.calls + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
+        while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
             let stats = learner.update_call(&replay)?;
-            let version = learner.calls + 1;
-            base_pub.publish(version, BASE_FORMAT, &base_bytes(&learner)?)?;
+            let version = learner.calls() + 1;
+            base_pub.publish(version, BASE_FORMAT, &base_bytes(learner.as_ref())?)?;
             actor_pub.publish(version, WEIGHTS_FORMAT, &learner.actor_nets().encode()?)?;
             if let Some(log) = &mut log {
-                log_update(log, &stats, &learner, &replay)?;
+                log_update(log, &stats, learner.calls(), &replay)?;
                 log.flush()?;
             }
             while let Some(m) = control.try_recv().unwrap_or(None) {
@@ -237,8 +247,8 @@ fn run(args: Args) -> Result<()> {
             }
             eprintln!(
                 "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions, {} episodes, {:.0}% success]",
-                learner.calls,
-                learner.critic_steps,
+                learner.calls(),
+                learner.critic_steps(),
                 stats.seconds,
                 stats.q_mean,
                 stats.target_mean,
@@ -250,37 +260,37 @@ fn run(args: Args) -> Result<()> {
                 100.0 * replay.online_successes as f64 / replay.online_episodes.max(1) as f64,
             );
         }
-        let accounted = if learner.calls + skipped >= due {
+        let accounted = if learner.calls() + skipped >= due {
             at_episode_end
         } else {
-            (learner.calls + skipped) * k
+            (learner.calls() + skipped) * k
         };
         announce.send(
             ControlCommand::Progress,
             accounted,
-            learner.calls as f64,
+            learner.calls() as f64,
             0,
-            learner.calls + 1,
+            learner.calls() + 1,
         )?;
     }
     // The final count, for whoever launched the run.
     let _ = announce.send(
         ControlCommand::Progress,
         at_episode_end,
-        learner.calls as f64,
+        learner.calls() as f64,
         0,
-        learner.calls + 1,
+        learner.calls() + 1,
     );
     eprintln!(
         "rtexpo-learner: stopping after {} update calls, {} online transitions ({} dropped) in {:.0} s",
-        learner.calls,
+        learner.calls(),
         replay.online_len(),
         bad,
         started.elapsed().as_secs_f64()
     );
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        std::fs::write(dir.join("base.ckpt"), base_bytes(&learner)?)?;
+        std::fs::write(dir.join("base.ckpt"), base_bytes(learner.as_ref())?)?;
         std::fs::write(dir.join("actor.nets"), learner.actor_nets().encode()?)?;
     }
     if let Some(log) = log {
@@ -291,8 +301,7 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-fn log_update(log: &mut ScalarLog, s: &UpdateStats, l: &Learner, r: &Replay) -> Result<()> {
-    let step = l.calls;
+fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Result<()> {
     for (name, v) in [
         ("critic_loss", s.critic_loss as f64),
         ("q_mean", s.q_mean as f64),

@@ -91,15 +91,29 @@ impl Default for Variant {
     }
 }
 
+/// What the learner process drives: Real-Time EXPO-FT's [`Learner`] (and its EXPO-FT
+/// variants) or [`crate::dsrl::Dsrl`].
+pub trait Update {
+    /// One update call on the replay.
+    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats>;
+    /// The networks actors run, version = update calls + 1.
+    fn actor_nets(&self) -> ActorNets;
+    /// The base policy the server should serve.
+    fn base(&self) -> &BasePolicy;
+    fn calls(&self) -> u64;
+    fn critic_steps(&self) -> u64;
+}
+
 /// Adam on one scalar (the log temperature).
-struct ScalarAdam {
+#[derive(Default)]
+pub(crate) struct ScalarAdam {
     m: f64,
     v: f64,
     t: i32,
 }
 
 impl ScalarAdam {
-    fn step(&mut self, x: f32, grad: f32, lr: f64) -> f32 {
+    pub(crate) fn step(&mut self, x: f32, grad: f32, lr: f64) -> f32 {
         let (b1, b2, eps) = (0.9, 0.999, 1e-8);
         self.t += 1;
         self.m = b1 * self.m + (1.0 - b1) * grad as f64;
@@ -201,11 +215,7 @@ impl Learner {
             filter,
             edit: nets.edit,
             header: nets.header,
-            alpha_opt: ScalarAdam {
-                m: 0.0,
-                v: 0.0,
-                t: 0,
-            },
+            alpha_opt: ScalarAdam::default(),
             critic_opt: adam(),
             filter_opt: adam(),
             edit_opt: adam(),
@@ -561,6 +571,24 @@ impl Learner {
             stats.edit_loss
         );
         Ok(stats)
+    }
+}
+
+impl Update for Learner {
+    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
+        Learner::update_call(self, replay)
+    }
+    fn actor_nets(&self) -> ActorNets {
+        Learner::actor_nets(self)
+    }
+    fn base(&self) -> &BasePolicy {
+        &self.base
+    }
+    fn calls(&self) -> u64 {
+        self.calls
+    }
+    fn critic_steps(&self) -> u64 {
+        self.critic_steps
     }
 }
 

@@ -127,11 +127,6 @@ impl ActorNets {
         edit_scale: f32,
         device: &Device,
     ) -> Self {
-        let mut critic = CriticConfig::new(dims.critic_input_dim());
-        critic.hidden = hidden.to_vec();
-        critic.ensemble = ensemble;
-        let mut edit = EditConfig::new(dims.critic_obs_dim, dims.window_dim(), edit_scale);
-        edit.hidden = hidden.to_vec();
         assert_eq!(
             action_mask.len(),
             dims.action_dim,
@@ -143,6 +138,63 @@ impl ActorNets {
                 action_mask[j] / norm.action.std[j].max(1e-3)
             })
             .collect();
+        let edit = EditConfig::new(dims.critic_obs_dim, dims.window_dim(), edit_scale);
+        let critic_input = dims.critic_input_dim();
+        Self::build(
+            dims,
+            norm,
+            critic_input,
+            edit,
+            edit_gain,
+            hidden,
+            ensemble,
+            device,
+        )
+    }
+
+    /// Fresh DSRL networks: the noise policy (observation -> `M tanh(u)`, one noise vector of
+    /// `A` values) in the edit slot and the critic Q(s, eps) over it.
+    pub fn init_noise_space(
+        dims: AgentDims,
+        norm: InputNorm,
+        hidden: &[usize],
+        ensemble: usize,
+        noise_scale: f32,
+        device: &Device,
+    ) -> Self {
+        let edit = EditConfig {
+            obs_only: true,
+            ..EditConfig::new(dims.critic_obs_dim, dims.action_dim, noise_scale)
+        };
+        let critic_input = dims.critic_obs_dim + dims.action_dim;
+        let gain = vec![0.0; dims.window_dim()];
+        Self::build(
+            dims,
+            norm,
+            critic_input,
+            edit,
+            gain,
+            hidden,
+            ensemble,
+            device,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        dims: AgentDims,
+        norm: InputNorm,
+        critic_input: usize,
+        mut edit: EditConfig,
+        edit_gain: Vec<f32>,
+        hidden: &[usize],
+        ensemble: usize,
+        device: &Device,
+    ) -> Self {
+        let mut critic = CriticConfig::new(critic_input);
+        critic.hidden = hidden.to_vec();
+        critic.ensemble = ensemble;
+        edit.hidden = hidden.to_vec();
         Self {
             critic: critic.init(device),
             edit: edit.init(device),

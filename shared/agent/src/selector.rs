@@ -42,6 +42,30 @@ impl Selector {
         }
     }
 
+    /// DSRL: the noise policy's action on `critic_obs` (`M tanh(u)`, `A` values) and the
+    /// base policy's initial noise it stands for, tiled over the horizon (`H x A`).
+    pub fn latent(&mut self, critic_obs: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
+        use rand::Rng;
+        let header = &self.nets.header;
+        let (h, a) = (header.dims.horizon, header.dims.action_dim);
+        let obs = header.norm.critic_obs(critic_obs);
+        let o = obs.len();
+        let obs = Tensor::<2>::from_data(TensorData::new(obs, [1, o]), &self.device);
+        let z: Vec<f32> = (0..a)
+            .map(|_| self.rng.sample(rand_distr::StandardNormal))
+            .collect();
+        let z = Tensor::<2>::from_data(TensorData::new(z, [1, a]), &self.device);
+        let latent: Vec<f32> = self
+            .nets
+            .edit
+            .sample_obs(obs, z, header.edit.scale)
+            .edit
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow!("reading the noise action: {e:?}"))?;
+        let noise = latent.iter().copied().cycle().take(h * a).collect();
+        Ok((latent, noise))
+    }
+
     /// Edits the window `[d, d + C)` of each of the `n` chunks (`n x H x A` raw) on the latest
     /// critic observation and returns the best of the 2n.
     pub fn choose(

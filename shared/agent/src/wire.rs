@@ -16,7 +16,7 @@ pub const TRUNCATED: u32 = 2;
 pub const SUCCESS: u32 = 4;
 
 /// Segments, in order.
-const SEGMENTS: [&str; 10] = [
+const SEGMENTS: [&str; 11] = [
     "policy_obs",
     "prefix",
     "critic_obs",
@@ -27,6 +27,7 @@ const SEGMENTS: [&str; 10] = [
     "next_policy_obs",
     "next_prefix",
     "chunk_index",
+    "latent",
 ];
 
 /// Encodes and decodes transitions of one run's sizes.
@@ -50,7 +51,8 @@ impl TransitionWire {
             .exact(SEGMENTS[6], o)
             .exact(SEGMENTS[7], p)
             .up_to(SEGMENTS[8], prefix)
-            .exact(SEGMENTS[9], 1);
+            .exact(SEGMENTS[9], 1)
+            .up_to(SEGMENTS[10], a);
         Self { layout }
     }
 
@@ -72,7 +74,7 @@ impl TransitionWire {
         };
         let reward = [t.reward];
         let idx = [index as f32];
-        let segments: [&[f32]; 10] = [
+        let segments: [&[f32]; 11] = [
             &t.policy_obs,
             &t.prefix,
             &t.critic_obs,
@@ -83,6 +85,7 @@ impl TransitionWire {
             &t.next_policy_obs,
             &t.next_prefix,
             &idx,
+            &t.latent,
         ];
         publisher
             .publish(&self.layout, &meta, &segments)
@@ -107,6 +110,7 @@ impl TransitionWire {
             next_critic_obs: seg(6),
             next_policy_obs: seg(7),
             next_prefix: seg(8),
+            latent: seg(10),
             terminated: r.header.flags & TERMINATED != 0,
             truncated: r.header.flags & TRUNCATED != 0,
             success: r.header.flags & SUCCESS != 0,
@@ -170,6 +174,7 @@ mod tests {
                 next_critic_obs: vec![5.0; 4],
                 next_policy_obs: vec![6.0; 3],
                 next_prefix: vec![0.7; 4],
+                latent: vec![0.3, -0.3],
                 terminated: true,
                 truncated: false,
                 success: true,

@@ -234,6 +234,30 @@ pub struct RlConfig {
     pub train_seed: u64,
     /// Replay capacity in transitions (oldest online transitions dropped first).
     pub replay_capacity: usize,
+    /// DSRL's settings (`--method dsrl | dsrl-rtc`; the critic settings above are shared).
+    pub dsrl: DsrlConfig,
+}
+
+/// DSRL (paper appendix "State-Based Baselines" and "Baseline Implementations").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DsrlConfig {
+    /// M: the noise vector is `M tanh(u)`.
+    pub noise_scale: f32,
+    /// Adam learning rate of the noise policy.
+    pub actor_learning_rate: f64,
+    /// SAC target entropy of the noise policy (on its `[-1, 1]^A` output).
+    pub target_entropy: f32,
+}
+
+impl Default for DsrlConfig {
+    fn default() -> Self {
+        Self {
+            noise_scale: 1.5,
+            actor_learning_rate: 1e-4,
+            target_entropy: 0.0,
+        }
+    }
 }
 
 impl Default for RlConfig {
@@ -266,6 +290,7 @@ impl Default for RlConfig {
             final_eval_episodes: 30,
             train_seed: 2_000_000,
             replay_capacity: 1_000_000,
+            dsrl: DsrlConfig::default(),
         }
     }
 }

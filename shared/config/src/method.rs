@@ -25,16 +25,23 @@ pub enum Method {
     ExpoFtRtc,
     /// Real-Time EXPO-FT: prefix inpainting, edit and selection on the latest observation.
     RtExpoFt,
+    /// DSRL: SAC in the frozen base policy's noise space (one noise vector, `M tanh(u)`, tiled
+    /// over the horizon; critic Q(s, eps)), naive replanning under the delay.
+    Dsrl,
+    /// DSRL with prefix inpainting (the noise acts on the postfix only).
+    DsrlRtc,
 }
 
 impl Method {
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 8] = [
         Self::Bc,
         Self::BcRtcPrefix,
         Self::Rtc,
         Self::ExpoFt,
         Self::ExpoFtRtc,
         Self::RtExpoFt,
+        Self::Dsrl,
+        Self::DsrlRtc,
     ];
 
     pub fn name(self) -> &'static str {
@@ -45,19 +52,30 @@ impl Method {
             Self::ExpoFt => "expo-ft",
             Self::ExpoFtRtc => "expo-ft-rtc",
             Self::RtExpoFt => "rt-expo-ft",
+            Self::Dsrl => "dsrl",
+            Self::DsrlRtc => "dsrl-rtc",
         }
     }
 
     /// Fine-tuned online by the learner (the others evaluate the pretrained checkpoint).
     pub fn learns(self) -> bool {
-        matches!(self, Self::ExpoFt | Self::ExpoFtRtc | Self::RtExpoFt)
+        !matches!(self, Self::Bc | Self::BcRtcPrefix | Self::Rtc)
+    }
+
+    /// Acts in the base policy's noise space (DSRL): the base policy stays frozen and a noise
+    /// policy picks the noise it integrates from; no edits, no selection.
+    pub fn noise_space(self) -> bool {
+        matches!(self, Self::Dsrl | Self::DsrlRtc)
     }
 
     /// The base policy is conditioned on the in-flight actions as a clean prefix (sampling,
     /// backups and BC); otherwise it samples from the stale observation alone and BC targets
     /// the whole chunk (d = 0).
     pub fn prefix(self) -> bool {
-        matches!(self, Self::BcRtcPrefix | Self::ExpoFtRtc | Self::RtExpoFt)
+        matches!(
+            self,
+            Self::BcRtcPrefix | Self::ExpoFtRtc | Self::RtExpoFt | Self::DsrlRtc
+        )
     }
 
     /// The edit and the selection see the latest observation (else the observation the base

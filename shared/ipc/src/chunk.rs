@@ -2,8 +2,8 @@
 //!
 //! * Service `rtexpo/<ns>/chunk`: `request_response::<[f32], [f32]>()` with user headers
 //!   [`ChunkRequestHeader`] / [`ChunkResponseHeader`]. Request payload: `obs (obs_dim) ++ prefix
-//!   (d * A)`. Response payload: `chunks (N * H * A) ++ noise (N * H * A)`, row-major
-//!   `[candidate][step][action]`.
+//!   (d * A)`, with [`REQUEST_NOISE`] in its flags followed by `noise (N * H * A)`. Response
+//!   payload: `chunks (N * H * A) ++ noise (N * H * A)`, row-major `[candidate][step][action]`.
 //! * Routing is done by iceoryx2: a response goes to the [`PendingResponse`] of the request it
 //!   answers, so concurrent actors never see each other's chunks.
 //! * Waking: the client notifies the event service `rtexpo/<ns>/chunk` after each send (the
@@ -50,9 +50,13 @@ pub struct ChunkRequestHeader {
     pub horizon: u32,
     /// Action dimension A.
     pub action_dim: u32,
-    /// Reserved, 0.
+    /// Bit [`REQUEST_NOISE`]: the payload ends with the initial noise of every candidate.
     pub flags: u32,
 }
+
+/// [`ChunkRequestHeader::flags`] bit: the request carries the initial noise to integrate from
+/// (`N * H * A` floats, normalized action space) instead of letting the server draw it.
+pub const REQUEST_NOISE: u32 = 1;
 
 /// User header of a chunk response.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -197,6 +201,9 @@ pub struct ChunkRequest<'a> {
     pub policy_version: u64,
     /// When `obs` was observed (`CLOCK_MONOTONIC` ns); 0 means "now".
     pub obs_stamp_ns: u64,
+    /// The initial noise of every candidate (`N * H * A` floats, normalized action space), e.g.
+    /// chosen by a noise-space policy; `None`: the server draws it.
+    pub noise: Option<&'a [f32]>,
 }
 
 /// A validated response.
@@ -340,6 +347,17 @@ impl ChunkClient {
         if let Some(i) = first_non_finite(r.prefix) {
             return bad(format!("prefix[{i}] = {} is not finite", r.prefix[i]));
         }
+        let noise = r.noise.unwrap_or(&[]);
+        if r.noise.is_some() && noise.len() != n * h * a {
+            return bad(format!(
+                "noise has {} floats, N * H * A = {}",
+                noise.len(),
+                n * h * a
+            ));
+        }
+        if let Some(i) = first_non_finite(noise) {
+            return bad(format!("noise[{i}] = {} is not finite", noise[i]));
+        }
         if self.in_flight.len() >= l.max_in_flight {
             return Err(IpcError::TooManyInFlight(self.in_flight.len()));
         }
@@ -353,7 +371,7 @@ impl ChunkClient {
             n: r.n,
             horizon: r.horizon,
             action_dim: r.action_dim,
-            flags: 0,
+            flags: if r.noise.is_some() { REQUEST_NOISE } else { 0 },
         };
         let header = ChunkRequestHeader {
             obs_stamp_ns: if r.obs_stamp_ns == 0 {
@@ -363,7 +381,7 @@ impl ChunkClient {
             },
             ..header
         };
-        self.send_raw(header, &[r.obs, r.prefix])
+        self.send_raw(header, &[r.obs, r.prefix, noise])
     }
 
     /// Sends `header` and the concatenation of `parts` as they are, without validation: for
@@ -583,7 +601,15 @@ impl IncomingChunkRequest {
     }
     /// The prefix, `d * A` floats.
     pub fn prefix(&self) -> &[f32] {
-        &self.active.payload()[self.header.obs_dim as usize..]
+        let h = &self.header;
+        let at = h.obs_dim as usize;
+        &self.active.payload()[at..at + (h.d * h.action_dim) as usize]
+    }
+    /// The initial noise the client chose (`N * H * A` floats), if it sent one.
+    pub fn noise(&self) -> Option<&[f32]> {
+        let h = &self.header;
+        let at = (h.obs_dim + h.d * h.action_dim) as usize;
+        (h.flags & REQUEST_NOISE != 0).then(|| &self.active.payload()[at..])
     }
     /// The requesting sender.
     pub fn sender(&self) -> SenderId {
@@ -762,11 +788,19 @@ impl ChunkServer {
         if d >= hh {
             return bad(format!("d {d} must be < horizon {hh}"));
         }
-        if payload.len() != obs_dim + d * a {
+        if h.flags & !REQUEST_NOISE != 0 {
+            return bad(format!("unknown flags {:#x}", h.flags));
+        }
+        let noise = if h.flags & REQUEST_NOISE != 0 {
+            n * hh * a
+        } else {
+            0
+        };
+        if payload.len() != obs_dim + d * a + noise {
             return bad(format!(
-                "payload has {} floats, header says obs_dim + d * A = {}",
+                "payload has {} floats, header says obs_dim + d * A + noise = {}",
                 payload.len(),
-                obs_dim + d * a
+                obs_dim + d * a + noise
             ));
         }
         if let Some(i) = first_non_finite(payload) {

@@ -65,9 +65,10 @@ impl Default for Limits {
 }
 
 impl Limits {
-    /// Longest chunk-request payload in floats: observation + a full-horizon prefix.
+    /// Longest chunk-request payload in floats: observation + a full-horizon prefix + the
+    /// initial noise of every candidate.
     pub fn request_max_floats(&self) -> usize {
-        self.max_obs_dim + self.max_horizon * self.max_action_dim
+        self.max_obs_dim + (1 + self.max_candidates) * self.max_horizon * self.max_action_dim
     }
 
     /// Longest chunk-response payload in floats: chunks + noise.

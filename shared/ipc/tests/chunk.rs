@@ -82,6 +82,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
                     action_dim: A as u32,
                     policy_version: j as u64,
                     obs_stamp_ns: 0,
+                    noise: None,
                 })
                 .unwrap();
             expect.push((seq, key, n));
@@ -123,6 +124,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             },
             Duration::from_secs(10),
         )
@@ -315,6 +317,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap();
         assert!(srv.wait(Duration::from_secs(5)).unwrap());
@@ -340,6 +343,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap_err();
         assert!(matches!(err, IpcError::Limit(_)), "{err}");
@@ -353,6 +357,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap_err();
         assert!(err.to_string().contains("n 1000"), "{err}");
@@ -368,6 +373,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap();
         let (served, _) = serve(&mut srv, |s| s >= 1);
@@ -387,6 +393,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap();
         assert!(srv.wait(Duration::from_secs(5)).unwrap());
@@ -433,6 +440,7 @@ fn chunk_without_server_fails_fast_and_cancel_skips_work() {
             action_dim: A as u32,
             policy_version: 0,
             obs_stamp_ns: 0,
+            noise: None,
         };
         assert!(matches!(client.request(&req), Err(IpcError::NoServer(_))));
         assert_eq!(client.in_flight(), 0);
@@ -489,6 +497,47 @@ fn chunk_without_server_fails_fast_and_cancel_skips_work() {
             client.wait(Duration::from_secs(5)).unwrap().unwrap().seq(),
             seq
         );
+    }
+    common::assert_clean(&prefix);
+}
+
+#[test]
+fn chunk_requests_carry_the_clients_noise() {
+    let prefix = common::prefix("chunknoise");
+    let ns = "chunk_noise";
+    {
+        let ipc = Ipc::new(ns, Some(&prefix))
+            .unwrap()
+            .with_sender(SenderId::actor(2));
+        let mut srv = ipc.chunk_server(None).unwrap();
+        let mut client = ipc.chunk_client().unwrap();
+        let obs = [0.5f32; OBS];
+        let pre = [0.25f32; A];
+        let noise: Vec<f32> = (0..2 * H * A).map(|i| i as f32 * 0.01).collect();
+        let mut req = ChunkRequest {
+            obs: &obs,
+            prefix: &pre,
+            d: 1,
+            n: 2,
+            horizon: H as u32,
+            action_dim: A as u32,
+            policy_version: 0,
+            obs_stamp_ns: 0,
+            noise: Some(&noise),
+        };
+        client.request(&req).unwrap();
+        assert!(srv.wait(Duration::from_secs(5)).unwrap());
+        let got = srv.try_recv().unwrap().expect("a request");
+        assert_eq!((got.obs(), got.prefix()), (&obs[..], &pre[..]));
+        assert_eq!(got.noise(), Some(&noise[..]));
+        // Noise of the wrong size is refused before sending.
+        req.noise = Some(&noise[1..]);
+        let err = client.request(&req).unwrap_err().to_string();
+        assert!(
+            err.contains("noise has") && err.contains("N * H * A"),
+            "{err}"
+        );
+        drop(got);
     }
     common::assert_clean(&prefix);
 }

@@ -61,6 +61,7 @@ fn waits_time_out_without_spinning() {
                 action_dim: 2,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                noise: None,
             })
             .unwrap();
         let (resp, wall, cpu) = measure(|| client.wait(timeout).unwrap());

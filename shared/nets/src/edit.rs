@@ -25,6 +25,10 @@ pub struct EditConfig {
     pub hidden: Vec<usize>,
     /// Edit scale beta (task-specific; 0.1 for ball balancing).
     pub scale: f32,
+    /// Conditioned on the observation alone (no window input): the noise-space policy of
+    /// DSRL, whose output is a noise vector for the base policy.
+    #[serde(default)]
+    pub obs_only: bool,
 }
 
 impl EditConfig {
@@ -34,13 +38,14 @@ impl EditConfig {
             edit_dim,
             hidden: vec![256, 256, 256],
             scale,
+            obs_only: false,
         }
     }
 
     pub fn init(&self, device: &Device) -> EditPolicy {
         let mut layers = Vec::new();
         let mut norms = Vec::new();
-        let mut width = self.obs_dim + self.edit_dim;
+        let mut width = self.obs_dim + if self.obs_only { 0 } else { self.edit_dim };
         for &h in &self.hidden {
             layers.push(LinearConfig::new(width, h).init(device));
             norms.push(LayerNormConfig::new(h).init(device));
@@ -74,7 +79,11 @@ pub struct EditSample {
 impl EditPolicy {
     /// Mean and clamped log standard deviation of the pre-squash Gaussian.
     pub fn distribution(&self, obs: Tensor<2>, window: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let mut h = Tensor::cat(vec![obs, window], 1);
+        self.head(Tensor::cat(vec![obs, window], 1))
+    }
+
+    fn head(&self, input: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let mut h = input;
         for (layer, norm) in self.layers.iter().zip(&self.norms) {
             h = relu(norm.forward(layer.forward(h)));
         }
@@ -95,22 +104,33 @@ impl EditPolicy {
         scale: f32,
     ) -> EditSample {
         let (mean, log_std) = self.distribution(obs, window);
-        let u = mean + log_std.clone().exp() * noise.clone();
-        let squashed = u.tanh();
-        // log N(u; mu, sigma) = -noise^2/2 - log sigma - log(2 pi)/2
-        let gauss = (noise.clone() * noise).mul_scalar(-0.5)
-            - log_std
-            - 0.5 * (2.0 * std::f32::consts::PI).ln();
-        // log(1 - tanh^2) computed stably from the squashed value.
-        let jacobian = (squashed.clone() * squashed.clone())
-            .neg()
-            .add_scalar(1.0 + 1e-6)
-            .log();
-        let d = gauss.dims()[1] as f32;
-        let log_prob = (gauss - jacobian).sum_dim(1).squeeze_dim(1) - d * scale.ln();
-        EditSample {
-            edit: squashed * scale,
-            log_prob,
-        }
+        squash(mean, log_std, noise, scale)
+    }
+
+    /// A sample of a policy conditioned on the observation alone ([`EditConfig::obs_only`]).
+    pub fn sample_obs(&self, obs: Tensor<2>, noise: Tensor<2>, scale: f32) -> EditSample {
+        let (mean, log_std) = self.head(obs);
+        squash(mean, log_std, noise, scale)
+    }
+}
+
+/// `scale * tanh(mean + sigma * noise)` and its log-density (squash and scale accounted for).
+fn squash(mean: Tensor<2>, log_std: Tensor<2>, noise: Tensor<2>, scale: f32) -> EditSample {
+    let u = mean + log_std.clone().exp() * noise.clone();
+    let squashed = u.tanh();
+    // log N(u; mu, sigma) = -noise^2/2 - log sigma - log(2 pi)/2
+    let gauss = (noise.clone() * noise).mul_scalar(-0.5)
+        - log_std
+        - 0.5 * (2.0 * std::f32::consts::PI).ln();
+    // log(1 - tanh^2) computed stably from the squashed value.
+    let jacobian = (squashed.clone() * squashed.clone())
+        .neg()
+        .add_scalar(1.0 + 1e-6)
+        .log();
+    let d = gauss.dims()[1] as f32;
+    let log_prob = (gauss - jacobian).sum_dim(1).squeeze_dim(1) - d * scale.ln();
+    EditSample {
+        edit: squashed * scale,
+        log_prob,
     }
 }

@@ -26,6 +26,9 @@ pub struct ChunkTransition {
     pub next_policy_obs: Vec<f32>,
     /// The next base sample's prefix: the last d actions of this window (`d x A`).
     pub next_prefix: Vec<f32>,
+    /// DSRL: the noise-space action that made this chunk (`A` values, `M tanh(u)`); empty for
+    /// the other methods.
+    pub latent: Vec<f32>,
     /// The episode ended inside this window by success or failure (no bootstrap).
     pub terminated: bool,
     /// The episode hit its time limit inside this window.
@@ -101,6 +104,7 @@ pub fn from_episode(
             next_critic_obs: next_critic,
             next_policy_obs: next_policy,
             next_prefix: prefix,
+            latent: Vec::new(),
             terminated: last && episode.terminated,
             truncated: last && !episode.terminated,
             success: last && episode.success,

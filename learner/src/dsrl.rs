@@ -1,0 +1,277 @@
+//! DSRL (Wagenmaker et al. 2025; paper appendix "State-Based Baselines"): SAC in the frozen
+//! base policy's noise space. The noise policy maps the observation a request is made from to
+//! one noise vector `eps = M tanh(u)` of `A` values, tiled over the horizon as the base policy's
+//! initial noise; the critic scores `Q(s, eps)`. One update call: UTD critic steps on disjoint
+//! minibatches, then one policy step and one temperature step:
+//!
+//! ```text
+//! eps'  ~ pi(. | s')                                   s' = observation of the next request
+//! y     = r + gamma^C (1 - terminated) min(Q'_i, Q'_k)(s', eps')     no entropy term
+//! L_Q   = sum_j (Q_j(s, eps) - y)^2
+//! L_pi  = E[ alpha log pi(eps | s) - min(Q_i, Q_k)(s, eps) ],  eps ~ pi(. | s)
+//! L_alpha = -log(alpha) (log pi + H_target),  H_target = 0 (on the [-1, 1]^A output)
+//! ```
+//!
+//! No demonstrations; the base policy is never updated (the server keeps the checkpoint).
+
+use std::time::Instant;
+
+use anyhow::{Result, anyhow};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rtexpo_agent::nets::ActorNetsHeader;
+use rtexpo_agent::{ActorNets, AgentDims, InputNorm, sample_pair};
+use rtexpo_config::RlConfig;
+use rtexpo_nets::critic::CriticEnsemble;
+use rtexpo_nets::edit::EditPolicy;
+use rtexpo_nets::{BasePolicy, device};
+
+use crate::polyak::soft_update;
+use crate::replay::Replay;
+use crate::update::{ScalarAdam, Update, UpdateStats};
+
+pub struct Dsrl {
+    cfg: RlConfig,
+    dims: AgentDims,
+    norm: InputNorm,
+    base: BasePolicy,
+    critic: CriticEnsemble,
+    target: CriticEnsemble,
+    policy: EditPolicy,
+    header: ActorNetsHeader,
+    log_alpha: f32,
+    alpha_opt: ScalarAdam,
+    critic_opt: ModuleOptimizer,
+    policy_opt: ModuleOptimizer,
+    train: Device,
+    infer: Device,
+    rng: ChaCha8Rng,
+    calls: u64,
+    critic_steps: u64,
+}
+
+/// Standardized observations, noise actions and targets' ingredients of one minibatch.
+struct Batch {
+    s: Vec<f32>,
+    eps: Vec<f32>,
+    r: Vec<f32>,
+    disc: Vec<f32>,
+    s2: Vec<f32>,
+    b: usize,
+}
+
+impl Dsrl {
+    pub fn new(
+        cfg: RlConfig,
+        dims: AgentDims,
+        norm: InputNorm,
+        base: BasePolicy,
+        seed: u64,
+    ) -> Self {
+        let train = device::training();
+        train.seed(seed);
+        let nets = ActorNets::init_noise_space(
+            dims.clone(),
+            norm.clone(),
+            &cfg.hidden,
+            cfg.ensemble,
+            cfg.dsrl.noise_scale,
+            &train,
+        );
+        let adam = || AdamConfig::new().init();
+        Self {
+            log_alpha: cfg.initial_temperature.ln(),
+            target: nets.critic.valid(),
+            critic: nets.critic,
+            policy: nets.edit,
+            header: nets.header,
+            cfg,
+            dims,
+            norm,
+            base,
+            alpha_opt: ScalarAdam::default(),
+            critic_opt: adam(),
+            policy_opt: adam(),
+            train,
+            infer: device::inference(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            calls: 0,
+            critic_steps: 0,
+        }
+    }
+
+    fn t2(v: Vec<f32>, cols: usize, dev: &Device) -> Tensor<2> {
+        let rows = v.len() / cols;
+        Tensor::from_data(TensorData::new(v, [rows, cols]), dev)
+    }
+
+    fn batch(&self, replay: &Replay, idx: &[usize]) -> Batch {
+        let a = self.dims.action_dim;
+        let mut m = Batch {
+            s: Vec::new(),
+            eps: Vec::new(),
+            r: Vec::new(),
+            disc: Vec::new(),
+            s2: Vec::new(),
+            b: idx.len(),
+        };
+        for &i in idx {
+            let t = replay.get(i);
+            m.s.extend(self.norm.critic_obs(&t.critic_obs));
+            let mut eps = t.latent.clone();
+            eps.resize(a, 0.0);
+            m.eps.extend(eps);
+            m.r.push(t.reward);
+            let len = (t.action.len() / a) as i32;
+            let bootstrap = if t.terminated { 0.0 } else { 1.0 };
+            m.disc.push(self.cfg.gamma.powi(len) * bootstrap);
+            m.s2.extend(self.norm.critic_obs(&t.next_critic_obs));
+        }
+        m
+    }
+
+    fn noise(&mut self, rows: usize) -> Vec<f32> {
+        (0..rows * self.dims.action_dim)
+            .map(|_| self.rng.sample(StandardNormal))
+            .collect()
+    }
+
+    /// One critic step; returns (loss, mean Q, mean target).
+    fn critic_step(&mut self, replay: &Replay, idx: &[usize]) -> Result<[f64; 3]> {
+        let m = self.batch(replay, idx);
+        let (o, a, b) = (self.dims.critic_obs_dim, self.dims.action_dim, m.b);
+        let infer = self.infer.clone();
+        let s2 = Self::t2(m.s2, o, &infer);
+        let z = Self::t2(self.noise(b), a, &infer);
+        let next = self
+            .policy
+            .valid()
+            .sample_obs(s2.clone(), z, self.cfg.dsrl.noise_scale)
+            .edit;
+        let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
+        let q_next: Vec<f32> = self
+            .target
+            .min_pair(Tensor::cat(vec![s2, next], 1), pair)
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow!("target Q: {e:?}"))?;
+        let y: Vec<f32> = (0..b).map(|i| m.r[i] + m.disc[i] * q_next[i]).collect();
+        let train = self.train.clone();
+        let x = Tensor::cat(
+            vec![Self::t2(m.s, o, &train), Self::t2(m.eps, a, &train)],
+            1,
+        );
+        let q_all = self.critic.forward_all(x);
+        let e = q_all.dims()[0] as f32;
+        let q_mean = q_all.clone().mean().into_scalar::<f32>();
+        let yt = Tensor::<1>::from_data(TensorData::new(y.clone(), [b]), &train).reshape([1, b]);
+        let diff = q_all - yt;
+        let loss = (diff.clone() * diff).mean() * e;
+        let loss_v = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+        self.critic = self
+            .critic_opt
+            .step(self.cfg.learning_rate, self.critic.clone(), grads);
+        self.target = soft_update(self.target.clone(), &self.critic.valid(), self.cfg.tau_q);
+        self.critic_steps += 1;
+        Ok([
+            loss_v as f64,
+            q_mean as f64,
+            (y.iter().sum::<f32>() / b as f32) as f64,
+        ])
+    }
+
+    /// One noise-policy step and one temperature step; returns (loss, unit log pi, mean |eps|).
+    fn policy_step(&mut self, replay: &Replay, idx: &[usize]) -> (f32, f32, f32) {
+        let m = self.batch(replay, idx);
+        let (o, a, b) = (self.dims.critic_obs_dim, self.dims.action_dim, m.b);
+        let train = self.train.clone();
+        let s = Self::t2(m.s, o, &train);
+        let z = Self::t2(self.noise(b), a, &train);
+        let scale = self.cfg.dsrl.noise_scale;
+        let sample = self.policy.sample_obs(s.clone(), z, scale);
+        let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
+        let q = self
+            .critic
+            .min_pair(Tensor::cat(vec![s, sample.edit.clone()], 1), pair);
+        let alpha = self.log_alpha.exp();
+        let log_pi = sample.log_prob.clone().mean().into_scalar::<f32>();
+        let size = sample.edit.clone().abs().mean().into_scalar::<f32>();
+        let loss = (sample.log_prob.mul_scalar(alpha) - q).mean();
+        let loss_v = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        self.policy = self.policy_opt.step(
+            self.cfg.dsrl.actor_learning_rate,
+            self.policy.clone(),
+            grads,
+        );
+        // The target entropy is on the [-1, 1]^A output, before the scale M.
+        let log_pi_unit = log_pi + a as f32 * scale.ln();
+        let grad = -(log_pi_unit + self.cfg.dsrl.target_entropy);
+        self.log_alpha = self
+            .alpha_opt
+            .step(self.log_alpha, grad, self.cfg.learning_rate);
+        (loss_v, log_pi_unit, size)
+    }
+}
+
+impl Update for Dsrl {
+    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
+        let start = Instant::now();
+        let (utd, bs) = (self.cfg.utd, self.cfg.batch_size);
+        let batches = replay.critic_batches(self.cfg.prior_data, utd + 1, bs, &mut self.rng);
+        let mut acc = [0f64; 3];
+        for idx in &batches[..utd] {
+            for (a, x) in acc.iter_mut().zip(self.critic_step(replay, idx)?) {
+                *a += x / utd as f64;
+            }
+        }
+        let (edit_loss, log_pi, edit_size) = self.policy_step(replay, &batches[utd]);
+        self.calls += 1;
+        let stats = UpdateStats {
+            critic_loss: acc[0] as f32,
+            q_mean: acc[1] as f32,
+            target_mean: acc[2] as f32,
+            edit_loss,
+            log_pi,
+            alpha: self.log_alpha.exp(),
+            edit_size,
+            critic_steps: utd,
+            seconds: start.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        anyhow::ensure!(
+            stats.critic_loss.is_finite() && stats.edit_loss.is_finite(),
+            "update call {}: a loss became non-finite (critic {}, policy {})",
+            self.calls,
+            stats.critic_loss,
+            stats.edit_loss
+        );
+        Ok(stats)
+    }
+
+    fn actor_nets(&self) -> ActorNets {
+        let mut header = self.header.clone();
+        header.version = self.calls + 1;
+        ActorNets {
+            header,
+            critic: self.target.clone(),
+            edit: self.policy.valid(),
+        }
+    }
+
+    fn base(&self) -> &BasePolicy {
+        &self.base
+    }
+
+    fn calls(&self) -> u64 {
+        self.calls
+    }
+
+    fn critic_steps(&self) -> u64 {
+        self.critic_steps
+    }
+}
