@@ -149,6 +149,8 @@ pub struct Actor {
     last_request: Option<(Vec<f32>, Vec<f32>)>,
     /// DSRL: the initial noise of the request made last (sent with it and with any resend).
     request_noise: Option<Vec<f32>>,
+    /// RLPD: the action its policy chose at the last request, held over the horizon.
+    local_chunk: Option<Vec<f32>>,
     pending_d: usize,
     pub sent: u64,
     learner_accounted: u64,
@@ -337,6 +339,13 @@ impl Actor {
 impl ChunkSource for Actor {
     fn request(&mut self, next: &NextChunk) -> Result<()> {
         self.refresh_weights()?;
+        if self.method.per_step() {
+            // RLPD: its own policy on the current observation (d = 0), no server.
+            self.builder.requested(next.obs, next.prefix);
+            let (_, held) = self.selector.latent(&next.obs.critic)?;
+            self.local_chunk = Some(held);
+            return Ok(());
+        }
         self.prepare_request(next.obs, next.prefix)?;
         self.last_request = Some((next.obs.policy.clone(), next.prefix.to_vec()));
         self.pending_d = next.d;
@@ -355,6 +364,14 @@ impl ChunkSource for Actor {
     }
 
     fn take(&mut self, latest: &Observation) -> Result<Vec<f32>> {
+        if let Some(chunk) = self.local_chunk.take() {
+            let a = self.dims.action_dim;
+            let version = self.version();
+            let closed = self.builder.started(latest, &chunk[..a], version);
+            self.publish(closed)?;
+            self.chunks += 1;
+            return Ok(chunk);
+        }
         let resp = loop {
             match self.client.wait(Duration::from_millis(100)) {
                 Ok(Some(r)) => break r,
@@ -455,9 +472,21 @@ fn run(args: Args) -> Result<()> {
     let mut task = rtexpo_tasks::make_task(&args.run.task)?;
     let spec = task.spec().clone();
     let delay = args.delay.unwrap_or(config.chunk.delay);
-    let timing = ChunkDelay {
-        delay,
-        exec_horizon: config.chunk.exec_horizon,
+    // RLPD acts every control step at zero delay with its own policy.
+    let timing = if method.per_step() {
+        anyhow::ensure!(
+            args.latency == Latency::ChunkDelay,
+            "method rlpd runs at zero delay: use --latency chunk-delay"
+        );
+        ChunkDelay {
+            delay: 0,
+            exec_horizon: 1,
+        }
+    } else {
+        ChunkDelay {
+            delay,
+            exec_horizon: config.chunk.exec_horizon,
+        }
     };
     timing.validate(config.chunk.horizon)?;
     let ipc = args.run.ipc(SenderId::actor(args.index))?;
@@ -525,6 +554,7 @@ fn run(args: Args) -> Result<()> {
         train_enabled: !args.no_train,
         last_request: None,
         request_noise: None,
+        local_chunk: None,
         pending_d: 0,
         sent: 0,
         learner_accounted: 0,

@@ -376,10 +376,26 @@ fn run_all(
     commit: &str,
 ) -> Result<Vec<String>> {
     let started = Instant::now();
+    // Ctrl-C: the runs in progress stop themselves (same terminal) and are not recorded; no
+    // new run starts; a later call runs what is missing.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
     let mut queue: std::collections::VecDeque<Spec> = todo.iter().cloned().collect();
     let mut running: Vec<Running> = Vec::new();
     let (mut done, mut failures) = (0usize, Vec::new());
     while !queue.is_empty() || !running.is_empty() {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) && !queue.is_empty() {
+            eprintln!(
+                "bench learn: interrupted; waiting for {} run(s) to stop, {} not started",
+                running.len(),
+                queue.len()
+            );
+            queue.clear();
+        }
         while running.len() < args.jobs
             && let Some(spec) = queue.pop_front()
         {
@@ -397,8 +413,10 @@ fn run_all(
             done += 1;
             let id = r.spec.id();
             let secs = r.started.elapsed().as_secs_f64();
-            let outcome = if status.success() {
-                collect(&r.spec, out, commit)
+            let outcome = if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                Err(anyhow::anyhow!("interrupted (not recorded)"))
+            } else if status.success() {
+                collect(&r.spec, grid, out, commit)
             } else {
                 Err(anyhow::anyhow!("exit {status}"))
             };
@@ -424,6 +442,9 @@ fn run_all(
                 }
             }
         }
+    }
+    if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        bail!("interrupted: {done} run(s) ended; run the grid again to do the rest");
     }
     Ok(failures)
 }
@@ -493,8 +514,9 @@ fn start(
     })
 }
 
-/// Reads a finished run's `summary.json` into `runs/<id>.json`.
-fn collect(spec: &Spec, out: &Path, commit: &str) -> Result<RunResult> {
+/// Reads a finished run's `summary.json` into `runs/<id>.json` (a run stopped before its
+/// budget is not finished).
+fn collect(spec: &Spec, grid: &Grid, out: &Path, commit: &str) -> Result<RunResult> {
     let id = spec.id();
     let path = out.join("work").join(&id).join("summary.json");
     let s: serde_json::Value = serde_json::from_str(
@@ -510,6 +532,12 @@ fn collect(spec: &Spec, out: &Path, commit: &str) -> Result<RunResult> {
         k += e["successes"].as_u64().unwrap_or(0) as usize;
         n += e["episodes"].as_u64().unwrap_or(0) as usize;
     }
+    let env_steps = s["env_steps"].as_u64().unwrap_or(0);
+    ensure!(
+        !spec.variant.method().learns() || env_steps >= grid.env_steps,
+        "stopped at {env_steps} of {} env steps",
+        grid.env_steps
+    );
     let num = |v: &serde_json::Value| v.as_f64().unwrap_or(0.0);
     let curve = s["evals"]
         .as_array()
@@ -533,7 +561,7 @@ fn collect(spec: &Spec, out: &Path, commit: &str) -> Result<RunResult> {
         seed: spec.seed,
         delay: s["delay"].as_u64().unwrap_or(0) as usize,
         exec_horizon: s["exec_horizon"].as_u64().unwrap_or(0) as usize,
-        env_steps: s["env_steps"].as_u64().unwrap_or(0),
+        env_steps,
         update_calls: s["update_calls"].as_u64().unwrap_or(0),
         final_successes: k,
         final_episodes: n,

@@ -155,9 +155,17 @@ pub fn run(args: Args) -> Result<()> {
         args.demos.display()
     );
 
-    let timing = ChunkDelay {
-        delay: config.chunk.delay,
-        exec_horizon: config.chunk.exec_horizon,
+    // RLPD acts every control step at zero delay (the actor does the same).
+    let timing = if args.method.per_step() {
+        ChunkDelay {
+            delay: 0,
+            exec_horizon: 1,
+        }
+    } else {
+        ChunkDelay {
+            delay: config.chunk.delay,
+            exec_horizon: config.chunk.exec_horizon,
+        }
     };
     if let Some(mode) = args.method.eval_mode() {
         return run_pretrained(&args, &config, timing, mode.parse()?, &out);

@@ -21,8 +21,8 @@ use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
 use rtexpo_config::PriorData;
 use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
-use rtexpo_learner::dsrl::Dsrl;
 use rtexpo_learner::replay::Replay;
+use rtexpo_learner::sac::{Sac, SacSettings};
 use rtexpo_learner::update::{Learner, Update, UpdateStats, Variant};
 use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
@@ -92,13 +92,19 @@ fn run(args: Args) -> Result<()> {
         spec.policy_obs_dim,
         spec.action_dim
     );
+    // RLPD acts every step at zero delay: its transitions are one-step windows.
+    let (exec_horizon, delay) = if method.per_step() {
+        (1, 0)
+    } else {
+        (config.chunk.exec_horizon, config.chunk.delay)
+    };
     let dims = AgentDims {
         critic_obs_dim: spec.critic_obs_dim,
         policy_obs_dim: spec.policy_obs_dim,
         action_dim: spec.action_dim,
         horizon: base.config.horizon,
-        exec_horizon: config.chunk.exec_horizon,
-        delay: config.chunk.delay,
+        exec_horizon,
+        delay,
     };
     let a = dims.action_dim;
 
@@ -148,7 +154,25 @@ fn run(args: Args) -> Result<()> {
     let mut learner: Box<dyn Update> = if method.noise_space() {
         let mut rl = rl.clone();
         rl.prior_data = PriorData::SeededInBuffer;
-        Box::new(Dsrl::new(rl, dims.clone(), norm, base, args.seed))
+        let settings = SacSettings {
+            scale: rl.dsrl.noise_scale,
+            actor_learning_rate: rl.dsrl.actor_learning_rate,
+            target_entropy: rl.dsrl.target_entropy,
+            initial_temperature: rl.initial_temperature,
+            on_actions: false,
+        };
+        Box::new(Sac::new(rl, settings, dims.clone(), norm, base, args.seed))
+    } else if method.per_step() {
+        let mut rl = rl.clone();
+        rl.prior_data = PriorData::HalfOfEachBatch;
+        let settings = SacSettings {
+            scale: 1.0,
+            actor_learning_rate: rl.rlpd.actor_learning_rate,
+            target_entropy: -rl.rlpd.target_entropy_scale * dims.action_dim as f32,
+            initial_temperature: rl.rlpd.initial_temperature,
+            on_actions: true,
+        };
+        Box::new(Sac::new(rl, settings, dims.clone(), norm, base, args.seed))
     } else {
         let l = Learner::new(
             rl.clone(),

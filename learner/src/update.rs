@@ -92,7 +92,7 @@ impl Default for Variant {
 }
 
 /// What the learner process drives: Real-Time EXPO-FT's [`Learner`] (and its EXPO-FT
-/// variants) or [`crate::dsrl::Dsrl`].
+/// variants) or the SAC baselines' [`crate::sac::Sac`].
 pub trait Update {
     /// One update call on the replay.
     fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats>;

@@ -18,7 +18,7 @@ fn a_tiny_grid_runs_end_to_end_and_its_outputs_agree() {
         &grid,
         r#"
 tasks = ["ball_balance"]
-methods = ["bc", "rt-expo-ft", "expo-ft", "rt-expo-ft+no-noise-filter", "dsrl-rtc"]
+methods = ["bc", "rt-expo-ft", "expo-ft", "rt-expo-ft+no-noise-filter", "dsrl-rtc", "rlpd"]
 seeds = [0]
 env_steps = 120
 eval_episodes = 2
@@ -62,7 +62,7 @@ data = "data"
         }
         rates.insert(label, 100.0 * r["final_success_rate"].as_f64().unwrap());
     }
-    assert_eq!(rates.len(), 5, "{rates:?}");
+    assert_eq!(rates.len(), 6, "{rates:?}");
 
     // The table's row holds each run's success (one seed: the mean is the run's).
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
@@ -92,7 +92,7 @@ data = "data"
     let again = run();
     let err = String::from_utf8_lossy(&again.stderr).to_string();
     ok(again);
-    assert!(err.contains("(5 done before, 0 to run)"), "{err}");
+    assert!(err.contains("(6 done before, 0 to run)"), "{err}");
 
     // A grid with an unknown method is refused with one line naming the file.
     std::fs::write(

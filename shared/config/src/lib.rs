@@ -236,6 +236,28 @@ pub struct RlConfig {
     pub replay_capacity: usize,
     /// DSRL's settings (`--method dsrl | dsrl-rtc`; the critic settings above are shared).
     pub dsrl: DsrlConfig,
+    /// RLPD's settings (`--method rlpd`; the critic settings above are shared).
+    pub rlpd: RlpdConfig,
+}
+
+/// RLPD (paper appendix "Baseline Implementations": SAC, tanh-Gaussian single-step policy).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RlpdConfig {
+    pub initial_temperature: f32,
+    /// Target entropy = -target_entropy_scale * A.
+    pub target_entropy_scale: f32,
+    pub actor_learning_rate: f64,
+}
+
+impl Default for RlpdConfig {
+    fn default() -> Self {
+        Self {
+            initial_temperature: 0.1,
+            target_entropy_scale: 0.5,
+            actor_learning_rate: 3e-4,
+        }
+    }
 }
 
 /// DSRL (paper appendix "State-Based Baselines" and "Baseline Implementations").
@@ -291,6 +313,7 @@ impl Default for RlConfig {
             train_seed: 2_000_000,
             replay_capacity: 1_000_000,
             dsrl: DsrlConfig::default(),
+            rlpd: RlpdConfig::default(),
         }
     }
 }

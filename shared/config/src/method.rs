@@ -30,10 +30,13 @@ pub enum Method {
     Dsrl,
     /// DSRL with prefix inpainting (the noise acts on the postfix only).
     DsrlRtc,
+    /// RLPD: SAC from scratch, a tanh-Gaussian single-step policy queried every control step
+    /// at zero delay; half of every critic batch from the demonstrations.
+    Rlpd,
 }
 
 impl Method {
-    pub const ALL: [Method; 8] = [
+    pub const ALL: [Method; 9] = [
         Self::Bc,
         Self::BcRtcPrefix,
         Self::Rtc,
@@ -42,6 +45,7 @@ impl Method {
         Self::RtExpoFt,
         Self::Dsrl,
         Self::DsrlRtc,
+        Self::Rlpd,
     ];
 
     pub fn name(self) -> &'static str {
@@ -54,6 +58,7 @@ impl Method {
             Self::RtExpoFt => "rt-expo-ft",
             Self::Dsrl => "dsrl",
             Self::DsrlRtc => "dsrl-rtc",
+            Self::Rlpd => "rlpd",
         }
     }
 
@@ -66,6 +71,11 @@ impl Method {
     /// policy picks the noise it integrates from; no edits, no selection.
     pub fn noise_space(self) -> bool {
         matches!(self, Self::Dsrl | Self::DsrlRtc)
+    }
+
+    /// Acts every control step with its own policy at zero delay (RLPD; no base policy).
+    pub fn per_step(self) -> bool {
+        self == Self::Rlpd
     }
 
     /// The base policy is conditioned on the in-flight actions as a clean prefix (sampling,
@@ -81,7 +91,7 @@ impl Method {
     /// The edit and the selection see the latest observation (else the observation the base
     /// policy's request was made from, d steps old).
     pub fn acts_on_latest(self) -> bool {
-        self == Self::RtExpoFt
+        matches!(self, Self::RtExpoFt | Self::Rlpd)
     }
 
     /// The execution mode of `rtexpo eval` a non-learning method is (`naive`, `rtc-prefix`,

@@ -1,18 +1,26 @@
-//! DSRL (Wagenmaker et al. 2025; paper appendix "State-Based Baselines"): SAC in the frozen
-//! base policy's noise space. The noise policy maps the observation a request is made from to
-//! one noise vector `eps = M tanh(u)` of `A` values, tiled over the horizon as the base policy's
-//! initial noise; the critic scores `Q(s, eps)`. One update call: UTD critic steps on disjoint
-//! minibatches, then one policy step and one temperature step:
+//! The two SAC baselines of the paper (appendix "Baseline Implementations" and "State-Based
+//! Baselines"), one update rule over a tanh-Gaussian policy `x = scale tanh(u)` of `A` values
+//! and a REDQ critic `Q(s, x)`:
+//!
+//! - DSRL (Wagenmaker et al. 2025): `x` is a noise vector for the frozen base policy (scale
+//!   M = 1.5), tiled over the horizon as its initial noise; `s` is the observation the request
+//!   is made from; target entropy 0; no demonstrations.
+//! - RLPD (Ball et al. 2023): `x` is the action itself, queried every control step at zero
+//!   delay (chunk transitions of one step, gamma per step); target entropy -A/2, initial
+//!   temperature 0.1; half of every critic batch from the demonstrations.
+//!
+//! One update call: UTD critic steps on disjoint minibatches, then one policy step and one
+//! temperature step:
 //!
 //! ```text
-//! eps'  ~ pi(. | s')                                   s' = observation of the next request
-//! y     = r + gamma^C (1 - terminated) min(Q'_i, Q'_k)(s', eps')     no entropy term
-//! L_Q   = sum_j (Q_j(s, eps) - y)^2
-//! L_pi  = E[ alpha log pi(eps | s) - min(Q_i, Q_k)(s, eps) ],  eps ~ pi(. | s)
-//! L_alpha = -log(alpha) (log pi + H_target),  H_target = 0 (on the [-1, 1]^A output)
+//! x'    ~ pi(. | s')
+//! y     = r + gamma^len (1 - terminated) min(Q'_i, Q'_k)(s', x')     no entropy term
+//! L_Q   = sum_j (Q_j(s, x) - y)^2
+//! L_pi  = E[ alpha log pi(x | s) - min(Q_i, Q_k)(s, x) ],  x ~ pi(. | s)
+//! L_alpha = -log(alpha) (log pi + H_target)     (log pi of the [-1, 1]^A output)
 //! ```
 //!
-//! No demonstrations; the base policy is never updated (the server keeps the checkpoint).
+//! The base policy is never updated (the server keeps the checkpoint).
 
 use std::time::Instant;
 
@@ -34,8 +42,21 @@ use crate::polyak::soft_update;
 use crate::replay::Replay;
 use crate::update::{ScalarAdam, Update, UpdateStats};
 
-pub struct Dsrl {
+/// What distinguishes the two SAC baselines.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SacSettings {
+    /// `x = scale tanh(u)`.
+    pub scale: f32,
+    pub actor_learning_rate: f64,
+    pub target_entropy: f32,
+    pub initial_temperature: f32,
+    /// `x` is the executed action (RLPD) rather than the transition's noise vector (DSRL).
+    pub on_actions: bool,
+}
+
+pub struct Sac {
     cfg: RlConfig,
+    settings: SacSettings,
     dims: AgentDims,
     norm: InputNorm,
     base: BasePolicy,
@@ -64,9 +85,10 @@ struct Batch {
     b: usize,
 }
 
-impl Dsrl {
+impl Sac {
     pub fn new(
         cfg: RlConfig,
+        settings: SacSettings,
         dims: AgentDims,
         norm: InputNorm,
         base: BasePolicy,
@@ -79,12 +101,13 @@ impl Dsrl {
             norm.clone(),
             &cfg.hidden,
             cfg.ensemble,
-            cfg.dsrl.noise_scale,
+            settings.scale,
             &train,
         );
         let adam = || AdamConfig::new().init();
         Self {
-            log_alpha: cfg.initial_temperature.ln(),
+            log_alpha: settings.initial_temperature.ln(),
+            settings,
             target: nets.critic.valid(),
             critic: nets.critic,
             policy: nets.edit,
@@ -122,7 +145,11 @@ impl Dsrl {
         for &i in idx {
             let t = replay.get(i);
             m.s.extend(self.norm.critic_obs(&t.critic_obs));
-            let mut eps = t.latent.clone();
+            let mut eps = if self.settings.on_actions {
+                t.action[..a.min(t.action.len())].to_vec()
+            } else {
+                t.latent.clone()
+            };
             eps.resize(a, 0.0);
             m.eps.extend(eps);
             m.r.push(t.reward);
@@ -150,7 +177,7 @@ impl Dsrl {
         let next = self
             .policy
             .valid()
-            .sample_obs(s2.clone(), z, self.cfg.dsrl.noise_scale)
+            .sample_obs(s2.clone(), z, self.settings.scale)
             .edit;
         let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
         let q_next: Vec<f32> = self
@@ -191,7 +218,7 @@ impl Dsrl {
         let train = self.train.clone();
         let s = Self::t2(m.s, o, &train);
         let z = Self::t2(self.noise(b), a, &train);
-        let scale = self.cfg.dsrl.noise_scale;
+        let scale = self.settings.scale;
         let sample = self.policy.sample_obs(s.clone(), z, scale);
         let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
         let q = self
@@ -204,13 +231,13 @@ impl Dsrl {
         let loss_v = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
         self.policy = self.policy_opt.step(
-            self.cfg.dsrl.actor_learning_rate,
+            self.settings.actor_learning_rate,
             self.policy.clone(),
             grads,
         );
         // The target entropy is on the [-1, 1]^A output, before the scale M.
         let log_pi_unit = log_pi + a as f32 * scale.ln();
-        let grad = -(log_pi_unit + self.cfg.dsrl.target_entropy);
+        let grad = -(log_pi_unit + self.settings.target_entropy);
         self.log_alpha = self
             .alpha_opt
             .step(self.log_alpha, grad, self.cfg.learning_rate);
@@ -218,7 +245,7 @@ impl Dsrl {
     }
 }
 
-impl Update for Dsrl {
+impl Update for Sac {
     fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
         let start = Instant::now();
         let (utd, bs) = (self.cfg.utd, self.cfg.batch_size);
