@@ -408,15 +408,7 @@ pub fn run(args: Args) -> Result<()> {
         eval_seed: config.eval.seed,
         exit_codes: codes.clone(),
     };
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
-    } else {
-        print_table(&summary);
-    }
+    report(args.json, &summary, &out)?;
     if let Some(f) = failed {
         bail!(f);
     }
@@ -426,6 +418,20 @@ pub fn run(args: Args) -> Result<()> {
     }
     let bad: Vec<_> = codes.iter().filter(|(_, c)| *c != Some(0)).collect();
     ensure!(bad.is_empty(), "processes did not exit cleanly: {bad:?}");
+    Ok(())
+}
+
+/// Writes `summary.json` into `out` and prints the table (or the JSON line with `--json`).
+fn report(json: bool, summary: &Summary, out: &Path) -> Result<()> {
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(summary)?,
+    )?;
+    if json {
+        println!("{}", serde_json::to_string(summary)?);
+    } else {
+        print_table(summary);
+    }
     Ok(())
 }
 
@@ -481,15 +487,7 @@ fn run_pretrained(
         eval_seed: config.eval.seed,
         exit_codes: Vec::new(),
     };
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
-    } else {
-        print_table(&summary);
-    }
+    report(args.json, &summary, out)?;
     Ok(())
 }
 

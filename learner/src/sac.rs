@@ -40,7 +40,7 @@ use rtexpo_nets::{BasePolicy, device};
 
 use crate::polyak::soft_update;
 use crate::replay::Replay;
-use crate::update::{ScalarAdam, Update, UpdateStats};
+use crate::update::{ScalarAdam, Update, UpdateStats, regress_ensemble};
 
 /// What distinguishes the two SAC baselines.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -191,17 +191,10 @@ impl Sac {
             vec![Self::t2(m.s, o, &train), Self::t2(m.eps, a, &train)],
             1,
         );
-        let q_all = self.critic.forward_all(x);
-        let e = q_all.dims()[0] as f32;
-        let q_mean = q_all.clone().mean().into_scalar::<f32>();
-        let yt = Tensor::<1>::from_data(TensorData::new(y.clone(), [b]), &train).reshape([1, b]);
-        let diff = q_all - yt;
-        let loss = (diff.clone() * diff).mean() * e;
-        let loss_v = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
-        self.critic = self
-            .critic_opt
-            .step(self.cfg.learning_rate, self.critic.clone(), grads);
+        let lr = self.cfg.learning_rate;
+        let (critic, loss_v, q_mean) =
+            regress_ensemble(self.critic.clone(), &mut self.critic_opt, lr, x, &y);
+        self.critic = critic;
         self.target = soft_update(self.target.clone(), &self.critic.valid(), self.cfg.tau_q);
         self.critic_steps += 1;
         Ok([

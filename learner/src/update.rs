@@ -395,17 +395,10 @@ impl Learner {
         // Critic regression: every member onto y.
         let train = self.train.clone();
         let x = Tensor::cat(vec![self.t2(m.s, o, &train), self.t2(m.a, d, &train)], 1);
-        let q_all = self.critic.forward_all(x);
-        let e = q_all.dims()[0] as f32;
-        let q_mean = q_all.clone().mean().into_scalar::<f32>();
-        let yt = self.t1(y.clone(), &train).reshape([1, b]);
-        let diff = q_all - yt;
-        let critic_loss = (diff.clone() * diff).mean() * e;
-        let critic_loss_v = critic_loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self
-            .critic_opt
-            .step(self.cfg.learning_rate, self.critic.clone(), grads);
+        let lr = self.cfg.learning_rate;
+        let (critic, critic_loss_v, q_mean) =
+            regress_ensemble(self.critic.clone(), &mut self.critic_opt, lr, x, &y);
+        self.critic = critic;
 
         // Filter regression onto the survivor's target value (stop-gradient: plain data).
         let filter_loss_v = if self.variant.noise_filter {
@@ -590,6 +583,27 @@ impl Update for Learner {
     fn critic_steps(&self) -> u64 {
         self.critic_steps
     }
+}
+
+/// One Adam step of every ensemble member onto the same targets `y` (`L = sum_j mean (Q_j(x) -
+/// y)^2`); returns the stepped ensemble, the loss and the mean Q before the step.
+pub(crate) fn regress_ensemble(
+    critic: CriticEnsemble,
+    opt: &mut ModuleOptimizer,
+    lr: f64,
+    x: Tensor<2>,
+    y: &[f32],
+) -> (CriticEnsemble, f32, f32) {
+    let q_all = critic.forward_all(x);
+    let [e, b] = q_all.dims();
+    let q_mean = q_all.clone().mean().into_scalar::<f32>();
+    let yt =
+        Tensor::<1>::from_data(TensorData::new(y.to_vec(), [b]), &q_all.device()).reshape([1, b]);
+    let diff = q_all - yt;
+    let loss = (diff.clone() * diff).mean() * e as f32;
+    let loss_v = loss.clone().into_scalar::<f32>();
+    let grads = GradientsParams::from_grads(loss.backward(), &critic);
+    (opt.step(lr, critic, grads), loss_v, q_mean)
 }
 
 /// Filter score of every row: the minimum over the filter members (one member: its value).
