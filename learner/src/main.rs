@@ -20,7 +20,7 @@ use rtexpo_agent::nets::WEIGHTS_FORMAT;
 use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::{AgentDims, InputNorm, TransitionWire};
 use rtexpo_config::PriorData;
-use rtexpo_ipc::{ControlCommand, SenderId, names, wait_any};
+use rtexpo_ipc::{ControlCommand, RecordSubscriber, SenderId, names, wait_any};
 use rtexpo_learner::replay::Replay;
 use rtexpo_learner::sac::{Sac, SacSettings};
 use rtexpo_learner::update::{Learner, Update, UpdateStats, Variant};
@@ -223,42 +223,37 @@ fn run(args: Args) -> Result<()> {
                 shutdown = true;
             }
         }
-        let mut ended = false;
-        loop {
-            match transitions.try_recv() {
-                Ok(Some(r)) => match wire.decode(&r, a) {
-                    Ok(t) => {
-                        let lag = learner.calls() + 1 - t.policy_version.min(learner.calls() + 1);
-                        if let Some(log) = &mut log {
-                            log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
-                        }
-                        if replay.add_online(t, a).is_some() {
-                            ended = true;
-                            at_episode_end = replay.online_len() as u64;
-                        }
-                    }
-                    Err(e) => {
-                        bad += 1;
-                        eprintln!("rtexpo-learner: dropped a transition: {e}");
-                    }
-                },
-                Ok(None) => break,
-                Err(e) if e.is_invalid_message() => {
-                    bad += 1;
-                    eprintln!("rtexpo-learner: dropped a transition: {e}");
-                }
-                Err(e) => return Err(e.into()),
-            }
+        // An episode end makes update calls due (K transitions each).
+        match drain(
+            &mut transitions,
+            &wire,
+            &mut replay,
+            &mut log,
+            learner.calls(),
+            &mut bad,
+        )? {
+            Some(n) => at_episode_end = n,
+            None => continue,
         }
-        if !ended {
-            continue;
-        }
-        let due = at_episode_end / k;
+        let mut due = at_episode_end / k;
         if replay.online_episodes < rl.start_after_episodes {
             skipped = due;
         }
         while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
             let stats = learner.update_call(&replay)?;
+            // Keep the stream's buffer from overflowing while the calls run (an actor may be
+            // one episode ahead); an episode that ended meanwhile makes its calls due too.
+            if let Some(n) = drain(
+                &mut transitions,
+                &wire,
+                &mut replay,
+                &mut log,
+                learner.calls(),
+                &mut bad,
+            )? {
+                at_episode_end = n;
+                due = at_episode_end / k;
+            }
             let version = learner.calls() + 1;
             base_pub.publish(version, BASE_FORMAT, &base_bytes(learner.as_ref())?)?;
             actor_pub.publish(version, WEIGHTS_FORMAT, &learner.actor_nets().encode()?)?;
@@ -323,6 +318,45 @@ fn run(args: Args) -> Result<()> {
     // Keep the publishers until here: a sample whose publisher is gone may be lost.
     drop((announce, base_pub, actor_pub));
     Ok(())
+}
+
+/// Moves every waiting transition into the replay (a malformed one is counted in `bad` and
+/// dropped); returns the online transition count at the last episode end among them, if any.
+fn drain(
+    transitions: &mut RecordSubscriber,
+    wire: &TransitionWire,
+    replay: &mut Replay,
+    log: &mut Option<ScalarLog>,
+    calls: u64,
+    bad: &mut u64,
+) -> Result<Option<u64>> {
+    let a = wire.action_dim;
+    let mut ended = None;
+    loop {
+        match transitions.try_recv() {
+            Ok(Some(r)) => match wire.decode(&r, a) {
+                Ok(t) => {
+                    let lag = calls + 1 - t.policy_version.min(calls + 1);
+                    if let Some(log) = log {
+                        log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
+                    }
+                    if replay.add_online(t, a).is_some() {
+                        ended = Some(replay.online_len() as u64);
+                    }
+                }
+                Err(e) => {
+                    *bad += 1;
+                    eprintln!("rtexpo-learner: dropped a transition: {e}");
+                }
+            },
+            Ok(None) => return Ok(ended),
+            Err(e) if e.is_invalid_message() => {
+                *bad += 1;
+                eprintln!("rtexpo-learner: dropped a transition: {e}");
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
 }
 
 fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Result<()> {

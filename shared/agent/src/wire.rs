@@ -34,6 +34,7 @@ const SEGMENTS: [&str; 11] = [
 #[derive(Debug, Clone)]
 pub struct TransitionWire {
     pub layout: RecordLayout,
+    pub action_dim: usize,
 }
 
 impl TransitionWire {
@@ -53,7 +54,10 @@ impl TransitionWire {
             .up_to(SEGMENTS[8], prefix)
             .exact(SEGMENTS[9], 1)
             .up_to(SEGMENTS[10], a);
-        Self { layout }
+        Self {
+            layout,
+            action_dim: a,
+        }
     }
 
     /// Publishes `t` (chunk `index` of its episode).
