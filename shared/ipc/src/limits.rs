@@ -21,8 +21,9 @@ pub struct Limits {
     pub max_in_flight: usize,
     /// Longest record (transition) in floats (8192 = 32 KiB).
     pub record_max_floats: usize,
-    /// Records a subscriber buffers before the oldest is overwritten (128: half a minute of
-    /// transitions from one actor at 30 Hz / C = 8).
+    /// Records a subscriber buffers before the oldest is overwritten (384: a 256-step Kinetix
+    /// episode of RLPD's one-step transitions and a half; a chunk-delay actor runs at most
+    /// one episode ahead of the learner).
     pub record_buffer: usize,
     /// Record publishers per stream, i.e. actors (8).
     pub record_max_publishers: usize,
@@ -52,7 +53,7 @@ impl Default for Limits {
             max_chunk_servers: 2,
             max_in_flight: 2,
             record_max_floats: 8192,
-            record_buffer: 128,
+            record_buffer: 384,
             record_max_publishers: 8,
             record_max_subscribers: 2,
             weights_max_bytes: 64 << 20,
