@@ -22,10 +22,14 @@ fi
 mkdir -p results/"$grid"
 start=$(date +%s)
 status=0
+log=$(mktemp)
 "$bin"/rtexpo bench learn --grid deploy/grids/"$grid".toml --jobs "$jobs" --json \
-  > results/"$grid"/bench.json 2> results/"$grid"/bench.log || status=$?
+  > results/"$grid"/bench.json 2> "$log" || status=$?
 secs=$(( $(date +%s) - start ))
-ran=$(grep -c '^bench learn: \[' results/"$grid"/bench.log || true)
+ran=$(grep -c '^bench learn: \[' "$log" || true)
+# Every call's progress lines are kept (runs done by an earlier call keep their own commit).
+{ echo "# $(date -u +%FT%TZ) scripts/results-f5.sh $grid $jobs at $commit$dirty"; cat "$log"; } \
+  >> results/"$grid"/bench.log
 cp results/"$grid"/curves.png docs/f5-"$grid"-curves.png
 out=$(mktemp)
 {
@@ -37,7 +41,7 @@ out=$(mktemp)
   echo "rtexpo bench learn --grid deploy/grids/$grid.toml --jobs $jobs"
   echo '```'
   echo
-  echo "This call ran $ran run(s) in $((secs / 60)) min $((secs % 60)) s of wall time (exit status $status; load average at the end: $(cut -d' ' -f1-3 /proc/loadavg))."
+  echo "This call ran $ran run(s) in $((secs / 60)) min $((secs % 60)) s of wall time (exit status $status; load average at the end: $(cut -d' ' -f1-3 /proc/loadavg)); runs finished by earlier calls were kept, each with the commit it ran at (\`results/$grid/runs/*.json\`, progress of every call in \`results/$grid/bench.log\`)."
   echo "The grid file states the tasks, methods, seeds, env-step budget and evaluation episodes;"
   echo "evaluation episodes use the seeds 1000000.. of each task's config, the same for every method."
   echo
@@ -48,7 +52,7 @@ out=$(mktemp)
     echo
     echo "Failed runs (their logs are under \`results/$grid/work/\`):"
     echo
-    grep 'FAILED' results/"$grid"/bench.log | sed 's/^/    /'
+    grep 'FAILED' "$log" | sed 's/^/    /'
   fi
 } > "$out"
 python3 scripts/replace-section.py docs/RESULTS.md "F5-${grid^^}" "$out"
