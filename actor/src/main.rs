@@ -280,21 +280,13 @@ impl Actor {
                 self.dims.exec_horizon,
             );
             let chunk = resp.chunks[..h * a].to_vec();
-            let version = self.version();
-            let closed = self
-                .builder
-                .started(latest, &chunk[d * a..(d + c) * a], version);
-            self.publish(closed)?;
-            self.chunks += 1;
+            self.start_chunk(latest, &chunk[d * a..(d + c) * a])?;
             return Ok(chunk);
         }
         let n = resp.header.n as usize;
-        let seen = self.builder.selection_obs(latest).to_vec();
-        let chosen = self.selector.choose(&seen, &resp.chunks, n, d)?;
-        let version = self.version();
-        let closed = self.builder.started(latest, &chosen.base_window, version);
-        self.publish(closed)?;
-        self.chunks += 1;
+        let seen = self.builder.selection_obs(latest);
+        let chosen = self.selector.choose(seen, &resp.chunks, n, d)?;
+        self.start_chunk(latest, &chosen.base_window)?;
         self.edited_wins += chosen.edited as u64;
         self.selection_ms.push(chosen.ms);
         if let Some(log) = &mut self.log {
@@ -305,6 +297,15 @@ impl Actor {
             log.scalar("edit_size", chosen.edit_size as f64, s)?;
         }
         Ok(chosen.chunk)
+    }
+
+    /// A chunk whose base window is `base_window` starts executing: the window still open is
+    /// closed and published.
+    fn start_chunk(&mut self, latest: &Observation, base_window: &[f32]) -> Result<()> {
+        let version = self.version();
+        let closed = self.builder.started(latest, base_window, version);
+        self.chunks += 1;
+        self.publish(closed)
     }
 
     /// Logs the scene (if scenes are logged).
@@ -365,11 +366,7 @@ impl ChunkSource for Actor {
 
     fn take(&mut self, latest: &Observation) -> Result<Vec<f32>> {
         if let Some(chunk) = self.local_chunk.take() {
-            let a = self.dims.action_dim;
-            let version = self.version();
-            let closed = self.builder.started(latest, &chunk[..a], version);
-            self.publish(closed)?;
-            self.chunks += 1;
+            self.start_chunk(latest, &chunk[..self.dims.action_dim])?;
             return Ok(chunk);
         }
         let resp = loop {

@@ -700,13 +700,14 @@ fn plot_curves(
     for (row, panel) in rows.iter().zip(panels.iter()) {
         let mine: Vec<&(Spec, RunResult)> =
             results.iter().filter(|(s, _)| &s.row() == row).collect();
+        let budget = match grid.curve_x {
+            CurveX::EnvSteps => grid.env_steps as f64,
+            CurveX::LearnerSeconds => 0.0,
+        };
         let xmax = mine
             .iter()
             .map(|(_, r)| x_max(r))
-            .fold(
-                grid.env_steps as f64 * (grid.curve_x == CurveX::EnvSteps) as u8 as f64,
-                f64::max,
-            )
+            .fold(budget, f64::max)
             .max(1.0);
         let xlabel = match grid.curve_x {
             CurveX::EnvSteps => "env steps",

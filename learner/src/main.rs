@@ -188,8 +188,12 @@ fn run(args: Args) -> Result<()> {
 
     let ipc = args.run.ipc(SenderId::learner())?;
     let wire = TransitionWire::new(&dims);
-    let mut transitions = ipc.record_subscriber(names::TRANSITIONS)?;
-    transitions.expect(wire.layout.clone());
+    let mut inbox = Inbox {
+        transitions: ipc.record_subscriber(names::TRANSITIONS)?,
+        wire,
+        bad: 0,
+    };
+    inbox.transitions.expect(inbox.wire.layout.clone());
     let mut control = ipc.control_subscriber()?;
     let mut announce = ipc.control_publisher()?;
     let base_bytes = |l: &dyn Update| -> Result<Vec<u8>> {
@@ -211,11 +215,10 @@ fn run(args: Args) -> Result<()> {
     let k = rl.update_every as u64;
     let mut at_episode_end = 0u64; // online transitions when the last episode ended
     let mut skipped = 0u64; // calls due before training started
-    let mut bad = 0u64;
     let started = Instant::now();
     let mut shutdown = false;
     while !shutdown && !stop.load(Ordering::SeqCst) {
-        wait_any(&[&transitions, &control], Duration::from_millis(100))?;
+        wait_any(&[&inbox.transitions, &control], Duration::from_millis(100))?;
         base_pub.serve()?;
         actor_pub.serve()?;
         while let Some(m) = control.try_recv().unwrap_or(None) {
@@ -224,14 +227,7 @@ fn run(args: Args) -> Result<()> {
             }
         }
         // An episode end makes update calls due (K transitions each).
-        match drain(
-            &mut transitions,
-            &wire,
-            &mut replay,
-            &mut log,
-            learner.calls(),
-            &mut bad,
-        )? {
+        match inbox.drain(&mut replay, &mut log, learner.calls())? {
             Some(n) => at_episode_end = n,
             None => continue,
         }
@@ -243,14 +239,7 @@ fn run(args: Args) -> Result<()> {
             let stats = learner.update_call(&replay)?;
             // Keep the stream's buffer from overflowing while the calls run (an actor may be
             // one episode ahead); an episode that ended meanwhile makes its calls due too.
-            if let Some(n) = drain(
-                &mut transitions,
-                &wire,
-                &mut replay,
-                &mut log,
-                learner.calls(),
-                &mut bad,
-            )? {
+            if let Some(n) = inbox.drain(&mut replay, &mut log, learner.calls())? {
                 at_episode_end = n;
                 due = at_episode_end / k;
             }
@@ -304,7 +293,7 @@ fn run(args: Args) -> Result<()> {
         "rtexpo-learner: stopping after {} update calls, {} online transitions ({} dropped) in {:.0} s",
         learner.calls(),
         replay.online_len(),
-        bad,
+        inbox.bad,
         started.elapsed().as_secs_f64()
     );
     if let Some(dir) = &args.out {
@@ -320,41 +309,50 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Moves every waiting transition into the replay (a malformed one is counted in `bad` and
-/// dropped); returns the online transition count at the last episode end among them, if any.
-fn drain(
-    transitions: &mut RecordSubscriber,
-    wire: &TransitionWire,
-    replay: &mut Replay,
-    log: &mut Option<ScalarLog>,
-    calls: u64,
-    bad: &mut u64,
-) -> Result<Option<u64>> {
-    let a = wire.action_dim;
-    let mut ended = None;
-    loop {
-        match transitions.try_recv() {
-            Ok(Some(r)) => match wire.decode(&r, a) {
-                Ok(t) => {
-                    let lag = calls + 1 - t.policy_version.min(calls + 1);
-                    if let Some(log) = log {
-                        log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
+/// The transition stream as the learner reads it.
+struct Inbox {
+    transitions: RecordSubscriber,
+    wire: TransitionWire,
+    /// Malformed transitions dropped so far.
+    bad: u64,
+}
+
+impl Inbox {
+    /// Moves every waiting transition into the replay (a malformed one is counted and
+    /// dropped); returns the online transition count at the last episode end among them, if
+    /// any. `calls`: update calls done (for the policy lag).
+    fn drain(
+        &mut self,
+        replay: &mut Replay,
+        log: &mut Option<ScalarLog>,
+        calls: u64,
+    ) -> Result<Option<u64>> {
+        let a = self.wire.action_dim;
+        let mut ended = None;
+        loop {
+            match self.transitions.try_recv() {
+                Ok(Some(r)) => match self.wire.decode(&r, a) {
+                    Ok(t) => {
+                        let lag = calls + 1 - t.policy_version.min(calls + 1);
+                        if let Some(log) = log {
+                            log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
+                        }
+                        if replay.add_online(t, a).is_some() {
+                            ended = Some(replay.online_len() as u64);
+                        }
                     }
-                    if replay.add_online(t, a).is_some() {
-                        ended = Some(replay.online_len() as u64);
+                    Err(e) => {
+                        self.bad += 1;
+                        eprintln!("rtexpo-learner: dropped a transition: {e}");
                     }
-                }
-                Err(e) => {
-                    *bad += 1;
+                },
+                Ok(None) => return Ok(ended),
+                Err(e) if e.is_invalid_message() => {
+                    self.bad += 1;
                     eprintln!("rtexpo-learner: dropped a transition: {e}");
                 }
-            },
-            Ok(None) => return Ok(ended),
-            Err(e) if e.is_invalid_message() => {
-                *bad += 1;
-                eprintln!("rtexpo-learner: dropped a transition: {e}");
+                Err(e) => return Err(e.into()),
             }
-            Err(e) => return Err(e.into()),
         }
     }
 }
