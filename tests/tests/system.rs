@@ -3,7 +3,7 @@
 //! actor and the server, and all three exit 0 on SIGINT leaving finished MCAP files (read back
 //! here with the `mcap` crate directly, not through rtexpo's reader).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -40,6 +40,20 @@ fn scalars(path: &Path, topic: &str) -> Vec<(u64, f64)> {
         }
     }
     out
+}
+
+/// The largest value on `topic` readable so far in a log being written (0 if none).
+fn latest_scalar(part: &Path, topic: &str) -> f64 {
+    let mut best = 0.0f64;
+    let _ = rtexpo_log::scan(part, |m| {
+        if m.channel.topic == topic
+            && let Ok(s) = Scalar::decode(&m.data[..])
+        {
+            best = best.max(s.value);
+        }
+        Ok(())
+    });
+    best
 }
 
 #[test]
@@ -87,11 +101,15 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
         ("rtexpo-actor", spawn("rtexpo-actor", &actor_args, &dir)),
     ];
 
-    // Wait for a few update calls.
+    // Wait for a few update calls and for the actor to have taken their weights (its log is
+    // flushed at every episode end; reading the `.part` avoids racing the SIGINT below).
     let start = Instant::now();
+    let actor_part = PathBuf::from(format!("{al}.part"));
     loop {
         let learner = stderr_of(&dir, "rtexpo-learner");
-        if learner.contains("rtexpo-learner: update 4 ") {
+        if learner.contains("rtexpo-learner: update 4 ")
+            && latest_scalar(&actor_part, "/actor0/weights_version") >= 3.0
+        {
             break;
         }
         for (name, p) in &mut procs {
@@ -101,7 +119,7 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
         }
         assert!(
             start.elapsed() < Duration::from_secs(300),
-            "no 4th update call within 300 s; learner said: {learner}"
+            "no 4th update call reaching the actor within 300 s; learner said: {learner}"
         );
         std::thread::sleep(Duration::from_millis(200));
     }
