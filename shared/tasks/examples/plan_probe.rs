@@ -1,5 +1,5 @@
 //! Tunes the Kinetix planner: `cargo run --release -p rtexpo-tasks --example plan_probe --
-//! LEVEL EPISODES KNOT KNOTS CANDIDATES` prints the success rate and the time per episode.
+//! LEVEL EPISODES KNOT KNOTS CANDIDATES [ROLLOUTS]` prints the success rate and the time per episode.
 
 use std::time::Instant;
 
@@ -17,6 +17,7 @@ fn main() {
             knot: a[3].parse().unwrap(),
             knots: a[4].parse().unwrap(),
             candidates: a[5].parse().unwrap(),
+            rollouts: a.get(6).map_or(1, |r| r.parse().unwrap()),
         };
     }
     let mut task = KinetixTask::from_level(level.clone());
@@ -53,6 +54,12 @@ fn main() {
             if step.done() {
                 ok += step.success as usize;
                 fail += (step.terminated && !step.success) as usize;
+                if verbose {
+                    println!(
+                        "episode {e}: success {} terminated {}",
+                        step.success, step.terminated
+                    );
+                }
                 break;
             }
         }

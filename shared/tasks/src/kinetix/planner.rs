@@ -6,8 +6,10 @@
 //! (the previous best plan shifted by one knot, perturbations of it at two scales, and constant
 //! plans), and keeps the best. A plan's score: reaching blue scores high, earlier higher;
 //! touching red scores low, later less low; otherwise minus the closest green-blue distance
-//! reached and a part of the final distance. Planning is noiseless; the executed actions get
-//! the task's noise and the next replan corrects for it.
+//! reached and a part of the final distance. Planning is noiseless by default; the executed
+//! actions get the task's noise and the next replan corrects for it. Where exact plans are
+//! too fragile (trampoline), a plan's score is its mean over a few rollouts with the task's
+//! action noise, the same draws for every plan of a replan.
 
 use std::sync::Arc;
 
@@ -17,7 +19,9 @@ use rand_distr::{Distribution, Normal};
 
 use super::level::Level;
 use super::world::{KinetixWorld, STATE_DIM};
-use super::{ACTION_DIM, MAX_EPISODE_STEPS, POLICY_OBS_DIM, action_mask, control_step};
+use super::{
+    ACTION_DIM, ACTION_NOISE_STD, MAX_EPISODE_STEPS, POLICY_OBS_DIM, action_mask, control_step,
+};
 use crate::{Demonstrator, Observation};
 
 /// How a planner searches.
@@ -29,6 +33,10 @@ pub struct PlannerParams {
     pub knots: usize,
     /// Plans scored per replan.
     pub candidates: usize,
+    /// Rollouts per plan: 1 scores the plan noiselessly; more score it as the mean over that
+    /// many rollouts with the task's action noise (the same noise draws for every plan of a
+    /// replan), which prefers plans that survive the noise over ones that work only exactly.
+    pub rollouts: usize,
 }
 
 impl PlannerParams {
@@ -38,6 +46,7 @@ impl PlannerParams {
             knot: 4,
             knots: 12,
             candidates: 32,
+            rollouts: 1,
         };
         match level {
             // The ball is thrown once: see its whole flight and the plank's fall.
@@ -45,23 +54,30 @@ impl PlannerParams {
                 knot: 4,
                 knots: 20,
                 candidates: 48,
+                rollouts: 1,
             },
-            // The box must be bounced far: a longer horizon, coarser knots, more plans.
+            // The box must be dribbled far on the car's bouncy top, and a plan that works only
+            // without the action noise drops it: a long horizon, each plan scored over three
+            // noisy rollouts (66/100 against 48/100 noiseless-scored with 64 plans of 8-step
+            // knots; `examples/plan_probe.rs`).
             "trampoline" => Self {
-                knot: 8,
-                knots: 20,
-                candidates: 64,
+                knot: 4,
+                knots: 40,
+                candidates: 32,
+                rollouts: 3,
             },
             // Catching and grasping need quicker corrections.
             "catcher_v3" => Self {
                 knot: 2,
                 knots: 24,
                 candidates: 48,
+                rollouts: 1,
             },
             "grasp_easy" => Self {
                 knot: 2,
                 knots: 16,
                 candidates: 32,
+                rollouts: 1,
             },
             _ => default,
         }
@@ -88,7 +104,9 @@ impl Planner {
     }
 
     pub fn with_params(level: Arc<Level>, params: PlannerParams) -> Self {
-        assert!(params.knot > 0 && params.knots > 1 && params.candidates > 0);
+        assert!(
+            params.knot > 0 && params.knots > 1 && params.candidates > 0 && params.rollouts > 0
+        );
         let mut mask = [0.0; ACTION_DIM];
         mask.copy_from_slice(&action_mask(&level));
         let low = [-1.0, -1.0, -1.0, -1.0, 0.0, 0.0];
@@ -110,8 +128,15 @@ impl Planner {
         }
     }
 
-    /// Score of `plan` from the model world `start` at episode step `t`.
-    fn score(&self, start: &KinetixWorld, t: usize, plan: &Plan) -> f32 {
+    /// Score of `plan` from the model world `start` at episode step `t`, its actions
+    /// perturbed by `noise` (one entry per control step; zeros for a noiseless rollout).
+    fn score(
+        &self,
+        start: &KinetixWorld,
+        t: usize,
+        plan: &Plan,
+        noise: &[[f32; ACTION_DIM]],
+    ) -> f32 {
         let mut w = start.clone();
         // (Collider poses follow a restored state only after the first step.)
         let mut closest = f32::INFINITY;
@@ -121,7 +146,12 @@ impl Planner {
                 if t + k >= MAX_EPISODE_STEPS {
                     return -closest - 0.3 * w.green_blue_distance();
                 }
-                let c = control_step(&mut w, knot);
+                let mut a = *knot;
+                for (x, n) in a.iter_mut().zip(noise[k]) {
+                    *x += n;
+                }
+                self.clip(&mut a);
+                let c = control_step(&mut w, &a);
                 k += 1;
                 if c.failure {
                     return -1000.0 + k as f32;
@@ -133,6 +163,23 @@ impl Planner {
             }
         }
         -closest - 0.3 * w.green_blue_distance()
+    }
+
+    /// The noise of each rollout for one replan: none for a single rollout, else the task's
+    /// action noise.
+    fn noise_draws(&mut self) -> Vec<Vec<[f32; ACTION_DIM]>> {
+        let steps = self.params.knot * self.params.knots;
+        if self.params.rollouts == 1 {
+            return vec![vec![[0.0; ACTION_DIM]; steps]];
+        }
+        let n = Normal::new(0.0, ACTION_NOISE_STD).expect("valid std");
+        (0..self.params.rollouts)
+            .map(|_| {
+                (0..steps)
+                    .map(|_| std::array::from_fn(|_| n.sample(&mut self.rng)))
+                    .collect()
+            })
+            .collect()
     }
 
     fn random_action(&mut self) -> [f32; ACTION_DIM] {
@@ -178,9 +225,14 @@ impl Planner {
             };
             candidates.push(plan);
         }
+        let noise = self.noise_draws();
         let mut best = (f32::NEG_INFINITY, 0);
         for (i, plan) in candidates.iter().enumerate() {
-            let s = self.score(&start, t, plan);
+            let s = noise
+                .iter()
+                .map(|n| self.score(&start, t, plan, n))
+                .sum::<f32>()
+                / noise.len() as f32;
             if s > best.0 {
                 best = (s, i);
             }
