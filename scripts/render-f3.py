@@ -2,6 +2,7 @@
 """render-f3.py DIR: the [F3] Kinetix table (markdown) from DIR/{demonstrator,data,eval}."""
 import json
 import os
+import subprocess
 import sys
 
 d = sys.argv[1]
@@ -20,14 +21,35 @@ def commit(path):
     return open(path).read().strip() if os.path.exists(path) else None
 
 
+FIVE_FLOW_STEPS = "b85ebd9"  # since this commit the Kinetix config trains with 5 flow steps
+
+
+def five_flow_steps(c):
+    """True if the data commit `c` (maybe with "+dirty") has the 5 training flow steps."""
+    rc = subprocess.run(["git", "merge-base", "--is-ancestor", FIVE_FLOW_STEPS, c.split("+")[0]],
+                        capture_output=True).returncode
+    return rc == 0
+
+
+def flow_note():
+    """Which levels' checkpoints drew flow times tau ~ U(0, 1) and which used 5 flow steps."""
+    data = {l: load(f"{d}/data/{l}.json") for l in levels}
+    five = [l for l, t in data.items() if t and five_flow_steps(t["commit"])]
+    if not five:
+        return ("these checkpoints drew flow times tau ~ U(0, 1): the Kinetix config has set the "
+                f"paper's 5 training flow steps only since commit {FIVE_FLOW_STEPS}")
+    return (f"the checkpoints of {', '.join(five)} were made with the paper's 5 training flow "
+            f"steps (the Kinetix config since commit {FIVE_FLOW_STEPS}), the others drew flow "
+            "times tau ~ U(0, 1)")
+
+
 print("""## [F3] The 10 Kinetix levels on rapier2d <a id="f3"></a>
 
 Success per level, 100 episodes per cell, action noise std 0.1 (the task's) in every cell.
 Columns: the planner demonstrator at zero delay (`scripts/results-f3.sh demonstrator`, i.e.
 `rtexpo rollout --task kinetix/L --policy demo --episodes 100 --seed 0 --json`); the pretrained
 base policy (`scripts/results-f3.sh data`: `make demos pretrain TASK=kinetix/L`, 100 demos,
-1500 BC steps of batch 64, prefix d ~ U{0..4}; these checkpoints drew flow times tau ~ U(0, 1):
-the Kinetix config has set the paper's 5 training flow steps only since commit b85ebd9) at d = 0 and at d = 4, C = 4 with the three
+1500 BC steps of batch 64, prefix d ~ U{0..4}; """ + flow_note() + """) at d = 0 and at d = 4, C = 4 with the three
 execution modes (`scripts/results-f3.sh eval`: `rtexpo eval --task kinetix/L --checkpoint
 runs/kinetix/L/pretrained.ckpt --delay 0 --mode naive`, then `--delay 4 --mode
 naive,rtc-guided,rtc-prefix`, 100 episodes, seeds 1000000..1000099). `render` rebuilds the

@@ -1,8 +1,12 @@
 //! Chunk request -> response round trip over iceoryx2 with event-based waiting (no spinning).
 //!
 //! ```text
-//! cargo run --release -p rtexpo-ipc --example roundtrip -- [--iters N] [--threads-only]
+//! cargo run --release -p rtexpo-ipc --example roundtrip -- [--iters N] [--threads-only] [--work-us W]
 //! ```
+//!
+//! `--work-us W`: the server computes for W us before it answers (a stand-in for the model;
+//! the client meanwhile sleeps on its event, as the actor does) and the rows subtract it, as
+//! `rtexpo bench system` subtracts the model time.
 //!
 //! Runs an echo inference server in a thread (then in a child process) and one actor that
 //! sends a request, blocks on its response event, checks the answer and repeats. Prints p50 /
@@ -18,7 +22,7 @@ use rtexpo_ipc::{
 
 const OBS: usize = 18;
 
-fn serve(ns: &str, prefix: &str, ready: impl FnOnce()) {
+fn serve(ns: &str, prefix: &str, work: Duration, ready: impl FnOnce()) {
     let ipc = Ipc::new(ns, Some(prefix))
         .expect("server ipc")
         .with_sender(SenderId::server(0));
@@ -38,6 +42,11 @@ fn serve(ns: &str, prefix: &str, ready: impl FnOnce()) {
         srv.drain(64, &mut batch).expect("drain");
         for req in batch.drain(..) {
             let h = *req.header();
+            let start = Instant::now();
+            let mut x = 0u64;
+            while start.elapsed() < work {
+                x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+            }
             let len = (h.n * h.horizon * h.action_dim) as usize;
             out.clear();
             out.resize(len, req.obs()[0]);
@@ -47,7 +56,7 @@ fn serve(ns: &str, prefix: &str, ready: impl FnOnce()) {
                     chunks: &out,
                     noise: &out,
                     policy_version: 1,
-                    infer_ms: 0.0,
+                    infer_ms: start.elapsed().as_secs_f32() * 1e3,
                     batch_size: 1,
                 },
             )
@@ -90,7 +99,7 @@ fn client_run(ipc: &Ipc, label: &str, n: u32, h: u32, a: u32, iters: usize) -> R
             .wait(Duration::from_secs(5))
             .expect("wait")
             .expect("response within 5 s");
-        let dt = t0.elapsed().as_secs_f64() * 1e6;
+        let dt = t0.elapsed().as_secs_f64() * 1e6 - resp.header.infer_ms as f64 * 1e3;
         let dc = thread_cpu_ns() - c0;
         assert_eq!(resp.chunks[0], i as f32);
         if i >= warmup {
@@ -118,9 +127,16 @@ fn shapes() -> [(&'static str, u32, u32, u32); 3] {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    let work_us: u64 = args
+        .iter()
+        .position(|a| a == "--work-us")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let work = Duration::from_micros(work_us);
     if args.get(1).map(String::as_str) == Some("--serve") {
         let (ns, prefix) = (&args[2], &args[3]);
-        serve(ns, prefix, || println!("READY"));
+        serve(ns, prefix, work, || println!("READY"));
         return;
     }
     let iters = args
@@ -138,7 +154,7 @@ fn main() {
     {
         let (tx, rx) = std::sync::mpsc::channel();
         let p = prefix.clone();
-        let server = std::thread::spawn(move || serve(ns, &p, || tx.send(()).unwrap()));
+        let server = std::thread::spawn(move || serve(ns, &p, work, || tx.send(()).unwrap()));
         rx.recv().unwrap();
         let ipc = Ipc::new(ns, Some(&prefix)).unwrap();
         for (label, n, h, a) in shapes() {
@@ -160,7 +176,7 @@ fn main() {
     // server in a child process
     if !threads_only {
         let mut child = Command::new(std::env::current_exe().unwrap())
-            .args(["--serve", ns, &prefix])
+            .args(["--serve", ns, &prefix, "--work-us", &work_us.to_string()])
             .stdout(Stdio::piped())
             .spawn()
             .unwrap();
@@ -188,7 +204,9 @@ fn main() {
     }
     remove_domain(&prefix).ok();
 
-    println!("chunk round trip, request -> response, event wake-ups, {iters} iterations each");
+    println!(
+        "chunk round trip, request -> response, event wake-ups, {iters} iterations each, server work {work_us} us subtracted"
+    );
     println!();
     println!(
         "| server in / shape | response bytes | p50 us | p90 us | p99 us | max us | client CPU us/rt |"

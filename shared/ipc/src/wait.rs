@@ -1,6 +1,7 @@
 //! Waiting without spinning: every receiving port owns an iceoryx2 event [`Listener`] that its
 //! senders notify after each send. A port's own `wait(timeout)` blocks on that listener;
-//! [`wait_any`] multiplexes several ports through one iceoryx2 [`WaitSet`] (epoll).
+//! [`wait_any`] multiplexes several ports through one iceoryx2 [`WaitSet`] (epoll). Each thread
+//! makes its `WaitSet` once and attaches the listeners of a wait for that wait only.
 //!
 //! The pattern (iceoryx2 has no "data arrived" wake-up for pub-sub or request-response):
 //! 1. check whether data is already there (`has_samples` / `has_requests` / `has_response`);
@@ -12,10 +13,11 @@
 //! queue, and a notification that arrives between steps 1 and 2 stays pending in the listener,
 //! so step 2 returns immediately.
 
+use std::cell::OnceCell;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSet, WaitSetBuilder};
 
 use crate::error::{IpcError, ice};
 use crate::ipc::Svc;
@@ -30,7 +32,7 @@ pub trait Wakeable {
 
 /// Blocks until `ready()` or the timeout; returns whether `ready()` became true.
 ///
-/// Waits through a one-listener `WaitSet` (epoll, ~4 us to set up) rather than
+/// Waits through a `WaitSet` (epoll; one per thread, reused) rather than
 /// `Listener::timed_wait`: the latter uses a socket receive timeout, which the kernel rounds up
 /// to scheduler ticks (measured here: a 1 ms wait took 6-8 ms, 10 ms took 14-18 ms), while
 /// epoll returns within ~0.3 ms of the deadline.
@@ -46,43 +48,41 @@ pub(crate) fn wait_until(
         return Ok(false);
     }
     let deadline = Instant::now().checked_add(timeout);
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(ice("create WaitSet"))?;
-    let _guard = waitset
-        .attach_notification(listener)
-        .map_err(ice("attach listener to WaitSet"))?;
-    loop {
-        let remaining = match deadline {
-            Some(d) => {
-                let now = Instant::now();
-                if now >= d {
-                    return Ok(false);
-                }
-                d - now
-            }
-            None => Duration::from_secs(3600),
-        };
-        let mut drain_err = None;
-        waitset
-            .wait_and_process_once_with_timeout(
-                |_| {
-                    if let Err(e) = listener.try_wait(|_| {}) {
-                        drain_err = Some(e);
+    with_waitset(|waitset| {
+        let _guard = waitset
+            .attach_notification(listener)
+            .map_err(ice("attach listener to WaitSet"))?;
+        loop {
+            let remaining = match deadline {
+                Some(d) => {
+                    let now = Instant::now();
+                    if now >= d {
+                        return Ok(false);
                     }
-                    CallbackProgression::Continue
-                },
-                remaining,
-            )
-            .map_err(ice("WaitSet wait"))?;
-        if let Some(e) = drain_err {
-            return Err(ice("event listener try_wait")(e));
+                    d - now
+                }
+                None => Duration::from_secs(3600),
+            };
+            let mut drain_err = None;
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        if let Err(e) = listener.try_wait(|_| {}) {
+                            drain_err = Some(e);
+                        }
+                        CallbackProgression::Continue
+                    },
+                    remaining,
+                )
+                .map_err(ice("WaitSet wait"))?;
+            if let Some(e) = drain_err {
+                return Err(ice("event listener try_wait")(e));
+            }
+            if ready() {
+                return Ok(true);
+            }
         }
-        if ready() {
-            return Ok(true);
-        }
-    }
+    })
 }
 
 /// Blocks (epoll) until `listener` has an event or the timeout passes, then drains it; returns
@@ -94,16 +94,14 @@ pub(crate) fn wait_event(listener: &Listener<Svc>, timeout: Duration) -> Result<
     if pending > 0 || timeout.is_zero() {
         return Ok(pending > 0);
     }
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(ice("create WaitSet"))?;
-    let _guard = waitset
-        .attach_notification(listener)
-        .map_err(ice("attach listener to WaitSet"))?;
-    waitset
-        .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
-        .map_err(ice("WaitSet wait"))?;
+    with_waitset(|waitset| {
+        let _guard = waitset
+            .attach_notification(listener)
+            .map_err(ice("attach listener to WaitSet"))?;
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
+            .map_err(ice("WaitSet wait"))
+    })?;
     let got = listener
         .try_wait(|_| {})
         .map_err(ice("event listener try_wait"))?;
@@ -111,59 +109,82 @@ pub(crate) fn wait_event(listener: &Listener<Svc>, timeout: Duration) -> Result<
 }
 
 /// Blocks until at least one of `ports` is ready or the timeout passes; returns one flag per
-/// port (all `false` on timeout). Uses one iceoryx2 `WaitSet` (epoll) for the whole call.
+/// port (all `false` on timeout). Attaches them all to this thread's `WaitSet` (epoll) for the call.
 pub fn wait_any(ports: &[&dyn Wakeable], timeout: Duration) -> Result<Vec<bool>, IpcError> {
     let ready = |ports: &[&dyn Wakeable]| ports.iter().map(|p| p.is_ready()).collect::<Vec<_>>();
     let flags = ready(ports);
     if flags.iter().any(|&f| f) || ports.is_empty() {
         return Ok(flags);
     }
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(ice("create WaitSet"))?;
-    let mut guards = Vec::with_capacity(ports.len());
-    for p in ports {
-        guards.push(
-            waitset
-                .attach_notification(p.listener())
-                .map_err(ice("attach listener to WaitSet"))?,
-        );
-    }
-    let deadline = Instant::now().checked_add(timeout);
-    loop {
-        let remaining = match deadline {
-            Some(d) => {
-                let now = Instant::now();
-                if now >= d {
-                    return Ok(vec![false; ports.len()]);
-                }
-                d - now
-            }
-            None => Duration::from_secs(3600),
-        };
-        let mut drain_err = None;
-        waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    for (port, guard) in ports.iter().zip(&guards) {
-                        if id.has_event_from(guard)
-                            && let Err(e) = port.listener().try_wait(|_| {})
-                        {
-                            drain_err = Some(e);
-                        }
+    with_waitset(|waitset| {
+        let mut guards = Vec::with_capacity(ports.len());
+        for p in ports {
+            guards.push(
+                waitset
+                    .attach_notification(p.listener())
+                    .map_err(ice("attach listener to WaitSet"))?,
+            );
+        }
+        let deadline = Instant::now().checked_add(timeout);
+        loop {
+            let remaining = match deadline {
+                Some(d) => {
+                    let now = Instant::now();
+                    if now >= d {
+                        return Ok(vec![false; ports.len()]);
                     }
-                    CallbackProgression::Continue
-                },
-                remaining,
-            )
-            .map_err(ice("WaitSet wait"))?;
-        if let Some(e) = drain_err {
-            return Err(ice("event listener try_wait")(e));
+                    d - now
+                }
+                None => Duration::from_secs(3600),
+            };
+            let mut drain_err = None;
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        for (port, guard) in ports.iter().zip(&guards) {
+                            if id.has_event_from(guard)
+                                && let Err(e) = port.listener().try_wait(|_| {})
+                            {
+                                drain_err = Some(e);
+                            }
+                        }
+                        CallbackProgression::Continue
+                    },
+                    remaining,
+                )
+                .map_err(ice("WaitSet wait"))?;
+            if let Some(e) = drain_err {
+                return Err(ice("event listener try_wait")(e));
+            }
+            let flags = ready(ports);
+            if flags.iter().any(|&f| f) {
+                return Ok(flags);
+            }
         }
-        let flags = ready(ports);
-        if flags.iter().any(|&f| f) {
-            return Ok(flags);
-        }
-    }
+    })
+}
+
+thread_local! {
+    /// This thread's `WaitSet`, made on first use and reused by every wait: making one costs
+    /// about ten system calls (epoll_create1, reading /proc/sys/fs/epoll/max_user_watches,
+    /// fcntl, close), attaching a listener one epoll_ctl and detaching it another.
+    static WAITSET: OnceCell<WaitSet<Svc>> = const { OnceCell::new() };
+}
+
+/// Runs `f` with this thread's `WaitSet` (attach listeners inside `f`; their guards detach
+/// them when `f` returns).
+fn with_waitset<R>(f: impl FnOnce(&WaitSet<Svc>) -> Result<R, IpcError>) -> Result<R, IpcError> {
+    WAITSET.with(|cell| {
+        let waitset = match cell.get() {
+            Some(w) => w,
+            None => {
+                let w = WaitSetBuilder::new()
+                    .signal_handling_mode(SignalHandlingMode::Disabled)
+                    .create::<Svc>()
+                    .map_err(ice("create WaitSet"))?;
+                cell.get_or_init(|| w)
+            }
+        };
+        f(waitset)
+    })
 }
