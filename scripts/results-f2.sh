@@ -31,8 +31,16 @@ case "${1:-learn}" in
   learn)
     shift || true
     seeds=${*:-0 1 2}
+    # A frozen copy of the binaries: a run takes most of an hour and must not pick up later
+    # builds of the tree (rtexpo train starts the three processes from its own directory).
+    frozen=runs/f2/bin-$commit${dirty:++dirty}
+    if [ ! -x "$frozen/rtexpo" ]; then
+      mkdir -p "$frozen.tmp"
+      cp $BIN/rtexpo $BIN/rtexpo-actor $BIN/rtexpo-learner $BIN/rtexpo-inference-server "$frozen.tmp"/
+      mv "$frozen.tmp" "$frozen"
+    fi
     for s in $seeds; do
-      $BIN/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$s" \
+      $frozen/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$s" \
         --out runs/f2/seed"$s" --json > runs/f2/seed"$s".json 2> runs/f2/seed"$s".log
       echo "$commit$dirty" > runs/f2/seed"$s"/commit
     done
