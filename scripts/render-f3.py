@@ -38,7 +38,9 @@ def flow_note():
     if not five:
         return ("these checkpoints drew flow times tau ~ U(0, 1): the Kinetix config has set the "
                 f"paper's 5 training flow steps only since commit {FIVE_FLOW_STEPS}")
-    return (f"the checkpoints of {', '.join(five)} were made with the paper's 5 training flow "
+    which = "the checkpoint of " + five[0] + " was" if len(five) == 1 else \
+        "the checkpoints of " + ", ".join(five) + " were"
+    return (f"{which} made with the paper's 5 training flow "
             f"steps (the Kinetix config since commit {FIVE_FLOW_STEPS}), the others drew flow "
             "times tau ~ U(0, 1)")
 
