@@ -34,7 +34,8 @@ def five_flow_steps(c):
 def flow_note():
     """Which levels' checkpoints drew flow times tau ~ U(0, 1) and which used 5 flow steps."""
     data = {l: load(f"{d}/data/{l}.json") for l in levels}
-    five = [l for l, t in data.items() if t and five_flow_steps(t["commit"])]
+    five = [l for l, t in data.items()
+            if t and five_flow_steps(t.get("pretrain_commit", t["commit"]))]
     if not five:
         return ("these checkpoints drew flow times tau ~ U(0, 1): the Kinetix config has set the "
                 f"paper's 5 training flow steps only since commit {FIVE_FLOW_STEPS}")
@@ -95,7 +96,7 @@ print(f"Commits (demonstrator and evaluation runs): {', '.join(sorted(c for c in
       "(the task's) in every cell.")
 times = [load(f"{d}/data/{l}.json") for l in levels]
 times = [t for t in times if t]
-data_commits = sorted({t["commit"] for t in times})
+data_commits = sorted({c for t in times for c in (t["commit"], t.get("pretrain_commit")) if c})
 if times:
     demos = sum(t["demos_s"] for t in times)
     pre = sum(t["pretrain_s"] for t in times)

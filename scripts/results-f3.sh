@@ -6,7 +6,9 @@
 #   scripts/results-f3.sh data [LEVELS...]          demos + pretrained checkpoint per level
 #                                                 (what make demos pretrain TASK=kinetix/L runs),
 #                                                 timed
-#   scripts/results-f3.sh pipeline [LEVELS...]      data, and eval of each level as soon as its
+#   scripts/results-f3.sh pretrain [LEVELS...]      the checkpoint only, from the existing demos
+#   scripts/results-f3.sh pipeline [LEVELS...]      data (or F3_STEP=pretrain: the checkpoint
+#                                                 only), and eval of each level as soon as its
 #                                                 checkpoint exists (two jobs at a time)
 #   scripts/results-f3.sh eval [LEVELS...]          the pretrained policy: d = 0 naive; d = 4 naive,
 #                                                 rtc-guided, rtc-prefix (C = 4), 100 episodes a cell
@@ -73,6 +75,26 @@ case "$cmd" in
     done
     render
     ;;
+  pretrain)
+    # Only the checkpoint, from the level's existing demos (after a change of the BC settings).
+    for l in $levels; do
+      dir=runs/kinetix/"$l"
+      start=$(date +%s)
+      $BIN pretrain --task kinetix/"$l" --demos "$dir"/demos.mcap --out "$dir"/pretrained.ckpt \
+        > runs/f3/data/"$l".pretrain.log 2>&1
+      end=$(date +%s)
+      python3 - "$l" $((end - start)) "$commit$dirty" <<'PY'
+import json, sys
+level, secs, commit = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+path = f"runs/f3/data/{level}.json"
+d = json.load(open(path))
+d.update({"pretrain_s": secs, "pretrain_commit": commit})
+json.dump(d, open(path, "w"))
+print(json.dumps(d))
+PY
+    done
+    render
+    ;;
   eval)
     for l in $levels; do
       ckpt=runs/kinetix/"$l"/pretrained.ckpt
@@ -91,7 +113,7 @@ case "$cmd" in
     # Evaluate level k while level k+1 pretrains.
     prev=""
     for l in $levels; do
-      "$0" data "$l"
+      "$0" "${F3_STEP:-data}" "$l"
       [ -n "$prev" ] && wait "$prev"
       "$0" eval "$l" & prev=$!
     done

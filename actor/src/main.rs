@@ -22,6 +22,7 @@ use clap::{Parser, ValueEnum};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rtexpo_agent::process::{RunArgs, shutdown_flag};
+use rtexpo_agent::realtime;
 use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
 use rtexpo_config::Method;
 use rtexpo_ipc::{
@@ -85,7 +86,8 @@ struct Args {
     /// Base candidates per chunk (default: the config's rl.candidates).
     #[arg(long)]
     candidates: Option<usize>,
-    /// Wall-clock mode: do not ask for real-time (SCHED_FIFO) priority.
+    /// Wall-clock mode: do not ask for real-time (SCHED_FIFO) priority nor for a bound on the
+    /// CPUs' wake-up latency (PM QoS, `/dev/cpu_dma_latency`).
     #[arg(long)]
     no_realtime: bool,
     /// Do not send transitions (pure evaluation / latency runs).
@@ -112,13 +114,20 @@ impl std::error::Error for Stopped {}
 fn main() -> std::process::ExitCode {
     rtexpo_agent::process::process_main("rtexpo-actor", || {
         let args = Args::parse();
-        if args.latency == Latency::WallClock
-            && !args.no_realtime
-            && let Err(e) = wallclock::realtime_priority()
-        {
-            eprintln!(
-                "rtexpo-actor: no real-time priority for the control loop ({e}); jitter will show it"
-            );
+        // Held for the whole run: the kernel drops the request when it is dropped.
+        let mut _wake = None;
+        if args.latency == Latency::WallClock && !args.no_realtime {
+            if let Err(e) = realtime::realtime_priority() {
+                eprintln!(
+                    "rtexpo-actor: no real-time priority for the control loop ({e}); jitter will show it"
+                );
+            }
+            match realtime::request_wake_latency(0) {
+                Ok(w) => _wake = Some(w),
+                Err(e) => eprintln!(
+                    "rtexpo-actor: CPUs may sleep deeply between events ({e}); chunk round trips will show it"
+                ),
+            }
         }
         run(args)
     })

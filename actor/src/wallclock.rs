@@ -16,20 +16,6 @@ use rtexpo_tasks::Task;
 
 use crate::{Actor, Args, Stopped, percentile, write_summary};
 
-/// Real-time scheduling for the control loop (SCHED_FIFO, priority 20), as a robot's control
-/// process would run; called first thing in `main`, so every thread started later (the
-/// compute pool, iceoryx2) inherits it. Returns why not, when the OS refuses (no privilege).
-pub fn realtime_priority() -> Result<(), String> {
-    let param = libc::sched_param { sched_priority: 20 };
-    // SAFETY: plain syscall on the calling thread with a valid sched_param.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error().to_string())
-    }
-}
-
 struct Pending {
     sent: Instant,
     t_req: usize,

@@ -1,6 +1,8 @@
 //! `rtexpo bench system`: the latencies and rates of the running system, measured on the real
 //! parts in one run: the actor's edit + Q selection, the actor <-> inference-server round trip
-//! (a real server process; the server's model time subtracted), the learner's update call,
+//! (a real server process; the server's model time subtracted; measured with the CPUs' wake-up
+//! latency bounded by a PM QoS request, as the wall-clock actor runs, and again without it),
+//! the learner's update call,
 //! and env steps per second with 1 and 2 actor processes sharing one inference server.
 
 use std::path::{Path, PathBuf};
@@ -48,9 +50,15 @@ struct Report {
     selection_ms_p50: f64,
     selection_ms_p99: f64,
     selection_candidates: usize,
+    /// With the CPU wake-up latency bounded (as the wall-clock actor runs), if granted.
     round_trip_minus_model_us_p50: f64,
     round_trip_minus_model_us_p99: f64,
     round_trip_us_p50: f64,
+    /// The wake-up latency request: `None` if granted, else why not.
+    wake_latency_refused: Option<String>,
+    /// Without the request: idle CPUs may halt between events.
+    round_trip_minus_model_idle_us_p50: f64,
+    round_trip_minus_model_idle_us_p99: f64,
     round_trip_payload_floats: usize,
     update_call_s: f64,
     critic_steps_per_s: f64,
@@ -352,7 +360,15 @@ pub fn run(args: SystemArgs) -> Result<()> {
         "bench system: {} chunk round trips to a server process",
         args.round_trips
     );
+    // As the wall-clock actor runs: no CPU takes longer than the shallowest idle state to wake.
+    let wake = rtexpo_agent::realtime::request_wake_latency(0);
     let (net, total) = round_trips(&args, &config, &spec, &tmp)?;
+    let wake_latency_refused = wake.err();
+    eprintln!(
+        "bench system: {} chunk round trips again, idle CPUs free to halt",
+        args.round_trips
+    );
+    let (net_idle, _) = round_trips(&args, &config, &spec, &tmp)?;
 
     eprintln!(
         "bench system: {} learner update call(s) (UTD {})",
@@ -422,6 +438,9 @@ pub fn run(args: SystemArgs) -> Result<()> {
         round_trip_minus_model_us_p50: pct(&net, 0.5),
         round_trip_minus_model_us_p99: pct(&net, 0.99),
         round_trip_us_p50: pct(&total, 0.5),
+        wake_latency_refused,
+        round_trip_minus_model_idle_us_p50: pct(&net_idle, 0.5),
+        round_trip_minus_model_idle_us_p99: pct(&net_idle, 0.99),
         round_trip_payload_floats: 2 * n * h * a,
         update_call_s,
         critic_steps_per_s: config.rl.utd as f64 / update_call_s,
@@ -445,11 +464,19 @@ pub fn run(args: SystemArgs) -> Result<()> {
         report.selection_ms_p50,
         report.selection_ms_p99
     );
+    let wake = match &report.wake_latency_refused {
+        None => "CPU wake-up latency bounded (PM QoS 0 us, as the wall-clock actor runs)".into(),
+        Some(e) => format!("PM QoS request refused: {e}"),
+    };
     println!(
-        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back) | {:.0} us | {:.0} us | p99 <= 200 us |",
+        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | p99 <= 200 us |",
         report.round_trip_payload_floats,
         report.round_trip_minus_model_us_p50,
         report.round_trip_minus_model_us_p99
+    );
+    println!(
+        "| the same round trip, idle CPUs free to halt (no PM QoS request) | {:.0} us | {:.0} us | |",
+        report.round_trip_minus_model_idle_us_p50, report.round_trip_minus_model_idle_us_p99
     );
     println!();
     println!("| measurement | value |");

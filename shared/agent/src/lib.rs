@@ -8,11 +8,14 @@
 //!   take the argmax per group ([`rtexpo_nets::best_in_groups`]). The actor calls it with one
 //!   group of 2N candidates on the latest observation; the learner's backup with one group of
 //!   {a, a + edit} per transition.
+//! - [`realtime`]: real-time scheduling and the CPU wake-up latency request that the wall-clock
+//!   actor (and `rtexpo bench system`) hold.
 //! - [`wire`]: the transition record layout on the `transitions` stream (declared once here)
 //!   and the conversion from and to [`rtexpo_rollout::ChunkTransition`].
 
 pub mod nets;
 pub mod process;
+pub mod realtime;
 pub mod select;
 pub mod selector;
 pub mod wire;

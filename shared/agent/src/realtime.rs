@@ -1,0 +1,48 @@
+//! What a robot's real-time processes ask the OS for: real-time scheduling for the control
+//! loop, and a bound on how long an idle CPU takes to wake up for an event (PM QoS). Both are
+//! requests: without the privilege they return why not, and the process runs on without them.
+
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+
+/// Real-time scheduling for the calling thread (SCHED_FIFO, priority 20), as a robot's control
+/// process would run; call it first thing in `main`, so every thread started later (the compute
+/// pool, iceoryx2) inherits it. Returns why not, when the OS refuses (no privilege).
+pub fn realtime_priority() -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: 20 };
+    // SAFETY: plain syscall on the calling thread with a valid sched_param.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
+    }
+}
+
+/// The PM QoS device: a value written to it bounds the CPU wake-up latency, for as long as
+/// the file stays open.
+const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
+
+/// A held PM QoS request: while it lives, idle CPUs stay out of idle states that take longer
+/// than the bound to leave (on a VM, halting the virtual CPU, whose wake-up goes through the
+/// host). This is what `cyclictest` and real-time robot setups do. The kernel drops the request
+/// when the guard is dropped (the file closed), also when the process dies.
+pub struct WakeLatency {
+    _file: File,
+    pub max_us: i32,
+}
+
+/// Asks that no CPU take longer than `max_us` microseconds to wake up (0: the shallowest idle
+/// state only). Returns why not (needs write access to `/dev/cpu_dma_latency`, usually root).
+pub fn request_wake_latency(max_us: i32) -> Result<WakeLatency, String> {
+    let err = |e: std::io::Error| format!("{CPU_DMA_LATENCY}: {e}");
+    let mut file = OpenOptions::new()
+        .write(true)
+        .open(CPU_DMA_LATENCY)
+        .map_err(err)?;
+    file.write_all(&max_us.to_ne_bytes()).map_err(err)?;
+    Ok(WakeLatency {
+        _file: file,
+        max_us,
+    })
+}
