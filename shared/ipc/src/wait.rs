@@ -47,42 +47,7 @@ pub(crate) fn wait_until(
     if timeout.is_zero() {
         return Ok(false);
     }
-    let deadline = Instant::now().checked_add(timeout);
-    with_waitset(|waitset| {
-        let _guard = waitset
-            .attach_notification(listener)
-            .map_err(ice("attach listener to WaitSet"))?;
-        loop {
-            let remaining = match deadline {
-                Some(d) => {
-                    let now = Instant::now();
-                    if now >= d {
-                        return Ok(false);
-                    }
-                    d - now
-                }
-                None => Duration::from_secs(3600),
-            };
-            let mut drain_err = None;
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| {
-                        if let Err(e) = listener.try_wait(|_| {}) {
-                            drain_err = Some(e);
-                        }
-                        CallbackProgression::Continue
-                    },
-                    remaining,
-                )
-                .map_err(ice("WaitSet wait"))?;
-            if let Some(e) = drain_err {
-                return Err(ice("event listener try_wait")(e));
-            }
-            if ready() {
-                return Ok(true);
-            }
-        }
-    })
+    Ok(wait_loop(&[listener], timeout, || ready().then_some(()))?.is_some())
 }
 
 /// Blocks (epoll) until `listener` has an event or the timeout passes, then drains it; returns
@@ -116,22 +81,38 @@ pub fn wait_any(ports: &[&dyn Wakeable], timeout: Duration) -> Result<Vec<bool>,
     if flags.iter().any(|&f| f) || ports.is_empty() {
         return Ok(flags);
     }
+    let listeners: Vec<&Listener<Svc>> = ports.iter().map(|p| p.listener()).collect();
+    let woke = wait_loop(&listeners, timeout, || {
+        let flags = ready(ports);
+        flags.iter().any(|&f| f).then_some(flags)
+    })?;
+    Ok(woke.unwrap_or_else(|| vec![false; ports.len()]))
+}
+
+/// The wait itself: attaches `listeners` to this thread's `WaitSet`, and until the timeout
+/// passes (`None`) waits for an event, drains the listeners that had one and returns what
+/// `ready()` gives once it gives something.
+fn wait_loop<R>(
+    listeners: &[&Listener<Svc>],
+    timeout: Duration,
+    mut ready: impl FnMut() -> Option<R>,
+) -> Result<Option<R>, IpcError> {
+    let deadline = Instant::now().checked_add(timeout);
     with_waitset(|waitset| {
-        let mut guards = Vec::with_capacity(ports.len());
-        for p in ports {
-            guards.push(
+        let guards = listeners
+            .iter()
+            .map(|l| {
                 waitset
-                    .attach_notification(p.listener())
-                    .map_err(ice("attach listener to WaitSet"))?,
-            );
-        }
-        let deadline = Instant::now().checked_add(timeout);
+                    .attach_notification(*l)
+                    .map_err(ice("attach listener to WaitSet"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         loop {
             let remaining = match deadline {
                 Some(d) => {
                     let now = Instant::now();
                     if now >= d {
-                        return Ok(vec![false; ports.len()]);
+                        return Ok(None);
                     }
                     d - now
                 }
@@ -141,9 +122,9 @@ pub fn wait_any(ports: &[&dyn Wakeable], timeout: Duration) -> Result<Vec<bool>,
             waitset
                 .wait_and_process_once_with_timeout(
                     |id| {
-                        for (port, guard) in ports.iter().zip(&guards) {
+                        for (l, guard) in listeners.iter().zip(&guards) {
                             if id.has_event_from(guard)
-                                && let Err(e) = port.listener().try_wait(|_| {})
+                                && let Err(e) = l.try_wait(|_| {})
                             {
                                 drain_err = Some(e);
                             }
@@ -156,9 +137,8 @@ pub fn wait_any(ports: &[&dyn Wakeable], timeout: Duration) -> Result<Vec<bool>,
             if let Some(e) = drain_err {
                 return Err(ice("event listener try_wait")(e));
             }
-            let flags = ready(ports);
-            if flags.iter().any(|&f| f) {
-                return Ok(flags);
+            if let Some(r) = ready() {
+                return Ok(Some(r));
             }
         }
     })
