@@ -39,6 +39,9 @@ def flow_note():
     if not five:
         return ("these checkpoints drew flow times tau ~ U(0, 1): the Kinetix config has set the "
                 f"paper's 5 training flow steps only since commit {FIVE_FLOW_STEPS}")
+    if len(five) == len(levels):
+        return (f"every checkpoint was made with the paper's 5 training flow steps (the Kinetix "
+                f"config since commit {FIVE_FLOW_STEPS})")
     which = "the checkpoint of " + five[0] + " was" if len(five) == 1 else \
         "the checkpoints of " + ", ".join(five) + " were"
     return (f"{which} made with the paper's 5 training flow "
