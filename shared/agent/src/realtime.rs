@@ -29,7 +29,6 @@ const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
 /// when the guard is dropped (the file closed), also when the process dies.
 pub struct WakeLatency {
     _file: File,
-    pub max_us: i32,
 }
 
 /// Asks that no CPU take longer than `max_us` microseconds to wake up (0: the shallowest idle
@@ -41,8 +40,5 @@ pub fn request_wake_latency(max_us: i32) -> Result<WakeLatency, String> {
         .open(CPU_DMA_LATENCY)
         .map_err(err)?;
     file.write_all(&max_us.to_ne_bytes()).map_err(err)?;
-    Ok(WakeLatency {
-        _file: file,
-        max_us,
-    })
+    Ok(WakeLatency { _file: file })
 }
