@@ -7,7 +7,8 @@
 //! ```text
 //! eps_i ~ N(0, I), i = 1..32                                  noise seeds (H x A)
 //! eps*  = argmax_i Q_f(s_{t+C}, s_{t+C-d}, eps_i)             noise filter        (eq. noise)
-//! a'    = [pi_base(s_{t+C-d}, a^prev, eps*)]_{d:d+C}          decoded once, prefix-conditioned
+//! a'    = [pi_base(s_{t+C-d}, a^prev, eps*)]_{d:d+C}          decoded once by the live base,
+//!                                                             prefix-conditioned
 //! e'    ~ pi_edit(. | s_{t+C}, a')                            one edit
 //! Q*    = max_{x in {a', a'+e'}} min(Q'_i, Q'_k)(s_{t+C}, x)  target ensemble, pair sampled
 //! y     = r + gamma^C (1 - terminated) Q*                     chunk-level TD target
@@ -130,8 +131,12 @@ pub struct Learner {
     pub variant: Variant,
     pub dims: AgentDims,
     pub norm: InputNorm,
-    /// The live base policy (inference copy): backup decodes, weights for the server.
+    /// The deployed base policy: the Polyak copy (tau_pi) of the trained one, served to actors.
     pub base: BasePolicy,
+    /// The live base policy (inference copy of the trained weights): backup decodes. The
+    /// paper's appendix: the Polyak copy "is not used by the current Bellman backup, which
+    /// samples next actions from the live base policy".
+    live: BasePolicy,
     base_train: FlowModel,
     base_trainer: BcTrainer,
     obs_noise: Vec<ObsNoise>,
@@ -207,6 +212,7 @@ impl Learner {
             variant: Variant::default(),
             dims,
             norm,
+            live: base.clone(),
             base,
             base_train,
             obs_noise,
@@ -343,8 +349,8 @@ impl Learner {
         };
         let per = survivors.len() / (b * noise_len);
 
-        // Decode each survivor once with the live base policy and the next prefix (none for a
-        // method without prefix inpainting).
+        // Decode each survivor once with the live base policy (not the deployed Polyak copy)
+        // and the next prefix (none for a method without prefix inpainting).
         let decode_start = Instant::now();
         let use_prefix = self.variant.method.prefix();
         let requests: Vec<ChunkRequest> = idx
@@ -360,7 +366,7 @@ impl Learner {
                 }
             })
             .collect();
-        let chunks = self.base.sample(&requests, &mut self.rng)?;
+        let chunks = self.live.sample(&requests, &mut self.rng)?;
         let decode_seconds = decode_start.elapsed().as_secs_f64();
         let (a, h) = (self.dims.action_dim, self.dims.horizon);
         let mut next_windows = Vec::with_capacity(b * per * d);
@@ -509,6 +515,7 @@ impl Learner {
             self.base_trainer
                 .step(self.base_train.clone(), &batch, h, a, &mut self.rng);
         self.base_train = model;
+        self.live.model = self.base_train.valid();
         self.base.model = soft_update(
             self.base.model.clone(),
             &self.base_train.valid(),

@@ -218,9 +218,9 @@ pub struct RlConfig {
     pub base_success_only: bool,
     /// Base-policy optimizer (AdamW, warmup) for the online BC step.
     pub base_optimizer: BcConfig,
-    /// Polyak rate tau_pi of the deployed base policy (served to actors and decoding backups)
-    /// towards the one the BC step trains (paper: "Base-policy Polyak copy", 1e-3; 1 deploys
-    /// every BC step as it is).
+    /// Polyak rate tau_pi of the deployed base policy (served to actors) towards the one the BC
+    /// step trains (paper: "Base-policy Polyak copy", 1e-3; 1 deploys every BC step as it is).
+    /// Backups always decode with the trained (live) base policy, as in the paper.
     pub base_polyak: f32,
     /// Edit-policy and temperature steps per update call, each on its own minibatch (paper: 1).
     pub edit_steps: usize,
