@@ -8,8 +8,14 @@
 //! The critic observation of a window is the one its selection saw: the latest at the window's
 //! start (Real-Time EXPO-FT) or, for methods whose edit and selection see the base policy's
 //! delayed observation, the one at its request (`critic_at_request`).
+//!
+//! With terminal reward windows on (`rl.terminal_windows`), a terminated episode also yields
+//! the windows of [`terminal_windows`] from its last C steps.
+
+use std::collections::VecDeque;
 
 use rtexpo_rollout::ChunkTransition;
+use rtexpo_rollout::transition::{ExecutedStep, terminal_windows};
 use rtexpo_tasks::{Observation, Step};
 
 struct Open {
@@ -32,6 +38,11 @@ pub struct Builder {
     critic_at_request: bool,
     last_obs: Option<Observation>,
     pub chunk_index: u64,
+    /// Terminal reward windows: on or off, the episode's last C steps, and the windows of the
+    /// episode that just terminated.
+    terminal_windows: bool,
+    tail: VecDeque<ExecutedStep>,
+    windows: Vec<ChunkTransition>,
 }
 
 impl Builder {
@@ -47,7 +58,22 @@ impl Builder {
             critic_at_request,
             last_obs: None,
             chunk_index: 0,
+            terminal_windows: false,
+            tail: VecDeque::new(),
+            windows: Vec::new(),
         }
+    }
+
+    /// Also cut terminal reward windows (only for selections on the latest observation: a
+    /// window's critic observation is the one at its first step).
+    pub fn with_terminal_windows(mut self, on: bool) -> Self {
+        self.terminal_windows = on && !self.critic_at_request;
+        self
+    }
+
+    /// The terminal reward windows of the episode that terminated last (taken once).
+    pub fn take_windows(&mut self) -> Vec<ChunkTransition> {
+        std::mem::take(&mut self.windows)
     }
 
     /// A new episode starts from `obs`.
@@ -57,6 +83,7 @@ impl Builder {
         self.requested = None;
         self.last_obs = Some(obs.clone());
         self.chunk_index = 0;
+        self.tail.clear();
     }
 
     /// A chunk was requested from `obs` with `prefix` in flight.
@@ -128,6 +155,33 @@ impl Builder {
         }
         let gamma = self.gamma;
         let open = self.open.as_mut().expect("opened above");
+        if self.terminal_windows {
+            if let Some(acted_on) = self.last_obs.clone() {
+                self.tail.push_back(ExecutedStep {
+                    obs: acted_on,
+                    action: action.to_vec(),
+                    reward: step.reward,
+                    window_start: open.steps == 0,
+                });
+                if self.tail.len() > self.exec_horizon {
+                    self.tail.pop_front();
+                }
+            }
+            if step.terminated {
+                let tail: Vec<ExecutedStep> = self.tail.drain(..).collect();
+                self.windows = terminal_windows(
+                    &tail,
+                    &step.obs,
+                    self.exec_horizon,
+                    gamma,
+                    step.success,
+                    self.episode,
+                );
+                for w in &mut self.windows {
+                    w.actor = self.actor;
+                }
+            }
+        }
         open.t.reward += gamma.powi(open.steps as i32) * step.reward;
         open.t.action.extend_from_slice(action);
         open.steps += 1;
@@ -230,6 +284,30 @@ mod tests {
             (vec![1.0], vec![2.0])
         );
         assert_eq!(last.episode, 4);
+    }
+
+    #[test]
+    fn a_terminated_episode_leaves_its_terminal_windows() {
+        let mut b = Builder::new(0.5, 2, 1, false).with_terminal_windows(true);
+        b.reset(4, &obs(0.0));
+        b.requested(&obs(0.0), &[]);
+        b.started(&obs(0.0), &[9.0, 9.0], 1);
+        b.stepped(&[1.0], &step(1.0, 0.0, false));
+        b.stepped(&[2.0], &step(2.0, 0.0, false));
+        b.started(&obs(2.0), &[8.0, 8.0], 1);
+        b.stepped(&[3.0], &step(3.0, 1.0, true))
+            .expect("episode end");
+        // The last C = 2 steps acted on s_1 and s_2; s_2 started a chunk window.
+        let ws = b.take_windows();
+        assert_eq!(ws.len(), 1);
+        let w = &ws[0];
+        assert_eq!(
+            (w.critic_obs.clone(), w.action.clone()),
+            (vec![11.0], vec![2.0, 3.0])
+        );
+        assert!((w.reward - 0.5).abs() < 1e-6 && w.terminated && w.critic_only);
+        assert_eq!((w.episode, w.actor), (4, 1));
+        assert!(b.take_windows().is_empty(), "taken once");
     }
 
     #[test]

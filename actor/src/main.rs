@@ -253,7 +253,8 @@ impl Actor {
         t.policy_version = self.version();
         let index = self.builder.chunk_index;
         match self.wire.publish(&mut self.transitions, &t, index) {
-            Ok(_) => self.sent += 1,
+            // Terminal reward windows are not counted: the learner's K counts executed chunks.
+            Ok(_) => self.sent += !t.critic_only as u64,
             Err(e) => eprintln!("rtexpo-actor: transition not sent: {e}"),
         }
         Ok(())
@@ -330,7 +331,11 @@ impl Actor {
     fn stepped(&mut self, action: &[f32], step: &Step) -> Result<()> {
         self.env_steps += self.training as u64;
         let closed = self.builder.stepped(action, step);
-        self.publish(closed)
+        self.publish(closed)?;
+        for w in self.builder.take_windows() {
+            self.publish(Some(w))?;
+        }
+        Ok(())
     }
 
     /// Waits until the learner's finished update calls account for `sent` transitions (the
@@ -549,7 +554,8 @@ fn run(args: Args) -> Result<()> {
             dims.exec_horizon,
             args.index,
             !method.acts_on_latest(),
-        ),
+        )
+        .with_terminal_windows(rl.terminal_windows),
         dims,
         method,
         log,

@@ -29,7 +29,7 @@ use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
 use rtexpo_nets::normalize::Stats;
 use rtexpo_rollout::episodes::read_episodes;
-use rtexpo_rollout::transition::from_episode;
+use rtexpo_rollout::transition::{episode_terminal_windows, from_episode};
 
 /// Format code of base-policy weights on the weights channel (checkpoint bytes).
 const BASE_FORMAT: u32 = 0x434B_5054; // "CKPT"
@@ -128,22 +128,33 @@ fn run(args: Args) -> Result<()> {
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
     // DSRL learns from its own data only (the demonstrations just standardize its inputs).
     let prior: &[_] = if method.noise_space() { &[] } else { &episodes };
+    // Terminal reward windows only where the critic sees the latest observation (theirs is
+    // the one at their first step), as the actor's builder does.
+    let windows = rl.terminal_windows && method.acts_on_latest();
     for e in prior {
-        let ts = from_episode(
+        let mut ts = from_episode(
             e,
             dims.delay,
             dims.exec_horizon,
             rl.gamma,
             !method.acts_on_latest(),
         );
+        if windows {
+            ts.extend(episode_terminal_windows(e, dims.exec_horizon, rl.gamma));
+        }
         replay.add_demo_episode(ts, a);
     }
     eprintln!(
-        "rtexpo-learner: {method}{}: {} demo transitions from {} episodes ({} for BC), K = {}, UTD = {}",
+        "rtexpo-learner: {method}{}{}: {} demo transitions from {} episodes ({} for BC), K = {}, UTD = {}",
         if variant.noise_filter {
             ""
         } else {
             " without the noise filter"
+        },
+        if windows {
+            ", with terminal reward windows"
+        } else {
+            ""
         },
         replay.demo_len(),
         episodes.len(),
@@ -254,7 +265,7 @@ fn run(args: Args) -> Result<()> {
                 shutdown |= m.command() == Some(ControlCommand::Shutdown);
             }
             eprintln!(
-                "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions, {} episodes, {:.0}% success]",
+                "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions (+{} terminal windows), {} episodes, {:.0}% success]",
                 learner.calls(),
                 learner.critic_steps(),
                 stats.seconds,
@@ -264,6 +275,7 @@ fn run(args: Args) -> Result<()> {
                 stats.alpha,
                 100.0 * stats.backup_edit_wins,
                 replay.online_len(),
+                replay.online_windows(),
                 replay.online_episodes,
                 100.0 * replay.online_successes as f64 / replay.online_episodes.max(1) as f64,
             );
@@ -375,6 +387,7 @@ fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Re
             s.critic_steps as f64 / s.seconds.max(1e-9),
         ),
         ("online_transitions", r.online_len() as f64),
+        ("online_terminal_windows", r.online_windows() as f64),
         ("episodes", r.online_episodes as f64),
     ] {
         log.scalar(name, v, step)?;

@@ -25,6 +25,8 @@ pub struct Replay {
     open: HashMap<(u32, u64), Vec<usize>>,
     exec_horizon: usize,
     success_only: bool,
+    /// Terminal reward windows among the online pool (not counted as online transitions).
+    online_windows: usize,
     pub online_episodes: u64,
     pub online_successes: u64,
 }
@@ -39,14 +41,20 @@ impl Replay {
             open: HashMap::new(),
             exec_horizon,
             success_only,
+            online_windows: 0,
             online_episodes: 0,
             online_successes: 0,
         }
     }
 
-    /// Online transitions received.
+    /// Online transitions received (executed chunks the critic trains on; what K counts).
     pub fn online_len(&self) -> usize {
-        self.online_pool.len()
+        self.online_pool.len() - self.online_windows
+    }
+
+    /// Online terminal reward windows received.
+    pub fn online_windows(&self) -> usize {
+        self.online_windows
     }
 
     pub fn demo_len(&self) -> usize {
@@ -65,15 +73,22 @@ impl Replay {
         t.action.len() == self.exec_horizon * a || t.terminated
     }
 
-    /// Adds one demonstration episode (its transitions in order).
+    /// Adds one demonstration episode (its transitions in order, then any terminal reward
+    /// windows).
     pub fn add_demo_episode(&mut self, ts: Vec<ChunkTransition>, action_dim: usize) {
-        let success = ts.last().is_some_and(|t| t.success);
+        let success = ts
+            .iter()
+            .rev()
+            .find(|t| !t.critic_only)
+            .is_some_and(|t| t.success);
         let mut idx = Vec::new();
         for t in ts {
             if self.trainable(&t, action_dim) {
                 self.demo_pool.push(self.all.len());
             }
-            idx.push(self.all.len());
+            if !t.critic_only {
+                idx.push(self.all.len());
+            }
             self.all.push(t);
         }
         if success || !self.success_only {
@@ -81,9 +96,16 @@ impl Replay {
         }
     }
 
-    /// Adds one online transition; returns `Some(success)` when it ended its episode.
+    /// Adds one online transition; returns `Some(success)` when it ended its episode. A
+    /// terminal reward window goes to the critic's pool only.
     pub fn add_online(&mut self, t: ChunkTransition, action_dim: usize) -> Option<bool> {
         let i = self.all.len();
+        if t.critic_only {
+            self.online_pool.push(i);
+            self.online_windows += 1;
+            self.all.push(t);
+            return None;
+        }
         let key = (t.actor, t.episode);
         let end = t.terminated || t.truncated;
         let success = t.success;
@@ -270,5 +292,30 @@ mod tests {
             let filled = valid.iter().filter(|&&v| v == 1.0).count();
             assert!(filled >= d + 2 || k == 5.0, "{acts:?} {valid:?}");
         }
+    }
+
+    #[test]
+    fn terminal_windows_train_the_critic_only() {
+        let mut r = Replay::new(2, true);
+        let window = |k| ChunkTransition {
+            critic_only: true,
+            ..t(k, 2, true, true)
+        };
+        let mut demo: Vec<ChunkTransition> = (0..3).map(|k| t(k, 2, k == 2, k == 2)).collect();
+        demo.push(window(9));
+        r.add_demo_episode(demo, 1);
+        assert_eq!((r.demo_len(), r.bc_episodes()), (4, 1));
+        assert_eq!(r.bc_episodes[0], vec![0, 1, 2], "the window is no BC chunk");
+        assert!(r.add_online(t(0, 2, false, false), 1).is_none());
+        assert!(
+            r.add_online(window(1), 1).is_none(),
+            "a window ends no episode"
+        );
+        assert_eq!(r.add_online(t(1, 2, true, true), 1), Some(true));
+        assert_eq!(
+            (r.online_len(), r.online_windows(), r.online_episodes),
+            (2, 1, 1)
+        );
+        assert_eq!(r.bc_episodes[1].len(), 2);
     }
 }

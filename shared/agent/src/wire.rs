@@ -14,6 +14,8 @@ pub const LAYOUT_ID: u32 = 1;
 pub const TERMINATED: u32 = 1;
 pub const TRUNCATED: u32 = 2;
 pub const SUCCESS: u32 = 4;
+/// A terminal reward window ([`ChunkTransition::critic_only`]).
+pub const CRITIC_ONLY: u32 = 8;
 
 /// Segments, in order.
 const SEGMENTS: [&str; 11] = [
@@ -68,8 +70,10 @@ impl TransitionWire {
         index: u64,
     ) -> Result<u64> {
         let bit = |on: bool, b: u32| if on { b } else { 0 };
-        let flags =
-            bit(t.terminated, TERMINATED) | bit(t.truncated, TRUNCATED) | bit(t.success, SUCCESS);
+        let flags = bit(t.terminated, TERMINATED)
+            | bit(t.truncated, TRUNCATED)
+            | bit(t.success, SUCCESS)
+            | bit(t.critic_only, CRITIC_ONLY);
         let meta = RecordMeta {
             episode: t.episode,
             step: index,
@@ -118,6 +122,7 @@ impl TransitionWire {
             terminated: r.header.flags & TERMINATED != 0,
             truncated: r.header.flags & TRUNCATED != 0,
             success: r.header.flags & SUCCESS != 0,
+            critic_only: r.header.flags & CRITIC_ONLY != 0,
             episode: r.header.episode,
             actor: r.sender().index(),
             policy_version: r.header.msg.policy_version,
@@ -185,6 +190,7 @@ mod tests {
                 episode: 11,
                 actor: 3,
                 policy_version: 7,
+                critic_only: true,
             };
             wire.publish(&mut publ, &t, 2).unwrap();
             sub.wait(std::time::Duration::from_secs(1)).unwrap();

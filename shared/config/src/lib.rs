@@ -224,6 +224,10 @@ pub struct RlConfig {
     pub base_polyak: f32,
     /// Edit-policy and temperature steps per update call, each on its own minibatch (paper: 1).
     pub edit_steps: usize,
+    /// Also train the critic on the terminal reward windows of terminated episodes (every
+    /// window of up to C steps that runs to the terminal step; target = its reward). The
+    /// paper does this for Kick and Balance (appendix, "Value function").
+    pub terminal_windows: bool,
     /// Evaluate every this many env steps (0: only at the end).
     pub eval_every: u64,
     /// Episodes per intermediate evaluation.
@@ -307,6 +311,7 @@ impl Default for RlConfig {
             base_optimizer: BcConfig::default(),
             base_polyak: 1e-3,
             edit_steps: 1,
+            terminal_windows: false,
             eval_every: 3000,
             eval_episodes: 10,
             final_eval_episodes: 30,

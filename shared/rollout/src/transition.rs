@@ -38,6 +38,89 @@ pub struct ChunkTransition {
     pub episode: u64,
     pub actor: u32,
     pub policy_version: u64,
+    /// A terminal reward window ([`terminal_windows`]), not an executed chunk: the critic trains
+    /// on it; it is not counted in K and is not a BC example.
+    pub critic_only: bool,
+}
+
+/// One executed control step, as [`terminal_windows`] needs it: the observation it acted on
+/// (the latest one, s_t), its action and reward, and whether a chunk window started there.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecutedStep {
+    pub obs: rtexpo_tasks::Observation,
+    pub action: Vec<f32>,
+    pub reward: f32,
+    pub window_start: bool,
+}
+
+/// The terminal reward windows of a terminated episode (paper appendix, "Value function": for
+/// Balance the critic is "additionally" trained "on reward windows containing terminal
+/// transitions, whose targets consist only of the observed reward").
+///
+/// `tail` is the episode's last steps in order (at most C are used), `end` the observation after
+/// the last. Every window that starts at one of the last C steps and runs to the episode's end
+/// becomes a terminated transition with reward `sum_i gamma^i r_{s+i}`, except the windows that
+/// start where a chunk window started (those are transitions already). Their target is their
+/// reward alone: a terminated transition does not bootstrap.
+pub fn terminal_windows(
+    tail: &[ExecutedStep],
+    end: &rtexpo_tasks::Observation,
+    exec_horizon: usize,
+    gamma: f32,
+    success: bool,
+    episode: u64,
+) -> Vec<ChunkTransition> {
+    let tail = &tail[tail.len().saturating_sub(exec_horizon)..];
+    (0..tail.len())
+        .filter(|&s| !tail[s].window_start)
+        .map(|s| ChunkTransition {
+            policy_obs: tail[s].obs.policy.clone(),
+            critic_obs: tail[s].obs.critic.clone(),
+            action: tail[s..].iter().flat_map(|x| x.action.clone()).collect(),
+            base_action: tail[s..].iter().flat_map(|x| x.action.clone()).collect(),
+            reward: tail[s..]
+                .iter()
+                .rev()
+                .fold(0.0, |acc, x| x.reward + gamma * acc),
+            next_critic_obs: end.critic.clone(),
+            next_policy_obs: end.policy.clone(),
+            terminated: true,
+            success,
+            episode,
+            critic_only: true,
+            ..Default::default()
+        })
+        .collect()
+}
+
+/// [`terminal_windows`] of a recorded episode cut with [`from_episode`] (windows starting every
+/// `exec_horizon` steps); none if it did not terminate.
+pub fn episode_terminal_windows(
+    episode: &crate::episodes::Episode,
+    exec_horizon: usize,
+    gamma: f32,
+) -> Vec<ChunkTransition> {
+    let len = episode.len();
+    let Some(end) = episode
+        .final_obs
+        .as_ref()
+        .filter(|_| episode.terminated && len > 0)
+    else {
+        return Vec::new();
+    };
+    let from = len.saturating_sub(exec_horizon);
+    let tail: Vec<ExecutedStep> = (from..len)
+        .map(|t| ExecutedStep {
+            obs: rtexpo_tasks::Observation {
+                policy: episode.policy_obs[t].clone(),
+                critic: episode.critic_obs[t].clone(),
+            },
+            action: episode.actions[t].clone(),
+            reward: episode.rewards[t],
+            window_start: t % exec_horizon == 0,
+        })
+        .collect();
+    terminal_windows(&tail, end, exec_horizon, gamma, episode.success, episode.id)
 }
 
 /// Cuts a recorded per-step episode into chunk transitions of `exec_horizon` steps with the
@@ -111,6 +194,7 @@ pub fn from_episode(
             episode: episode.id,
             actor: 0,
             policy_version: 0,
+            critic_only: false,
         });
         t = end;
     }
@@ -180,6 +264,27 @@ mod tests {
             "next chunk asked at t = 5"
         );
         assert_eq!(ts[1].critic_obs, ts[0].next_critic_obs);
+    }
+
+    #[test]
+    fn terminal_windows_run_to_the_end_and_skip_chunk_starts() {
+        // 20 steps, C = 8: chunk windows start at 0, 8, 16; the last 8 steps are 12..20.
+        let ws = episode_terminal_windows(&episode(20, true), 8, 0.5);
+        let starts: Vec<f32> = ws.iter().map(|w| w.critic_obs[0] - 10.0).collect();
+        assert_eq!(starts, vec![12.0, 13.0, 14.0, 15.0, 17.0, 18.0, 19.0]);
+        let first = &ws[0];
+        assert_eq!(
+            first.action,
+            (112..120).map(|v| v as f32).collect::<Vec<_>>()
+        );
+        assert!((first.reward - 0.5f32.powi(7)).abs() < 1e-6, "gamma^7 r_19");
+        assert!(
+            ws.iter()
+                .all(|w| w.terminated && w.success && w.critic_only)
+        );
+        assert_eq!(ws[6].action, vec![119.0]);
+        assert_eq!(ws[6].next_critic_obs, vec![30.0]);
+        assert!(episode_terminal_windows(&episode(20, false), 8, 0.5).is_empty());
     }
 
     #[test]
