@@ -94,20 +94,23 @@ pub fn terminal_windows(
 }
 
 /// [`terminal_windows`] of a recorded episode cut with [`from_episode`] (windows starting every
-/// `exec_horizon` steps); none if it did not terminate.
+/// `exec_horizon` steps); none if it did not terminate. Without the final observation (episode
+/// files do not record it) the windows' next observation is the last recorded one: a
+/// terminated window never reads it.
 pub fn episode_terminal_windows(
     episode: &crate::episodes::Episode,
     exec_horizon: usize,
     gamma: f32,
 ) -> Vec<ChunkTransition> {
     let len = episode.len();
-    let Some(end) = episode
-        .final_obs
-        .as_ref()
-        .filter(|_| episode.terminated && len > 0)
-    else {
+    if !episode.terminated || len == 0 {
         return Vec::new();
+    }
+    let last = rtexpo_tasks::Observation {
+        policy: episode.policy_obs[len - 1].clone(),
+        critic: episode.critic_obs[len - 1].clone(),
     };
+    let end = episode.final_obs.as_ref().unwrap_or(&last);
     let from = len.saturating_sub(exec_horizon);
     let tail: Vec<ExecutedStep> = (from..len)
         .map(|t| ExecutedStep {
@@ -285,6 +288,10 @@ mod tests {
         assert_eq!(ws[6].action, vec![119.0]);
         assert_eq!(ws[6].next_critic_obs, vec![30.0]);
         assert!(episode_terminal_windows(&episode(20, false), 8, 0.5).is_empty());
+        let mut unrecorded = episode(20, true);
+        unrecorded.final_obs = None;
+        let ws = episode_terminal_windows(&unrecorded, 8, 0.5);
+        assert_eq!((ws.len(), ws[6].next_critic_obs.clone()), (7, vec![29.0]));
     }
 
     #[test]
