@@ -64,10 +64,9 @@ impl Builder {
         }
     }
 
-    /// Also cut terminal reward windows (only for selections on the latest observation: a
-    /// window's critic observation is the one at its first step).
+    /// Also cut terminal reward windows (`RlConfig::terminal_windows_for`).
     pub fn with_terminal_windows(mut self, on: bool) -> Self {
-        self.terminal_windows = on && !self.critic_at_request;
+        self.terminal_windows = on;
         self
     }
 
@@ -168,9 +167,8 @@ impl Builder {
                 }
             }
             if step.terminated {
-                let tail: Vec<ExecutedStep> = self.tail.drain(..).collect();
                 self.windows = terminal_windows(
-                    &tail,
+                    self.tail.make_contiguous(),
                     &step.obs,
                     self.exec_horizon,
                     gamma,
@@ -180,6 +178,7 @@ impl Builder {
                 for w in &mut self.windows {
                     w.actor = self.actor;
                 }
+                self.tail.clear();
             }
         }
         open.t.reward += gamma.powi(open.steps as i32) * step.reward;

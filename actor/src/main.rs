@@ -555,7 +555,7 @@ fn run(args: Args) -> Result<()> {
             args.index,
             !method.acts_on_latest(),
         )
-        .with_terminal_windows(rl.terminal_windows),
+        .with_terminal_windows(rl.terminal_windows_for(method)),
         dims,
         method,
         log,

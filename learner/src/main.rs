@@ -128,9 +128,7 @@ fn run(args: Args) -> Result<()> {
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
     // DSRL learns from its own data only (the demonstrations just standardize its inputs).
     let prior: &[_] = if method.noise_space() { &[] } else { &episodes };
-    // Terminal reward windows only where the critic sees the latest observation (theirs is
-    // the one at their first step), as the actor's builder does.
-    let windows = rl.terminal_windows && method.acts_on_latest();
+    let windows = rl.terminal_windows_for(method);
     for e in prior {
         let mut ts = from_episode(
             e,

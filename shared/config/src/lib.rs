@@ -286,6 +286,14 @@ impl Default for DsrlConfig {
     }
 }
 
+impl RlConfig {
+    /// Whether `method` trains on terminal reward windows: when configured and its critic sees
+    /// the latest observation (a window's critic observation is the one at its first step).
+    pub fn terminal_windows_for(&self, method: Method) -> bool {
+        self.terminal_windows && method.acts_on_latest()
+    }
+}
+
 impl Default for RlConfig {
     fn default() -> Self {
         Self {

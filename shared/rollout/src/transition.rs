@@ -73,22 +73,25 @@ pub fn terminal_windows(
     let tail = &tail[tail.len().saturating_sub(exec_horizon)..];
     (0..tail.len())
         .filter(|&s| !tail[s].window_start)
-        .map(|s| ChunkTransition {
-            policy_obs: tail[s].obs.policy.clone(),
-            critic_obs: tail[s].obs.critic.clone(),
-            action: tail[s..].iter().flat_map(|x| x.action.clone()).collect(),
-            base_action: tail[s..].iter().flat_map(|x| x.action.clone()).collect(),
-            reward: tail[s..]
-                .iter()
-                .rev()
-                .fold(0.0, |acc, x| x.reward + gamma * acc),
-            next_critic_obs: end.critic.clone(),
-            next_policy_obs: end.policy.clone(),
-            terminated: true,
-            success,
-            episode,
-            critic_only: true,
-            ..Default::default()
+        .map(|s| {
+            let action: Vec<f32> = tail[s..].iter().flat_map(|x| x.action.clone()).collect();
+            ChunkTransition {
+                policy_obs: tail[s].obs.policy.clone(),
+                critic_obs: tail[s].obs.critic.clone(),
+                base_action: action.clone(),
+                action,
+                reward: tail[s..]
+                    .iter()
+                    .rev()
+                    .fold(0.0, |acc, x| x.reward + gamma * acc),
+                next_critic_obs: end.critic.clone(),
+                next_policy_obs: end.policy.clone(),
+                terminated: true,
+                success,
+                episode,
+                critic_only: true,
+                ..Default::default()
+            }
         })
         .collect()
 }
