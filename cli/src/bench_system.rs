@@ -91,6 +91,7 @@ fn actor_nets(config: &rtexpo_config::TaskConfig, spec: &rtexpo_tasks::TaskSpec)
     let norm = InputNorm {
         critic_obs: Stats::identity(d.critic_obs_dim),
         action: Stats::identity(d.action_dim),
+        action_half_range: None,
     };
     let rl = &config.rl;
     ActorNets::init(
@@ -397,6 +398,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
     let norm = InputNorm {
         critic_obs: Stats::identity(d.critic_obs_dim),
         action: base.norm.action.clone(),
+        action_half_range: None,
     };
     let mut learner = Learner::new(
         config.rl.clone(),

@@ -121,9 +121,19 @@ fn run(args: Args) -> Result<()> {
             .iter()
             .flat_map(|e| e.critic_obs.iter().map(|o| o.as_slice())),
     );
+    // Edits are measured in pi0.5's quantile-normalized action units (see RlConfig::edit_scale).
+    let action_half_range = rl.edit_scale_in_quantile_units.then(|| {
+        Stats::quantile_half_range(
+            a,
+            episodes
+                .iter()
+                .flat_map(|e| e.actions.iter().map(|x| x.as_slice())),
+        )
+    });
     let norm = InputNorm {
         critic_obs: critic_stats,
         action: base.norm.action.clone(),
+        action_half_range,
     };
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
     // DSRL learns from its own data only (the demonstrations just standardize its inputs).

@@ -47,7 +47,7 @@ use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair
 use rtexpo_config::{Method, ObsNoise, RlConfig};
 use rtexpo_nets::bc::BcTrainer;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
-use rtexpo_nets::edit::EditPolicy;
+use rtexpo_nets::edit::{EditPolicy, std_at_log_prob};
 use rtexpo_nets::select::best_in_groups;
 use rtexpo_nets::{BasePolicy, ChunkRequest, FlowModel, device};
 
@@ -193,6 +193,11 @@ impl Learner {
             cfg.edit_scale,
             &train,
         );
+        let nets = if cfg.edit_init_at_target_entropy {
+            nets.with_initial_edit_std(std_at_log_prob(cfg.target_entropy_scale), &train)
+        } else {
+            nets
+        };
         let critic = nets.critic;
         let target = critic.valid();
         let mut fcfg = CriticConfig::new(dims.filter_input_dim());

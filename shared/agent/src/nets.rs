@@ -53,6 +53,12 @@ pub struct InputNorm {
     pub critic_obs: Stats,
     /// Per action dimension (the base policy's action statistics).
     pub action: Stats,
+    /// Per action dimension, half the demonstrations' 1st-to-99th percentile range: the unit
+    /// of edits. pi0.5, the paper's base policy, normalizes actions with these quantiles
+    /// ([q01, q99] -> [-1, 1]) and the edit scale beta applies there. `None`: edits in raw
+    /// action units.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_half_range: Option<Vec<f32>>,
 }
 
 impl InputNorm {
@@ -96,7 +102,8 @@ pub struct ActorNetsHeader {
     pub edit: EditConfig,
     pub norm: InputNorm,
     /// Per window value (D = C x A): how an edit in action units moves the standardized
-    /// window, `mask / std` of its action dimension (0 on masked dimensions).
+    /// window, `mask x unit / std` of its action dimension (0 on masked dimensions; `unit`
+    /// is [`InputNorm::action_half_range`], or 1).
     pub edit_gain: Vec<f32>,
     /// Weights version (update calls done + 1).
     pub version: u64,
@@ -135,7 +142,8 @@ impl ActorNets {
         let edit_gain = (0..dims.window_dim())
             .map(|i| {
                 let j = i % dims.action_dim;
-                action_mask[j] / norm.action.std[j].max(1e-3)
+                let unit = norm.action_half_range.as_ref().map_or(1.0, |r| r[j]);
+                action_mask[j] * unit / norm.action.std[j].max(1e-3)
             })
             .collect();
         let edit = EditConfig::new(dims.critic_obs_dim, dims.window_dim(), edit_scale);
@@ -150,6 +158,14 @@ impl ActorNets {
             ensemble,
             device,
         )
+    }
+
+    /// The same networks with a fresh edit policy whose first edits are centred at zero with
+    /// pre-squash standard deviation `std` ([`EditConfig::initial_std`]).
+    pub fn with_initial_edit_std(mut self, std: f32, device: &Device) -> Self {
+        self.header.edit.initial_std = Some(std);
+        self.edit = self.header.edit.init(device);
+        self
     }
 
     /// Fresh DSRL networks: the noise policy (observation -> `M tanh(u)`, one noise vector of
@@ -310,6 +326,7 @@ mod tests {
                 mean: vec![0.0; 3],
                 std: vec![0.5, 0.25, 1.0],
             },
+            action_half_range: None,
         };
         ActorNets::init(
             dims,
@@ -326,6 +343,19 @@ mod tests {
     fn blob_round_trips_and_damage_is_one_line() {
         let n = nets();
         assert_eq!(n.header.edit_gain, vec![2.0, 4.0, 0.0, 2.0, 4.0, 0.0]);
+        // In quantile units an edit of 1 moves the action by its half range.
+        let mut norm = n.header.norm.clone();
+        norm.action_half_range = Some(vec![0.25, 0.5, 1.0]);
+        let q = ActorNets::init(
+            n.header.dims.clone(),
+            norm,
+            &[1.0, 1.0, 0.0],
+            &[8],
+            3,
+            0.1,
+            &crate::tests_device(),
+        );
+        assert_eq!(q.header.edit_gain, vec![0.5, 2.0, 0.0, 0.5, 2.0, 0.0]);
         let bytes = n.encode().unwrap();
         let back = ActorNets::decode(&bytes, &crate::tests_device()).unwrap();
         assert_eq!(back.header, n.header);

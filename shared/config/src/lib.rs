@@ -185,8 +185,13 @@ pub struct RlConfig {
     pub gamma: f32,
     /// Base candidates N sampled per chunk (each also edited: 2N scored).
     pub candidates: usize,
-    /// Edit scale beta, in the task's action units (actions are in [-1, 1], as in the paper).
+    /// Edit scale beta. With `edit_scale_in_quantile_units` (the default) an edit of 1 is half
+    /// the demonstrations' 1st-to-99th percentile range of its action dimension, the unit of
+    /// pi0.5's normalized actions, where the paper's edit scales apply; otherwise it is in the
+    /// task's raw action units ([-1, 1]).
     pub edit_scale: f32,
+    /// Measure `edit_scale` in the quantile-normalized action units (see `edit_scale`).
+    pub edit_scale_in_quantile_units: bool,
     /// K: collected transitions per update call.
     pub update_every: usize,
     /// Critic gradient steps per update call, on disjoint minibatches (UTD).
@@ -224,6 +229,11 @@ pub struct RlConfig {
     pub base_polyak: f32,
     /// Edit-policy and temperature steps per update call, each on its own minibatch (paper: 1).
     pub edit_steps: usize,
+    /// Start the edit policy at its target entropy, with edits centred at zero (pre-squash
+    /// std ~0.15 for -D/2: edits of about 0.12 beta). The paper leaves the initialization
+    /// open; the default one spreads the first edits over the whole [-beta, beta] range, where
+    /// the argmax picks them by the untrained critic's errors (`docs/RESULTS.md`, F2).
+    pub edit_init_at_target_entropy: bool,
     /// Also train the critic on the terminal reward windows of terminated episodes (every
     /// window of up to C steps that runs to the terminal step; target = its reward). The
     /// paper does this for Kick and Balance (appendix, "Value function").
@@ -301,6 +311,7 @@ impl Default for RlConfig {
             gamma: 0.99,
             candidates: 32,
             edit_scale: 0.1,
+            edit_scale_in_quantile_units: true,
             update_every: 30,
             utd: 20,
             batch_size: 64,
@@ -319,6 +330,7 @@ impl Default for RlConfig {
             base_optimizer: BcConfig::default(),
             base_polyak: 1e-3,
             edit_steps: 1,
+            edit_init_at_target_entropy: true,
             terminal_windows: false,
             eval_every: 3000,
             eval_episodes: 10,

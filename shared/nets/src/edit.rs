@@ -7,6 +7,7 @@
 //! log pi(e | s, a) = sum_i [ log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2) - log beta ]
 //! ```
 
+use burn::module::Param;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -29,6 +30,12 @@ pub struct EditConfig {
     /// DSRL, whose output is a noise vector for the base policy.
     #[serde(default)]
     pub obs_only: bool,
+    /// Start the policy with edits centred at zero and this pre-squash standard deviation
+    /// (output layers scaled down, `log sigma` bias set); `None` keeps the default
+    /// initialization, whose edits are spread over the whole `[-beta, beta]` range. See
+    /// [`std_at_log_prob`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_std: Option<f32>,
 }
 
 impl EditConfig {
@@ -39,6 +46,7 @@ impl EditConfig {
             hidden: vec![256, 256, 256],
             scale,
             obs_only: false,
+            initial_std: None,
         }
     }
 
@@ -51,13 +59,63 @@ impl EditConfig {
             norms.push(LayerNormConfig::new(h).init(device));
             width = h;
         }
+        let mut mean = LinearConfig::new(width, self.edit_dim).init(device);
+        let mut log_std = LinearConfig::new(width, self.edit_dim).init(device);
+        if let Some(std) = self.initial_std {
+            // New leaf parameters (a scaled tensor would be the result of an op).
+            let shrink = |l: Linear| Linear {
+                weight: Param::from_tensor(l.weight.val().mul_scalar(INITIAL_HEAD_GAIN).detach()),
+                bias: l
+                    .bias
+                    .map(|b| Param::from_tensor(b.val().mul_scalar(INITIAL_HEAD_GAIN).detach())),
+            };
+            mean = shrink(mean);
+            log_std = shrink(log_std);
+            log_std.bias = Some(Param::from_tensor(Tensor::full(
+                [self.edit_dim],
+                std.ln().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1),
+                device,
+            )));
+        }
         EditPolicy {
             layers,
             norms,
-            mean: LinearConfig::new(width, self.edit_dim).init(device),
-            log_std: LinearConfig::new(width, self.edit_dim).init(device),
+            mean,
+            log_std,
         }
     }
+}
+
+/// Scale of the output layers' initial weights when [`EditConfig::initial_std`] is set.
+const INITIAL_HEAD_GAIN: f32 = 1e-2;
+
+/// The pre-squash standard deviation `sigma` at which a zero-mean policy's log-probability of
+/// its `[-1, 1]` output is `log_prob_per_dim` per dimension (before the scale beta):
+///
+/// ```text
+/// E[log pi_unit] / D = -1/2 - log sigma - log(2 pi)/2 + E[2 log cosh(sigma n)]
+///                   ~= -1.419 - log sigma + sigma^2           (small sigma)
+/// ```
+///
+/// The learner starts the edit policy at its target entropy `-H_target / D`, so the
+/// temperature has nothing to correct at the start. For the paper's -D/2 that is
+/// `sigma ~= 0.15`: edits of about `0.12 beta` per value instead of the default
+/// initialization's `0.55 beta`. Solved by bisection on `log sigma` in `[-5, -0.35]`, where
+/// the approximation is decreasing; targets outside that range get its ends.
+pub fn std_at_log_prob(log_prob_per_dim: f32) -> f32 {
+    let f = |ls: f64| -0.5 - ls - 0.5 * (2.0 * std::f64::consts::PI).ln() + (2.0 * ls).exp();
+    let (mut lo, mut hi) = (-5.0_f64, -0.35_f64);
+    let target = f64::from(log_prob_per_dim);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        // f decreases in ls: a value above the target needs a larger sigma.
+        if f(mid) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    (0.5 * (lo + hi)).exp() as f32
 }
 
 #[derive(Module, Debug)]

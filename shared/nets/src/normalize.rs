@@ -17,6 +17,37 @@ pub struct Stats {
 }
 
 impl Stats {
+    /// Half the 1st-to-99th percentile range per value, `(q99 - q01) / 2`, over `rows` (each
+    /// of length `dim`; at least the smallest std). pi0.5 normalizes actions with these
+    /// quantiles ([q01, q99] -> [-1, 1]); the edit scale is a fraction of this range.
+    pub fn quantile_half_range<'a>(
+        dim: usize,
+        rows: impl IntoIterator<Item = &'a [f32]>,
+    ) -> Vec<f32> {
+        let mut cols: Vec<Vec<f32>> = vec![Vec::new(); dim];
+        for row in rows {
+            assert_eq!(
+                row.len(),
+                dim,
+                "quantile_half_range: row of length {}",
+                row.len()
+            );
+            for (c, &x) in cols.iter_mut().zip(row) {
+                c.push(x);
+            }
+        }
+        cols.into_iter()
+            .map(|mut c| {
+                if c.is_empty() {
+                    return MIN_STD;
+                }
+                c.sort_by(f32::total_cmp);
+                let at = |q: f64| c[((c.len() - 1) as f64 * q).round() as usize];
+                (0.5 * (at(0.99) - at(0.01))).max(MIN_STD)
+            })
+            .collect()
+    }
+
     /// Fits mean and std over `rows` (each of length `dim`).
     pub fn fit<'a>(dim: usize, rows: impl IntoIterator<Item = &'a [f32]>) -> Self {
         let mut sum = vec![0f64; dim];
@@ -123,5 +154,19 @@ impl Normalizer {
             self.action.dim()
         );
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Stats;
+
+    #[test]
+    fn quantile_half_range_spans_the_1st_to_99th_percentile() {
+        // 0, 1, ..., 100: q01 = 1, q99 = 99; a constant column gets the smallest std.
+        let rows: Vec<[f32; 2]> = (0..=100).map(|i| [i as f32, 3.0]).collect();
+        let r = Stats::quantile_half_range(2, rows.iter().map(|r| r.as_slice()));
+        assert_eq!(r[0], 49.0);
+        assert_eq!(r[1], super::MIN_STD);
     }
 }
