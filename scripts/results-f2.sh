@@ -5,6 +5,8 @@
 #                                            renders the learning table from every
 #                                            runs/f2/seed*/summary.json present
 #   scripts/results-f2.sh render             renders the learning table only
+#   scripts/results-f2.sh render-kept DIR SECTION
+#                                            renders kept earlier runs (DIR/seed*) into SECTION
 #   scripts/results-f2.sh bench              rtexpo bench system (table + JSON)
 #   scripts/results-f2.sh wallclock [SECS]   wall-clock mode, 100 ms injected latency, d = 5
 #   scripts/results-f2.sh diagnose SEED      the fine-tuned run's execution-time system in-process
@@ -47,6 +49,20 @@ case "${1:-learn}" in
     render
     ;;
   render) render ;;
+  render-kept)
+    # An earlier, kept set of runs (e.g. runs/f2-<commit>) into its own section, to compare
+    # settings: scripts/results-f2.sh render-kept DIR SECTION.
+    kept=${2:?render-kept DIR SECTION}; section=${3:?render-kept DIR SECTION}
+    {
+      echo "### Kept runs: \`$kept\`"
+      echo
+      echo "Rendered with \`scripts/results-f2.sh render-kept $kept $section\` from the runs' own"
+      echo "summaries; each was made with \`scripts/results-f2.sh learn\` on the commit in its row."
+      echo
+      python3 scripts/render-f2.py "$kept" | tail -n +5
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" "$section" "$OUT"
+    ;;
   bench)
     {
       echo "### \`rtexpo bench system\`"
