@@ -67,7 +67,7 @@ pub struct UpdateStats {
     pub bc_loss: Option<f32>,
     /// Fraction of backups whose argmax was the edited window.
     pub backup_edit_wins: f32,
-    /// Mean |edit| of the edit step (action units).
+    /// Mean |edit| of the edit step (edit units, `InputNorm::action_half_range`).
     pub edit_size: f32,
     pub critic_steps: usize,
     pub seconds: f64,

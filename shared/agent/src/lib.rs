@@ -5,7 +5,7 @@
 //!   serialized form on the `actor` weights channel.
 //! - [`select`]: the one edit-and-select step of Real-Time EXPO-FT: edit every base window with
 //!   the edit policy, score base and edited windows with the minimum of two sampled critics,
-//!   take the argmax per group ([`rtexpo_nets::best_in_groups`]). The actor calls it with one
+//!   take the argmax per group ([`rtexpo_nets::select::best_in_groups`]). The actor calls it with one
 //!   group of 2N candidates on the latest observation; the learner's backup with one group of
 //!   {a, a + edit} per transition.
 //! - [`realtime`]: real-time scheduling and the CPU wake-up latency request that the wall-clock

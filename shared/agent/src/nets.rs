@@ -101,7 +101,7 @@ pub struct ActorNetsHeader {
     pub critic: CriticConfig,
     pub edit: EditConfig,
     pub norm: InputNorm,
-    /// Per window value (D = C x A): how an edit in action units moves the standardized
+    /// Per window value (D = C x A): how an edit (edit policy output) moves the standardized
     /// window, `mask x unit / std` of its action dimension (0 on masked dimensions; `unit`
     /// is [`InputNorm::action_half_range`], or 1).
     pub edit_gain: Vec<f32>,

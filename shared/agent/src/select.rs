@@ -37,7 +37,8 @@ pub struct Selection {
     pub q: Tensor<1>,
     /// Every candidate's score, `B x 2N` values, group-major (for logging).
     pub scores: Vec<f32>,
-    /// The edits in action units, `[B * N, D]`.
+    /// The edits in edit units (`[-beta, beta]`, see [`crate::InputNorm::action_half_range`]),
+    /// `[B * N, D]`.
     pub edits: Tensor<2>,
 }
 
@@ -50,7 +51,7 @@ impl Selection {
 
 /// Edits the `N` standardized base windows of each of the `B` observations and selects the
 /// best of the `2N` by `min(Q_pair)`. `obs: [B, O]` standardized critic observations,
-/// `windows: [B * N, D]` group-major. The edit policy's output (in `[-beta, beta]`, action
+/// `windows: [B * N, D]` group-major. The edit policy's output (in `[-beta, beta]`, edit
 /// units) enters the standardized window multiplied by `edit_gain` (`D` values, see
 /// [`crate::nets::ActorNetsHeader::edit_gain`]). Runs on whatever device the inputs live on;
 /// the caller passes inference-device networks (no gradient).

@@ -21,7 +21,8 @@ pub struct Chosen {
     pub edited: bool,
     /// Its score, min of the two sampled critics.
     pub q: f32,
-    /// Mean |edit| of the chosen candidate's edit (action units; 0 for a base window).
+    /// Mean |edit| of the chosen candidate's edit (edit units, `InputNorm::action_half_range`; 0 for a base
+    /// window).
     pub edit_size: f32,
     /// Selection time (edits + Q evaluations + argmax).
     pub ms: f64,
