@@ -9,13 +9,11 @@
 //! start (Real-Time EXPO-FT) or, for methods whose edit and selection see the base policy's
 //! delayed observation, the one at its request (`critic_at_request`).
 //!
-//! With terminal reward windows on (`rl.terminal_windows`), a terminated episode also yields
-//! the windows of [`terminal_windows`] from its last C steps.
-
-use std::collections::VecDeque;
+//! With reward windows on (`rl.terminal_windows`, `rl.step_windows`), a finished episode also
+//! yields the critic-only windows of [`reward_windows`].
 
 use rtexpo_rollout::ChunkTransition;
-use rtexpo_rollout::transition::{ExecutedStep, terminal_windows};
+use rtexpo_rollout::transition::{EpisodeEnd, ExecutedStep, RewardWindows, reward_windows};
 use rtexpo_tasks::{Observation, Step};
 
 struct Open {
@@ -38,10 +36,11 @@ pub struct Builder {
     critic_at_request: bool,
     last_obs: Option<Observation>,
     pub chunk_index: u64,
-    /// Terminal reward windows: on or off, the episode's last C steps, and the windows of the
-    /// episode that just terminated.
-    terminal_windows: bool,
-    tail: VecDeque<ExecutedStep>,
+    /// Reward windows: which ones, the episode's steps so far, and the windows of the episode
+    /// that just ended.
+    cut: RewardWindows,
+    delay: usize,
+    steps: Vec<ExecutedStep>,
     windows: Vec<ChunkTransition>,
 }
 
@@ -58,19 +57,22 @@ impl Builder {
             critic_at_request,
             last_obs: None,
             chunk_index: 0,
-            terminal_windows: false,
-            tail: VecDeque::new(),
+            cut: RewardWindows::default(),
+            delay: 0,
+            steps: Vec::new(),
             windows: Vec::new(),
         }
     }
 
-    /// Also cut terminal reward windows (`RlConfig::terminal_windows_for`).
-    pub fn with_terminal_windows(mut self, on: bool) -> Self {
-        self.terminal_windows = on;
+    /// Also cut the reward windows `cut` (`RlConfig::reward_windows_for`); `delay` is the
+    /// deployment d a replan of an every-step window assumes.
+    pub fn with_reward_windows(mut self, cut: RewardWindows, delay: usize) -> Self {
+        self.cut = cut;
+        self.delay = delay;
         self
     }
 
-    /// The terminal reward windows of the episode that terminated last (taken once).
+    /// The reward windows of the episode that ended last (taken once).
     pub fn take_windows(&mut self) -> Vec<ChunkTransition> {
         std::mem::take(&mut self.windows)
     }
@@ -82,7 +84,7 @@ impl Builder {
         self.requested = None;
         self.last_obs = Some(obs.clone());
         self.chunk_index = 0;
-        self.tail.clear();
+        self.steps.clear();
     }
 
     /// A chunk was requested from `obs` with `prefix` in flight.
@@ -154,31 +156,34 @@ impl Builder {
         }
         let gamma = self.gamma;
         let open = self.open.as_mut().expect("opened above");
-        if self.terminal_windows {
+        if self.cut.any() {
             if let Some(acted_on) = self.last_obs.clone() {
-                self.tail.push_back(ExecutedStep {
+                self.steps.push(ExecutedStep {
                     obs: acted_on,
                     action: action.to_vec(),
                     reward: step.reward,
                     window_start: open.steps == 0,
                 });
-                if self.tail.len() > self.exec_horizon {
-                    self.tail.pop_front();
-                }
             }
-            if step.terminated {
-                self.windows = terminal_windows(
-                    self.tail.make_contiguous(),
+            if step.done() {
+                let how = EpisodeEnd {
+                    terminated: step.terminated,
+                    success: step.success,
+                    episode: self.episode,
+                };
+                self.windows = reward_windows(
+                    &self.steps,
                     &step.obs,
+                    self.cut,
+                    self.delay,
                     self.exec_horizon,
                     gamma,
-                    step.success,
-                    self.episode,
+                    how,
                 );
                 for w in &mut self.windows {
                     w.actor = self.actor;
                 }
-                self.tail.clear();
+                self.steps.clear();
             }
         }
         open.t.reward += gamma.powi(open.steps as i32) * step.reward;
@@ -287,7 +292,11 @@ mod tests {
 
     #[test]
     fn a_terminated_episode_leaves_its_terminal_windows() {
-        let mut b = Builder::new(0.5, 2, 1, false).with_terminal_windows(true);
+        let terminal = RewardWindows {
+            terminal: true,
+            every_step: false,
+        };
+        let mut b = Builder::new(0.5, 2, 1, false).with_reward_windows(terminal, 1);
         b.reset(4, &obs(0.0));
         b.requested(&obs(0.0), &[]);
         b.started(&obs(0.0), &[9.0, 9.0], 1);
@@ -307,6 +316,40 @@ mod tests {
         assert!((w.reward - 0.5).abs() < 1e-6 && w.terminated && w.critic_only);
         assert_eq!((w.episode, w.actor), (4, 1));
         assert!(b.take_windows().is_empty(), "taken once");
+    }
+
+    #[test]
+    fn a_truncated_episode_leaves_its_every_step_windows() {
+        let every_step = RewardWindows {
+            terminal: false,
+            every_step: true,
+        };
+        let mut b = Builder::new(0.5, 2, 7, false).with_reward_windows(every_step, 1);
+        b.reset(4, &obs(0.0));
+        b.requested(&obs(0.0), &[]);
+        b.started(&obs(0.0), &[9.0, 9.0], 1);
+        b.stepped(&[1.0], &step(1.0, 0.0, false));
+        b.stepped(&[2.0], &step(2.0, 0.0, false));
+        b.started(&obs(2.0), &[8.0, 8.0], 1);
+        b.stepped(&[3.0], &step(3.0, 0.0, false));
+        let mut end = step(4.0, 0.0, false);
+        end.truncated = true;
+        b.stepped(&[4.0], &end).expect("episode end");
+        // Chunk windows start at s_0 and s_2: every-step windows start at s_1 and s_3 (too
+        // short: dropped).
+        let ws = b.take_windows();
+        assert_eq!(ws.len(), 1);
+        let w = &ws[0];
+        assert_eq!(
+            (w.critic_obs.clone(), w.action.clone()),
+            (vec![11.0], vec![2.0, 3.0])
+        );
+        assert_eq!(
+            (w.next_critic_obs.clone(), w.next_policy_obs.clone()),
+            (vec![13.0], vec![2.0])
+        );
+        assert_eq!(w.next_prefix, vec![3.0], "the window's last d = 1 actions");
+        assert!(!w.terminated && w.critic_only && (w.episode, w.actor) == (4, 7));
     }
 
     #[test]

@@ -555,7 +555,7 @@ fn run(args: Args) -> Result<()> {
             args.index,
             !method.acts_on_latest(),
         )
-        .with_terminal_windows(rl.terminal_windows_for(method)),
+        .with_reward_windows(rl.reward_windows_for(method), dims.delay),
         dims,
         method,
         log,

@@ -29,7 +29,7 @@ use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
 use rtexpo_nets::normalize::Stats;
 use rtexpo_rollout::episodes::read_episodes;
-use rtexpo_rollout::transition::{episode_terminal_windows, from_episode};
+use rtexpo_rollout::transition::{episode_reward_windows, from_episode};
 
 /// Format code of base-policy weights on the weights channel (checkpoint bytes).
 const BASE_FORMAT: u32 = 0x434B_5054; // "CKPT"
@@ -138,7 +138,7 @@ fn run(args: Args) -> Result<()> {
     let mut replay = Replay::new(dims.exec_horizon, rl.base_success_only);
     // DSRL learns from its own data only (the demonstrations just standardize its inputs).
     let prior: &[_] = if method.noise_space() { &[] } else { &episodes };
-    let windows = rl.terminal_windows_for(method);
+    let windows = rl.reward_windows_for(method);
     for e in prior {
         let mut ts = from_episode(
             e,
@@ -147,9 +147,13 @@ fn run(args: Args) -> Result<()> {
             rl.gamma,
             !method.acts_on_latest(),
         );
-        if windows {
-            ts.extend(episode_terminal_windows(e, dims.exec_horizon, rl.gamma));
-        }
+        ts.extend(episode_reward_windows(
+            e,
+            windows,
+            dims.delay,
+            dims.exec_horizon,
+            rl.gamma,
+        ));
         replay.add_demo_episode(ts, a);
     }
     eprintln!(
@@ -159,10 +163,11 @@ fn run(args: Args) -> Result<()> {
         } else {
             " without the noise filter"
         },
-        if windows {
-            ", with terminal reward windows"
-        } else {
-            ""
+        match (windows.terminal, windows.every_step) {
+            (true, true) => ", with terminal and every-step reward windows",
+            (true, false) => ", with terminal reward windows",
+            (false, true) => ", with every-step reward windows",
+            (false, false) => "",
         },
         replay.demo_len(),
         episodes.len(),
@@ -273,7 +278,7 @@ fn run(args: Args) -> Result<()> {
                 shutdown |= m.command() == Some(ControlCommand::Shutdown);
             }
             eprintln!(
-                "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions (+{} terminal windows), {} episodes, {:.0}% success]",
+                "rtexpo-learner: update {} ({} critic steps) in {:.1} s: Q {:.3} target {:.3} critic loss {:.4} alpha {:.4} edit wins {:.0}%  [{} online transitions (+{} reward windows), {} episodes, {:.0}% success]",
                 learner.calls(),
                 learner.critic_steps(),
                 stats.seconds,
@@ -395,7 +400,7 @@ fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Re
             s.critic_steps as f64 / s.seconds.max(1e-9),
         ),
         ("online_transitions", r.online_len() as f64),
-        ("online_terminal_windows", r.online_windows() as f64),
+        ("online_reward_windows", r.online_windows() as f64),
         ("episodes", r.online_episodes as f64),
     ] {
         log.scalar(name, v, step)?;

@@ -25,7 +25,7 @@ pub struct Replay {
     open: HashMap<(u32, u64), Vec<usize>>,
     exec_horizon: usize,
     success_only: bool,
-    /// Terminal reward windows among the online pool (not counted as online transitions).
+    /// Reward windows among the online pool (not counted as online transitions).
     online_windows: usize,
     pub online_episodes: u64,
     pub online_successes: u64,
@@ -52,7 +52,7 @@ impl Replay {
         self.online_pool.len() - self.online_windows
     }
 
-    /// Online terminal reward windows received.
+    /// Online reward windows received (critic-only).
     pub fn online_windows(&self) -> usize {
         self.online_windows
     }
@@ -73,8 +73,7 @@ impl Replay {
         t.action.len() == self.exec_horizon * a || t.terminated
     }
 
-    /// Adds one demonstration episode (its transitions in order, then any terminal reward
-    /// windows).
+    /// Adds one demonstration episode (its transitions in order, then any reward windows).
     pub fn add_demo_episode(&mut self, ts: Vec<ChunkTransition>, action_dim: usize) {
         let success = ts
             .iter()
@@ -97,7 +96,7 @@ impl Replay {
     }
 
     /// Adds one online transition; returns `Some(success)` when it ended its episode. A
-    /// terminal reward window goes to the critic's pool only.
+    /// reward window goes to the critic's pool only.
     pub fn add_online(&mut self, t: ChunkTransition, action_dim: usize) -> Option<bool> {
         let i = self.all.len();
         if t.critic_only {

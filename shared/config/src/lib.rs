@@ -238,6 +238,12 @@ pub struct RlConfig {
     /// window of up to C steps that runs to the terminal step; target = its reward). The
     /// paper does this for Kick and Balance (appendix, "Value function").
     pub terminal_windows: bool,
+    /// Also train the critic on the C-step reward window that starts at every control step
+    /// (not only at chunk starts): `(s_t, a_{t:t+C}, sum_i gamma^i r_{t+i}, s_{t+C})`, with the
+    /// next base sample's input as a replan at `t + C` would see it (`s_{t+C-d}` and the last d
+    /// actions). The paper's appendix trains the critic on "reward windows"; these are
+    /// critic-only, so K still counts executed chunks and the update calls stay the same.
+    pub step_windows: bool,
     /// Evaluate every this many env steps (0: only at the end).
     pub eval_every: u64,
     /// Episodes per intermediate evaluation.
@@ -296,11 +302,32 @@ impl Default for DsrlConfig {
     }
 }
 
+/// The critic-only reward windows an episode yields besides its executed chunks
+/// (`rtexpo_rollout::transition::reward_windows`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RewardWindows {
+    /// Windows of up to C steps that run to the terminal step of a terminated episode.
+    pub terminal: bool,
+    /// The full C-step window starting at every step that is not a chunk start.
+    pub every_step: bool,
+}
+
+impl RewardWindows {
+    pub fn any(self) -> bool {
+        self.terminal || self.every_step
+    }
+}
+
 impl RlConfig {
-    /// Whether `method` trains on terminal reward windows: when configured and its critic sees
-    /// the latest observation (a window's critic observation is the one at its first step).
-    pub fn terminal_windows_for(&self, method: Method) -> bool {
-        self.terminal_windows && method.acts_on_latest()
+    /// Which critic-only reward windows `method` trains on: the configured ones when its
+    /// critic sees the latest observation (a window's critic observation is the one at its
+    /// first step), none otherwise.
+    pub fn reward_windows_for(&self, method: Method) -> RewardWindows {
+        let on = method.acts_on_latest();
+        RewardWindows {
+            terminal: self.terminal_windows && on,
+            every_step: self.step_windows && on,
+        }
     }
 }
 
@@ -332,6 +359,7 @@ impl Default for RlConfig {
             edit_steps: 1,
             edit_init_at_target_entropy: true,
             terminal_windows: false,
+            step_windows: false,
             eval_every: 3000,
             eval_episodes: 10,
             final_eval_episodes: 30,

@@ -2,6 +2,8 @@
 //! publishes them; the learner's replay holds them; demonstrations are cut into them with
 //! [`from_episode`] so both kinds of data look alike.
 
+pub use rtexpo_config::RewardWindows;
+
 /// One executed chunk and what the backup needs about the next one.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ChunkTransition {
@@ -38,12 +40,12 @@ pub struct ChunkTransition {
     pub episode: u64,
     pub actor: u32,
     pub policy_version: u64,
-    /// A terminal reward window ([`terminal_windows`]), not an executed chunk: the critic trains
+    /// A reward window ([`reward_windows`]), not an executed chunk: the critic trains
     /// on it; it is not counted in K and is not a BC example.
     pub critic_only: bool,
 }
 
-/// One executed control step, as [`terminal_windows`] needs it: the observation it acted on
+/// One executed control step, as [`reward_windows`] needs it: the observation it acted on
 /// (the latest one, s_t), its action and reward, and whether a chunk window started there.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExecutedStep {
@@ -53,80 +55,126 @@ pub struct ExecutedStep {
     pub window_start: bool,
 }
 
-/// The terminal reward windows of a terminated episode (paper appendix, "Value function": for
-/// Balance the critic is "additionally" trained "on reward windows containing terminal
-/// transitions, whose targets consist only of the observed reward").
+/// How an episode ended, as [`reward_windows`] needs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeEnd {
+    pub terminated: bool,
+    pub success: bool,
+    pub episode: u64,
+}
+
+/// The critic-only reward windows of one episode, besides its executed chunks (which are
+/// transitions already: no window starts where a chunk window started).
 ///
-/// `tail` is the episode's last steps in order (at most C are used), `end` the observation after
-/// the last. Every window that starts at one of the last C steps and runs to the episode's end
-/// becomes a terminated transition with reward `sum_i gamma^i r_{s+i}`, except the windows that
-/// start where a chunk window started (those are transitions already). Their target is their
-/// reward alone: a terminated transition does not bootstrap.
-pub fn terminal_windows(
-    tail: &[ExecutedStep],
+/// `steps` is the episode's executed steps in order, `end` the observation after the last.
+/// For every step `s` that did not start a chunk window:
+///
+/// - `cut.every_step`, and the episode lasts `C` more steps: the window `a_{s:s+C}` with reward
+///   `sum_i gamma^i r_{s+i}`, the next critic observation `s_{s+C}` and the next base sample's
+///   input as a replan at `s + C` would see it (`s_{s+C-d}` and the window's last d actions).
+///   It bootstraps unless it ends the episode by termination.
+/// - `cut.terminal`, the episode terminated, and the window of up to C steps from `s` reaches
+///   the terminal step (paper appendix, "Value function": for Balance the critic is
+///   "additionally" trained "on reward windows containing terminal transitions, whose targets
+///   consist only of the observed reward"): a terminated window that runs to the end.
+pub fn reward_windows(
+    steps: &[ExecutedStep],
     end: &rtexpo_tasks::Observation,
+    cut: RewardWindows,
+    delay: usize,
     exec_horizon: usize,
     gamma: f32,
-    success: bool,
-    episode: u64,
+    how: EpisodeEnd,
 ) -> Vec<ChunkTransition> {
-    let tail = &tail[tail.len().saturating_sub(exec_horizon)..];
-    (0..tail.len())
-        .filter(|&s| !tail[s].window_start)
-        .map(|s| {
-            let action: Vec<f32> = tail[s..].iter().flat_map(|x| x.action.clone()).collect();
-            ChunkTransition {
-                policy_obs: tail[s].obs.policy.clone(),
-                critic_obs: tail[s].obs.critic.clone(),
+    let (c, len) = (exec_horizon, steps.len());
+    let obs_at = |i: usize| if i < len { &steps[i].obs } else { end };
+    (0..len)
+        .filter(|&s| !steps[s].window_start)
+        .filter_map(|s| {
+            let full = s + c <= len;
+            let stop = if full && cut.every_step {
+                s + c
+            } else if s + c >= len && how.terminated && cut.terminal {
+                len
+            } else {
+                return None;
+            };
+            let ends = stop == len;
+            let terminated = ends && how.terminated;
+            let action: Vec<f32> = steps[s..stop]
+                .iter()
+                .flat_map(|x| x.action.clone())
+                .collect();
+            let reward = steps[s..stop]
+                .iter()
+                .rev()
+                .fold(0.0, |acc, x| x.reward + gamma * acc);
+            // A terminated window never reads its next base input; give it the end's.
+            let (next_policy_obs, next_prefix) = if terminated {
+                (end.policy.clone(), Vec::new())
+            } else {
+                let from = stop.saturating_sub(delay).max(s);
+                let prefix = steps[from..stop]
+                    .iter()
+                    .flat_map(|x| x.action.clone())
+                    .collect();
+                (obs_at(from).policy.clone(), prefix)
+            };
+            Some(ChunkTransition {
+                policy_obs: steps[s].obs.policy.clone(),
+                critic_obs: steps[s].obs.critic.clone(),
                 base_action: action.clone(),
                 action,
-                reward: tail[s..]
-                    .iter()
-                    .rev()
-                    .fold(0.0, |acc, x| x.reward + gamma * acc),
-                next_critic_obs: end.critic.clone(),
-                next_policy_obs: end.policy.clone(),
-                terminated: true,
-                success,
-                episode,
+                reward,
+                next_critic_obs: obs_at(stop).critic.clone(),
+                next_policy_obs,
+                next_prefix,
+                terminated,
+                truncated: ends && !how.terminated,
+                success: ends && how.success,
+                episode: how.episode,
                 critic_only: true,
                 ..Default::default()
-            }
+            })
         })
         .collect()
 }
 
-/// [`terminal_windows`] of a recorded episode cut with [`from_episode`] (windows starting every
-/// `exec_horizon` steps); none if it did not terminate. Without the final observation (episode
-/// files do not record it) the windows' next observation is the last recorded one: a
-/// terminated window never reads it.
-pub fn episode_terminal_windows(
+/// [`reward_windows`] of a recorded episode cut with [`from_episode`] (chunk windows start
+/// every `exec_horizon` steps). Without the final observation (episode files do not record
+/// it) the next observation past the last step is the last recorded one: only a window that
+/// ends a truncated episode reads it.
+pub fn episode_reward_windows(
     episode: &crate::episodes::Episode,
+    cut: RewardWindows,
+    delay: usize,
     exec_horizon: usize,
     gamma: f32,
 ) -> Vec<ChunkTransition> {
     let len = episode.len();
-    if !episode.terminated || len == 0 {
+    if !cut.any() || len == 0 {
         return Vec::new();
     }
-    let last = rtexpo_tasks::Observation {
-        policy: episode.policy_obs[len - 1].clone(),
-        critic: episode.critic_obs[len - 1].clone(),
+    let obs = |t: usize| rtexpo_tasks::Observation {
+        policy: episode.policy_obs[t].clone(),
+        critic: episode.critic_obs[t].clone(),
     };
+    let last = obs(len - 1);
     let end = episode.final_obs.as_ref().unwrap_or(&last);
-    let from = len.saturating_sub(exec_horizon);
-    let tail: Vec<ExecutedStep> = (from..len)
+    let steps: Vec<ExecutedStep> = (0..len)
         .map(|t| ExecutedStep {
-            obs: rtexpo_tasks::Observation {
-                policy: episode.policy_obs[t].clone(),
-                critic: episode.critic_obs[t].clone(),
-            },
+            obs: obs(t),
             action: episode.actions[t].clone(),
             reward: episode.rewards[t],
             window_start: t % exec_horizon == 0,
         })
         .collect();
-    terminal_windows(&tail, end, exec_horizon, gamma, episode.success, episode.id)
+    let how = EpisodeEnd {
+        terminated: episode.terminated,
+        success: episode.success,
+        episode: episode.id,
+    };
+    reward_windows(&steps, end, cut, delay, exec_horizon, gamma, how)
 }
 
 /// Cuts a recorded per-step episode into chunk transitions of `exec_horizon` steps with the
@@ -272,10 +320,19 @@ mod tests {
         assert_eq!(ts[1].critic_obs, ts[0].next_critic_obs);
     }
 
+    const TERMINAL: RewardWindows = RewardWindows {
+        terminal: true,
+        every_step: false,
+    };
+    const EVERY_STEP: RewardWindows = RewardWindows {
+        terminal: false,
+        every_step: true,
+    };
+
     #[test]
     fn terminal_windows_run_to_the_end_and_skip_chunk_starts() {
         // 20 steps, C = 8: chunk windows start at 0, 8, 16; the last 8 steps are 12..20.
-        let ws = episode_terminal_windows(&episode(20, true), 8, 0.5);
+        let ws = episode_reward_windows(&episode(20, true), TERMINAL, 3, 8, 0.5);
         let starts: Vec<f32> = ws.iter().map(|w| w.critic_obs[0] - 10.0).collect();
         assert_eq!(starts, vec![12.0, 13.0, 14.0, 15.0, 17.0, 18.0, 19.0]);
         let first = &ws[0];
@@ -290,11 +347,47 @@ mod tests {
         );
         assert_eq!(ws[6].action, vec![119.0]);
         assert_eq!(ws[6].next_critic_obs, vec![30.0]);
-        assert!(episode_terminal_windows(&episode(20, false), 8, 0.5).is_empty());
+        assert!(episode_reward_windows(&episode(20, false), TERMINAL, 3, 8, 0.5).is_empty());
         let mut unrecorded = episode(20, true);
         unrecorded.final_obs = None;
-        let ws = episode_terminal_windows(&unrecorded, 8, 0.5);
+        let ws = episode_reward_windows(&unrecorded, TERMINAL, 3, 8, 0.5);
         assert_eq!((ws.len(), ws[6].next_critic_obs.clone()), (7, vec![29.0]));
+    }
+
+    #[test]
+    fn every_step_windows_bootstrap_from_a_replan_c_steps_later() {
+        // 20 steps, C = 8, d = 3: full windows start at 1..=12 except the chunk start 8.
+        let ws = episode_reward_windows(&episode(20, false), EVERY_STEP, 3, 8, 0.5);
+        let starts: Vec<f32> = ws.iter().map(|w| w.critic_obs[0] - 10.0).collect();
+        let expected: Vec<f32> = (1..=12).filter(|s| s % 8 != 0).map(|s| s as f32).collect();
+        assert_eq!(starts, expected);
+        let w = &ws[0]; // starts at 1
+        assert_eq!(w.action, (101..109).map(|v| v as f32).collect::<Vec<_>>());
+        assert_eq!(w.next_critic_obs, vec![19.0], "s_{{1+C}}");
+        assert_eq!(w.next_policy_obs, vec![6.0], "s_{{1+C-d}}");
+        assert_eq!(w.next_prefix, vec![106.0, 107.0, 108.0]);
+        assert!(!w.terminated && !w.truncated && w.critic_only && w.reward == 0.0);
+        let last = ws.last().unwrap(); // starts at 12, ends the truncated episode
+        assert!(last.truncated && !last.terminated);
+        assert_eq!(last.next_critic_obs, vec![30.0], "the final observation");
+        // With both cuts, a terminated episode adds the shorter windows that reach its end.
+        let both = RewardWindows {
+            terminal: true,
+            every_step: true,
+        };
+        let ws = episode_reward_windows(&episode(20, true), both, 3, 8, 0.5);
+        assert_eq!(
+            ws.len(),
+            11 + 6,
+            "full windows from 1..=12, shorter ones from 13..=19"
+        );
+        let ending: Vec<_> = ws.iter().filter(|w| w.terminated).collect();
+        assert_eq!(
+            ending.len(),
+            7,
+            "the windows from 12..=19 but 16 reach the end"
+        );
+        assert!(ending.iter().all(|w| w.success && w.next_prefix.is_empty()));
     }
 
     #[test]
