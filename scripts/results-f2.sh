@@ -12,6 +12,9 @@
 #   scripts/results-f2.sh diagnose SEED      the fine-tuned run's execution-time system in-process
 #                                            (edit + Q selection vs Q selection among base
 #                                            candidates vs one base sample), 30 episodes each
+#   scripts/results-f2.sh oracle NETS...     rtexpo oracle: how the critics NETS (actor.nets
+#                                            files) rank the base candidates of chunks 0 and 1
+#                                            against the outcomes they lead to
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release
@@ -122,6 +125,30 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-DIAGNOSE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED" >&2; exit 2 ;;
+  oracle)
+    shift
+    [ $# -gt 0 ] || { echo "oracle: give the actor.nets files of the critics to compare" >&2; exit 2; }
+    nets=$(IFS=,; echo "$*")
+    cmd="rtexpo oracle --checkpoint $DIR/pretrained.ckpt --actor-nets $nets --chunk 0,1 --states 30 --candidates 32 --continuations 2 --seed 1000000"
+    {
+      echo "### How well the critics rank the base candidates (\`rtexpo oracle\`)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh oracle $*\`. For each of the"
+      echo "evaluation seeds 1000000..1000029 the pretrained base policy (rtc-prefix) runs up to chunk k,"
+      echo "proposes 32 candidates there, and each candidate is executed and the episode finished by the base"
+      echo "policy twice (the task is deterministic after its reset; the branches differ only in the base"
+      echo "policy's sampling noise): its success rate p. \`random pick\` is the mean p (one sample,"
+      echo "rtc-prefix), \`oracle pick\` the best p; each critic scores the same candidates on the latest"
+      echo "observation at the boundary, without edits. Spearman is the rank correlation of the ensemble"
+      echo "mean with p over the states whose candidates' outcomes differ (informative)."
+      echo
+      echo "\`$cmd\`"
+      echo
+      # shellcheck disable=SC2086
+      $BIN/$cmd 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
+    ;;
+  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"

@@ -6,6 +6,7 @@ mod bench_system;
 mod demos;
 mod eval;
 mod inspect;
+mod oracle;
 mod pretrain;
 mod render;
 mod report;
@@ -40,6 +41,9 @@ enum Command {
     Rollout(rollout::Args),
     /// Draw a filmstrip PNG of one Kinetix episode (demonstrator or base policy).
     Render(render::Args),
+    /// How well critics rank a chunk's base candidates against the outcomes they lead to
+    /// (each candidate executed, the episode finished by the base policy).
+    Oracle(oracle::Args),
     /// Fine-tune online with Real-Time EXPO-FT: launches the learner, the inference server and
     /// the actors, shows progress, prints the evaluation table.
     Train(train::Args),
@@ -66,6 +70,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Train(args) => train::run(args),
+        Command::Oracle(args) => oracle::run(args),
         Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Inspect(cmd) => inspect::run(cmd),
