@@ -315,10 +315,12 @@ fn run(args: Args) -> Result<()> {
         learner.calls() + 1,
     );
     eprintln!(
-        "rtexpo-learner: stopping after {} update calls, {} online transitions ({} dropped) in {:.0} s",
+        "rtexpo-learner: stopping after {} update calls, {} online transitions (+{} reward windows; {} malformed dropped, {} lost to a full buffer) in {:.0} s",
         learner.calls(),
         replay.online_len(),
+        replay.online_windows(),
         inbox.bad,
+        inbox.transitions.lost(),
         started.elapsed().as_secs_f64()
     );
     if let Some(dir) = &args.out {
