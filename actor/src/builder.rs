@@ -290,19 +290,26 @@ mod tests {
         assert_eq!(last.episode, 4);
     }
 
-    #[test]
-    fn a_terminated_episode_leaves_its_terminal_windows() {
-        let terminal = RewardWindows {
-            terminal: true,
-            every_step: false,
-        };
-        let mut b = Builder::new(0.5, 2, 1, false).with_reward_windows(terminal, 1);
+    /// Episode 4 of `actor` with C = 2, d = 1: a first chunk of two steps (actions 1, 2), then
+    /// a second chunk started at s_2.
+    fn second_chunk_started(cut: RewardWindows, actor: u32) -> Builder {
+        let mut b = Builder::new(0.5, 2, actor, false).with_reward_windows(cut, 1);
         b.reset(4, &obs(0.0));
         b.requested(&obs(0.0), &[]);
         b.started(&obs(0.0), &[9.0, 9.0], 1);
         b.stepped(&[1.0], &step(1.0, 0.0, false));
         b.stepped(&[2.0], &step(2.0, 0.0, false));
         b.started(&obs(2.0), &[8.0, 8.0], 1);
+        b
+    }
+
+    #[test]
+    fn a_terminated_episode_leaves_its_terminal_windows() {
+        let terminal = RewardWindows {
+            terminal: true,
+            every_step: false,
+        };
+        let mut b = second_chunk_started(terminal, 1);
         b.stepped(&[3.0], &step(3.0, 1.0, true))
             .expect("episode end");
         // The last C = 2 steps acted on s_1 and s_2; s_2 started a chunk window.
@@ -324,13 +331,7 @@ mod tests {
             terminal: false,
             every_step: true,
         };
-        let mut b = Builder::new(0.5, 2, 7, false).with_reward_windows(every_step, 1);
-        b.reset(4, &obs(0.0));
-        b.requested(&obs(0.0), &[]);
-        b.started(&obs(0.0), &[9.0, 9.0], 1);
-        b.stepped(&[1.0], &step(1.0, 0.0, false));
-        b.stepped(&[2.0], &step(2.0, 0.0, false));
-        b.started(&obs(2.0), &[8.0, 8.0], 1);
+        let mut b = second_chunk_started(every_step, 7);
         b.stepped(&[3.0], &step(3.0, 0.0, false));
         let mut end = step(4.0, 0.0, false);
         end.truncated = true;
