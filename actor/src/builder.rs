@@ -292,7 +292,11 @@ mod tests {
 
     /// Episode 4 of `actor` with C = 2, d = 1: a first chunk of two steps (actions 1, 2), then
     /// a second chunk started at s_2.
-    fn second_chunk_started(cut: RewardWindows, actor: u32) -> Builder {
+    fn second_chunk_started(terminal: bool, every_step: bool, actor: u32) -> Builder {
+        let cut = RewardWindows {
+            terminal,
+            every_step,
+        };
         let mut b = Builder::new(0.5, 2, actor, false).with_reward_windows(cut, 1);
         b.reset(4, &obs(0.0));
         b.requested(&obs(0.0), &[]);
@@ -303,23 +307,25 @@ mod tests {
         b
     }
 
-    #[test]
-    fn a_terminated_episode_leaves_its_terminal_windows() {
-        let terminal = RewardWindows {
-            terminal: true,
-            every_step: false,
-        };
-        let mut b = second_chunk_started(terminal, 1);
-        b.stepped(&[3.0], &step(3.0, 1.0, true))
-            .expect("episode end");
-        // The last C = 2 steps acted on s_1 and s_2; s_2 started a chunk window.
-        let ws = b.take_windows();
+    /// The one window the episode left: it starts at s_1 with actions 2, 3.
+    fn only_window_from_s1(b: &mut Builder) -> ChunkTransition {
+        let mut ws = b.take_windows();
         assert_eq!(ws.len(), 1);
-        let w = &ws[0];
+        let w = ws.remove(0);
         assert_eq!(
             (w.critic_obs.clone(), w.action.clone()),
             (vec![11.0], vec![2.0, 3.0])
         );
+        w
+    }
+
+    #[test]
+    fn a_terminated_episode_leaves_its_terminal_windows() {
+        let mut b = second_chunk_started(true, false, 1);
+        b.stepped(&[3.0], &step(3.0, 1.0, true))
+            .expect("episode end");
+        // The last C = 2 steps acted on s_1 and s_2; s_2 started a chunk window.
+        let w = &only_window_from_s1(&mut b);
         assert!((w.reward - 0.5).abs() < 1e-6 && w.terminated && w.critic_only);
         assert_eq!((w.episode, w.actor), (4, 1));
         assert!(b.take_windows().is_empty(), "taken once");
@@ -327,24 +333,14 @@ mod tests {
 
     #[test]
     fn a_truncated_episode_leaves_its_every_step_windows() {
-        let every_step = RewardWindows {
-            terminal: false,
-            every_step: true,
-        };
-        let mut b = second_chunk_started(every_step, 7);
+        let mut b = second_chunk_started(false, true, 7);
         b.stepped(&[3.0], &step(3.0, 0.0, false));
         let mut end = step(4.0, 0.0, false);
         end.truncated = true;
         b.stepped(&[4.0], &end).expect("episode end");
         // Chunk windows start at s_0 and s_2: every-step windows start at s_1 and s_3 (too
         // short: dropped).
-        let ws = b.take_windows();
-        assert_eq!(ws.len(), 1);
-        let w = &ws[0];
-        assert_eq!(
-            (w.critic_obs.clone(), w.action.clone()),
-            (vec![11.0], vec![2.0, 3.0])
-        );
+        let w = &only_window_from_s1(&mut b);
         assert_eq!(
             (w.next_critic_obs.clone(), w.next_policy_obs.clone()),
             (vec![13.0], vec![2.0])
