@@ -157,7 +157,8 @@ impl Builder {
         let gamma = self.gamma;
         let open = self.open.as_mut().expect("opened above");
         if self.cut.any() {
-            if let Some(acted_on) = self.last_obs.clone() {
+            // `last_obs` becomes this step's observation below.
+            if let Some(acted_on) = self.last_obs.take() {
                 self.steps.push(ExecutedStep {
                     obs: acted_on,
                     action: action.to_vec(),
