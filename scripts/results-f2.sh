@@ -129,18 +129,22 @@ case "${1:-learn}" in
     shift
     [ $# -gt 0 ] || { echo "oracle: give the actor.nets files of the critics to compare" >&2; exit 2; }
     nets=$(IFS=,; echo "$*")
-    cmd="rtexpo oracle --checkpoint $DIR/pretrained.ckpt --actor-nets $nets --chunk 0,1 --states 30 --candidates 32 --continuations 2 --seed 1000000"
+    cmd="rtexpo oracle --checkpoint $DIR/pretrained.ckpt --actor-nets $nets --chunk 0,1 --states 30 --candidates 32 --continuations 4 --seed 1000000"
     {
       echo "### How well the critics rank the base candidates (\`rtexpo oracle\`)"
       echo
       echo "$stamp Regenerate with \`scripts/results-f2.sh oracle $*\`. For each of the"
       echo "evaluation seeds 1000000..1000029 the pretrained base policy (rtc-prefix) runs up to chunk k,"
       echo "proposes 32 candidates there, and each candidate is executed and the episode finished by the base"
-      echo "policy twice (the task is deterministic after its reset; the branches differ only in the base"
+      echo "policy four times (the task is deterministic after its reset; the branches differ only in the base"
       echo "policy's sampling noise): its success rate p. \`random pick\` is the mean p (one sample,"
-      echo "rtc-prefix), \`oracle pick\` the best p; each critic scores the same candidates on the latest"
-      echo "observation at the boundary, without edits. Spearman is the rank correlation of the ensemble"
-      echo "mean with p over the states whose candidates' outcomes differ (informative)."
+      echo "rtc-prefix). \`oracle pick (held out)\` ranks the candidates by their outcomes without selection"
+      echo "bias: the best over the first two continuations, scored on the other two (a lower bound on a"
+      echo "perfect ranking); \`best in sample\` picks and scores on the same four and is biased upwards"
+      echo "(a lucky candidate looks perfect). Each critic scores the same candidates on the latest"
+      echo "observation at the boundary, without edits; its picks are scored on all four continuations."
+      echo "Spearman is the rank correlation of the ensemble mean with p over the states whose candidates'"
+      echo "outcomes differ (informative)."
       echo
       echo "\`$cmd\`"
       echo

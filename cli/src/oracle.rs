@@ -10,7 +10,11 @@
 //! without edits), and the table reports:
 //!
 //! - `random`: the mean `p_j` (what one sample gets: rtc-prefix);
-//! - `oracle`: the best `p_j` (what a perfect ranking of the candidates gets);
+//! - `oracle`: what a ranking by measured outcomes gets, held out: the candidates with the best
+//!   success rate over the first half of the continuations, scored on the second half (a lower
+//!   bound on a perfect ranking; picking and scoring on the same continuations, the `best in
+//!   sample` column, is biased upwards: with two continuations, one of 32 identical candidates
+//!   at p = 0.2 succeeds twice with probability 0.7);
 //! - per critic, `p` of its argmax by the ensemble mean and by the min of a sampled pair (the
 //!   actor's rule), and the rank correlation (Spearman) of its scores with `p_j` over the seeds
 //!   where the candidates' outcomes differ.
@@ -49,7 +53,7 @@ pub struct Args {
     /// Base candidates N.
     #[arg(long, default_value_t = 32)]
     candidates: usize,
-    /// Continuations M per candidate.
+    /// Continuations M per candidate (at least 2: the held-out oracle picks on half of them).
     #[arg(long, default_value_t = 2)]
     continuations: u64,
     #[arg(long, default_value_t = 1_000_000)]
@@ -57,6 +61,10 @@ pub struct Args {
     /// Print one JSON object per (chunk index, critic).
     #[arg(long)]
     json: bool,
+    /// Also write every state's candidates, their success rates and each critic's scores to
+    /// this file (JSON lines), for analysis beyond the table.
+    #[arg(long)]
+    dump: Option<PathBuf>,
 }
 
 /// Runs the base policy, swapping in candidate `j` of a fixed set at chunk `k`.
@@ -151,7 +159,13 @@ fn spearman(x: &[f32], y: &[f32]) -> Option<f64> {
 
 /// One boundary state: its candidates' success rates and what the boundary looked like.
 struct State {
+    seed: u64,
+    /// Success rate of each candidate over all its continuations.
     p: Vec<f32>,
+    /// The same over the first half of the continuations (selects the held-out oracle's pick)
+    /// and over the second half (scores it).
+    p_first: Vec<f32>,
+    p_second: Vec<f32>,
     candidates: Vec<f32>,
     latest: Vec<f32>,
 }
@@ -177,22 +191,47 @@ fn branch(
         next: None,
         latest_at_k: None,
     };
-    let mut p = vec![0f32; args.candidates];
-    for (j, pj) in p.iter_mut().enumerate() {
+    let n = args.candidates;
+    let half = args.continuations / 2;
+    let (mut p, mut p_first, mut p_second) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    for j in 0..n {
         for m in 0..args.continuations {
             (br.j, br.m, br.latest_at_k) = (j, m, None);
             let out = run_episode(task, &mut br, timing, policy.horizon(), seed)?;
             if br.latest_at_k.is_none() {
                 return Ok(None);
             }
-            *pj += out.success as u8 as f32 / args.continuations as f32;
+            let won = out.success as u8 as f32;
+            p[j] += won / args.continuations as f32;
+            if m < half {
+                p_first[j] += won / half as f32;
+            } else {
+                p_second[j] += won / (args.continuations - half) as f32;
+            }
         }
     }
     Ok(Some(State {
+        seed,
         p,
+        p_first,
+        p_second,
         candidates: br.candidates.expect("chunk k was reached"),
         latest: br.latest_at_k.expect("chunk k was reached"),
     }))
+}
+
+/// What a ranking by the measured outcomes gets, without the selection bias of picking and
+/// scoring on the same rollouts: the candidates with the best success rate over the first half
+/// of the continuations, scored (ties averaged) on the second half.
+fn held_out_oracle(first: &[f32], second: &[f32]) -> f64 {
+    let best = first.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let picked: Vec<f32> = first
+        .iter()
+        .zip(second)
+        .filter(|(f, _)| **f == best)
+        .map(|(_, s)| *s)
+        .collect();
+    picked.iter().map(|&s| s as f64).sum::<f64>() / picked.len() as f64
 }
 
 /// A critic's scores of the state's candidates: (ensemble mean, min of a sampled pair).
@@ -230,6 +269,22 @@ fn scores(
     Ok((mean, pair))
 }
 
+/// One state scored by one critic (`--dump`).
+#[derive(Debug, Serialize)]
+struct Dumped<'a> {
+    chunk: usize,
+    seed: u64,
+    critic: &'a str,
+    /// Success rate of each candidate.
+    p: &'a [f32],
+    q_mean: &'a [f32],
+    q_pair: &'a [f32],
+    /// The latest critic observation at the boundary (raw).
+    latest: &'a [f32],
+    /// Each candidate's executed window, raw (`N x C x A`).
+    windows: Vec<f32>,
+}
+
 /// One row of the table.
 #[derive(Debug, Serialize)]
 struct Row {
@@ -240,7 +295,11 @@ struct Row {
     continuations: u64,
     seed: u64,
     random: f64,
+    /// The held-out oracle ([`held_out_oracle`]).
     oracle: f64,
+    /// The best candidate's success rate picked and scored on the same continuations: biased
+    /// upwards (with few continuations a lucky candidate looks perfect).
+    best_in_sample: f64,
     critic: String,
     argmax_mean: f64,
     argmax_pair: f64,
@@ -250,9 +309,10 @@ struct Row {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    ensure!(args.states > 0, "--states must be > 0");
     ensure!(
-        args.states > 0 && args.continuations > 0,
-        "--states and --continuations must be > 0"
+        args.continuations >= 2,
+        "--continuations must be >= 2 (the oracle picks on half of them and scores on the rest)"
     );
     ensure!(args.candidates > 0, "--candidates must be > 0");
     let dev = device::inference();
@@ -300,6 +360,12 @@ pub fn run(args: Args) -> Result<()> {
     let mut bar = progress(args.chunk.len() as u64 * args.states * per_state, "oracle");
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut rows = Vec::new();
+    let mut dump = match &args.dump {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| p.display().to_string())?,
+        )),
+        None => None,
+    };
     for &k in &args.chunk {
         let mut states = Vec::new();
         for i in 0..args.states {
@@ -319,6 +385,11 @@ pub fn run(args: Args) -> Result<()> {
             / ns;
         let oracle = states
             .iter()
+            .map(|s| held_out_oracle(&s.p_first, &s.p_second))
+            .sum::<f64>()
+            / ns;
+        let best_in_sample = states
+            .iter()
             .map(|s| s.p.iter().cloned().fold(0.0, f32::max) as f64)
             .sum::<f64>()
             / ns;
@@ -331,6 +402,27 @@ pub fn run(args: Args) -> Result<()> {
             let (mut pm, mut pp, mut rho, mut informative) = (0.0, 0.0, 0.0, 0usize);
             for s in &states {
                 let (mean, pair) = scores(net, s, timing, policy.horizon(), &mut rng)?;
+                if let Some(w) = &mut dump {
+                    use std::io::Write;
+                    let (h, a, c) = (policy.horizon(), policy.action_dim(), timing.exec_horizon);
+                    let windows = (0..s.p.len())
+                        .flat_map(|j| {
+                            let at = (j * h + timing.delay) * a;
+                            s.candidates[at..at + c * a].iter().copied()
+                        })
+                        .collect();
+                    let line = Dumped {
+                        chunk: k,
+                        seed: s.seed,
+                        critic: &path.display().to_string(),
+                        p: &s.p,
+                        q_mean: &mean,
+                        q_pair: &pair,
+                        latest: &s.latest,
+                        windows,
+                    };
+                    writeln!(w, "{}", serde_json::to_string(&line)?)?;
+                }
                 let n = s.p.len();
                 pm += s.p[best_in_groups(&mean, n)[0]] as f64;
                 pp += s.p[best_in_groups(&pair, n)[0]] as f64;
@@ -348,6 +440,7 @@ pub fn run(args: Args) -> Result<()> {
                 seed: args.seed,
                 random,
                 oracle,
+                best_in_sample,
                 critic: path.display().to_string(),
                 argmax_mean: pm / ns,
                 argmax_pair: pp / ns,
@@ -357,6 +450,9 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     bar.finish();
+    if let Some(w) = &mut dump {
+        std::io::Write::flush(w)?;
+    }
     print_rows(&rows, args.json)
 }
 
@@ -368,17 +464,18 @@ fn print_rows(rows: &[Row], json: bool) -> Result<()> {
         return Ok(());
     }
     println!(
-        "| chunk | states (informative) | random pick | oracle pick | critic | argmax of ensemble mean | argmax of min pair | Spearman |"
+        "| chunk | states (informative) | random pick | oracle pick (held out) | best in sample (biased) | critic | argmax of ensemble mean | argmax of min pair | Spearman |"
     );
-    println!("|---:|---:|---:|---:|---|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---|---:|---:|---:|");
     for r in rows {
         println!(
-            "| {} | {} ({}) | {:.2} | {:.2} | `{}` | {:.2} | {:.2} | {} |",
+            "| {} | {} ({}) | {:.2} | {:.2} | {:.2} | `{}` | {:.2} | {:.2} | {} |",
             r.chunk,
             r.states,
             r.informative_states,
             r.random,
             r.oracle,
+            r.best_in_sample,
             r.critic,
             r.argmax_mean,
             r.argmax_pair,
@@ -390,7 +487,16 @@ fn print_rows(rows: &[Row], json: bool) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::spearman;
+    use super::{held_out_oracle, spearman};
+
+    #[test]
+    fn held_out_oracle_scores_the_first_halfs_best_on_the_second() {
+        // Candidates 1 and 2 tie on the first half; their second halves average.
+        let v = held_out_oracle(&[0.0, 1.0, 1.0, 0.5], &[1.0, 0.0, 1.0, 1.0]);
+        assert!((v - 0.5).abs() < 1e-9);
+        // A lucky first half is not rewarded by the score.
+        assert_eq!(held_out_oracle(&[1.0, 0.0], &[0.0, 1.0]), 0.0);
+    }
 
     #[test]
     fn spearman_ranks_with_ties_and_constant_sides() {
