@@ -4,6 +4,10 @@
 #   scripts/results-f2.sh learn [SEEDS...]   online RT-EXPO-FT runs (default seeds 0 1 2), then
 #                                            renders the learning table from every
 #                                            runs/f2/seed*/summary.json present
+#   scripts/results-f2.sh learn-demos N [SEEDS...]
+#                                            the same runs with only N demonstrations seeded
+#                                            into the replay (runs/f2-demosN, section
+#                                            F2-LEARN-DEMOSN)
 #   scripts/results-f2.sh render             renders the learning table only
 #   scripts/results-f2.sh render-kept DIR SECTION
 #                                            renders kept earlier runs (DIR/seed*) into SECTION
@@ -50,6 +54,38 @@ case "${1:-learn}" in
       echo "$commit$dirty" > runs/f2/seed"$s"/commit
     done
     render
+    ;;
+  learn-demos)
+    # The same runs with only the first N demonstrations seeded into the replay (and fitting the
+    # critic's input statistics): scripts/results-f2.sh learn-demos N [SEEDS...]; the runs go to
+    # runs/f2-demosN and the table to the section F2-LEARN-DEMOSN.
+    shift
+    n=${1:?learn-demos N [SEEDS...]}; shift
+    seeds=${*:-0 1 2}
+    runs=runs/f2-demos$n
+    frozen=runs/f2/bin-$commit${dirty:++dirty}
+    if [ ! -x "$frozen/rtexpo" ]; then
+      mkdir -p "$frozen.tmp"
+      cp $BIN/rtexpo $BIN/rtexpo-actor $BIN/rtexpo-learner $BIN/rtexpo-inference-server "$frozen.tmp"/
+      mv "$frozen.tmp" "$frozen"
+    fi
+    mkdir -p $runs
+    [ -f $runs/demos.mcap ] || $frozen/rtexpo demos --episodes "$n" --seed 0 --out $runs/demos.mcap
+    for s in $seeds; do
+      $frozen/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $runs/demos.mcap --seed "$s" \
+        --out $runs/seed"$s" --json > $runs/seed"$s".json 2> $runs/seed"$s".log
+      echo "$commit$dirty" > $runs/seed"$s"/commit
+    done
+    {
+      echo "### The same with $n demonstrations seeded (\`$runs\`)"
+      echo
+      echo "\`scripts/results-f2.sh learn-demos $n $seeds\`, i.e. \`rtexpo demos --episodes $n --seed 0 --out $runs/demos.mcap\`"
+      echo "(the first $n of the pretraining demonstrations), then per seed the command of the table above with"
+      echo "\`--demos $runs/demos.mcap\`. The base policy is the same pretrained checkpoint (500 demonstrations)."
+      echo
+      python3 scripts/render-f2.py $runs | tail -n +5
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-LEARN-DEMOS$n "$OUT"
     ;;
   render) render ;;
   render-kept)
@@ -153,6 +189,6 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
+  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"
