@@ -79,7 +79,8 @@ case "${1:-learn}" in
     {
       echo "### The same with $n demonstrations seeded (\`$runs\`)"
       echo
-      echo "\`scripts/results-f2.sh learn-demos $n $seeds\`, i.e. \`rtexpo demos --episodes $n --seed 0 --out $runs/demos.mcap\`"
+      done_seeds=$(for f in $runs/seed*/summary.json; do basename "$(dirname "$f")" | sed 's/seed//'; done | sort -n | xargs)
+      echo "\`scripts/results-f2.sh learn-demos $n $done_seeds\` (one invocation per seed, run in parallel), i.e. \`rtexpo demos --episodes $n --seed 0 --out $runs/demos.mcap\`"
       echo "(the first $n of the pretraining demonstrations), then per seed the command of the table above with"
       echo "\`--demos $runs/demos.mcap\`. The base policy is the same pretrained checkpoint (500 demonstrations)."
       echo
