@@ -31,6 +31,17 @@ stamp="Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores."
 make build >/dev/null
 make pretrain >/dev/null
 
+# A frozen copy of the binaries in $frozen: a run takes most of an hour and must not pick up
+# later builds of the tree (rtexpo train starts the three processes from its own directory).
+freeze() {
+  frozen=runs/f2/bin-$commit${dirty:++dirty}
+  if [ ! -x "$frozen/rtexpo" ]; then
+    mkdir -p "$frozen.tmp"
+    cp $BIN/rtexpo $BIN/rtexpo-actor $BIN/rtexpo-learner $BIN/rtexpo-inference-server "$frozen.tmp"/
+    mv "$frozen.tmp" "$frozen"
+  fi
+}
+
 render() {
   python3 scripts/render-f2.py runs/f2 > "$OUT"
   python3 scripts/replace-section.py "$RESULTS" F2-LEARN "$OUT"
@@ -40,14 +51,7 @@ case "${1:-learn}" in
   learn)
     shift || true
     seeds=${*:-0 1 2}
-    # A frozen copy of the binaries: a run takes most of an hour and must not pick up later
-    # builds of the tree (rtexpo train starts the three processes from its own directory).
-    frozen=runs/f2/bin-$commit${dirty:++dirty}
-    if [ ! -x "$frozen/rtexpo" ]; then
-      mkdir -p "$frozen.tmp"
-      cp $BIN/rtexpo $BIN/rtexpo-actor $BIN/rtexpo-learner $BIN/rtexpo-inference-server "$frozen.tmp"/
-      mv "$frozen.tmp" "$frozen"
-    fi
+    freeze
     for s in $seeds; do
       $frozen/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$s" \
         --out runs/f2/seed"$s" --json > runs/f2/seed"$s".json 2> runs/f2/seed"$s".log
@@ -63,12 +67,7 @@ case "${1:-learn}" in
     n=${1:?learn-demos N [SEEDS...]}; shift
     seeds=${*:-0 1 2}
     runs=runs/f2-demos$n
-    frozen=runs/f2/bin-$commit${dirty:++dirty}
-    if [ ! -x "$frozen/rtexpo" ]; then
-      mkdir -p "$frozen.tmp"
-      cp $BIN/rtexpo $BIN/rtexpo-actor $BIN/rtexpo-learner $BIN/rtexpo-inference-server "$frozen.tmp"/
-      mv "$frozen.tmp" "$frozen"
-    fi
+    freeze
     mkdir -p $runs
     [ -f $runs/demos.mcap ] || $frozen/rtexpo demos --episodes "$n" --seed 0 --out $runs/demos.mcap
     for s in $seeds; do
