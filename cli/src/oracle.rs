@@ -170,6 +170,14 @@ struct State {
     latest: Vec<f32>,
 }
 
+impl State {
+    /// Candidate `j`'s executed window `[d, d + C)` of its `H x A` chunk (raw actions).
+    fn window(&self, j: usize, timing: ChunkDelay, horizon: usize, action_dim: usize) -> &[f32] {
+        let at = (j * horizon + timing.delay) * action_dim;
+        &self.candidates[at..at + timing.exec_horizon * action_dim]
+    }
+}
+
 /// Branches seed `seed` at chunk `k`; `None` if the episode ended before it.
 fn branch(
     task: &mut dyn rtexpo_tasks::Task,
@@ -244,15 +252,13 @@ fn scores(
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     let dims = &nets.header.dims;
     let norm = &nets.header.norm;
-    let (a, n) = (dims.action_dim, state.p.len());
-    let (d, c) = (timing.delay, timing.exec_horizon);
+    let n = state.p.len();
     // The first chunk of an episode executes from position 0 (d = 0).
     let obs = norm.critic_obs(&state.latest);
     let mut rows = Vec::with_capacity(n * dims.critic_input_dim());
     for j in 0..n {
-        let at = j * horizon * a;
         rows.extend(&obs);
-        rows.extend(norm.actions(&state.candidates[at + d * a..at + (d + c) * a]));
+        rows.extend(norm.actions(state.window(j, timing, horizon, dims.action_dim)));
     }
     let dev = device::inference();
     let x = Tensor::<2>::from_data(TensorData::new(rows, [n, dims.critic_input_dim()]), &dev);
@@ -404,12 +410,9 @@ pub fn run(args: Args) -> Result<()> {
                 let (mean, pair) = scores(net, s, timing, policy.horizon(), &mut rng)?;
                 if let Some(w) = &mut dump {
                     use std::io::Write;
-                    let (h, a, c) = (policy.horizon(), policy.action_dim(), timing.exec_horizon);
+                    let (h, a) = (policy.horizon(), policy.action_dim());
                     let windows = (0..s.p.len())
-                        .flat_map(|j| {
-                            let at = (j * h + timing.delay) * a;
-                            s.candidates[at..at + c * a].iter().copied()
-                        })
+                        .flat_map(|j| s.window(j, timing, h, a).iter().copied())
                         .collect();
                     let line = Dumped {
                         chunk: k,
