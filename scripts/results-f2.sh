@@ -8,6 +8,9 @@
 #                                            the same runs with only N demonstrations seeded
 #                                            into the replay (runs/f2-demosN, section
 #                                            F2-LEARN-DEMOSN)
+#   scripts/results-f2.sh learn-utd U [SEEDS...]
+#                                            the same runs with U critic steps per update call
+#                                            (runs/f2-utdU, section F2-LEARN-UTDU)
 #   scripts/results-f2.sh render             renders the learning table only
 #   scripts/results-f2.sh render-kept DIR SECTION
 #                                            renders kept earlier runs (DIR/seed*) into SECTION
@@ -42,6 +45,30 @@ freeze() {
   fi
 }
 
+# learn_variant RUNS SECTION SUBCOMMAND SEEDS TITLE EXTRA-ARGS HOW NOTE: the learning runs of the
+# main table with EXTRA-ARGS added (seeds in RUNS/seed*), then the section SECTION from every
+# finished run in RUNS.
+learn_variant() {
+  local runs=$1 section=$2 sub=$3 seeds=$4 title=$5 extra=$6 how=$7 note=$8 demos
+  case "$extra" in *--demos*) demos="" ;; *) demos="--demos $DIR/demos.mcap" ;; esac
+  for s in $seeds; do
+    # shellcheck disable=SC2086
+    $frozen/rtexpo train --checkpoint $DIR/pretrained.ckpt $demos --seed "$s" \
+      --out $runs/seed"$s" $extra --json > $runs/seed"$s".json 2> $runs/seed"$s".log
+    echo "$commit$dirty" > $runs/seed"$s"/commit
+  done
+  {
+    echo "### The same $title (\`$runs\`)"
+    echo
+    done_seeds=$(for f in $runs/seed*/summary.json; do basename "$(dirname "$f")" | sed 's/seed//'; done | sort -n | xargs)
+    echo "\`scripts/results-f2.sh $sub $done_seeds\` (one invocation per seed, run in parallel), i.e. $how"
+    echo "per seed the command of the main table with \`$extra\`. $note"
+    echo
+    python3 scripts/render-f2.py $runs | tail -n +5
+  } > "$OUT"
+  python3 scripts/replace-section.py "$RESULTS" "$section" "$OUT"
+}
+
 render() {
   python3 scripts/render-f2.py runs/f2 > "$OUT"
   python3 scripts/replace-section.py "$RESULTS" F2-LEARN "$OUT"
@@ -65,27 +92,28 @@ case "${1:-learn}" in
     # runs/f2-demosN and the table to the section F2-LEARN-DEMOSN.
     shift
     n=${1:?learn-demos N [SEEDS...]}; shift
-    seeds=${*:-0 1 2}
     runs=runs/f2-demos$n
     freeze
     mkdir -p $runs
     [ -f $runs/demos.mcap ] || $frozen/rtexpo demos --episodes "$n" --seed 0 --out $runs/demos.mcap
-    for s in $seeds; do
-      $frozen/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $runs/demos.mcap --seed "$s" \
-        --out $runs/seed"$s" --json > $runs/seed"$s".json 2> $runs/seed"$s".log
-      echo "$commit$dirty" > $runs/seed"$s"/commit
-    done
-    {
-      echo "### The same with $n demonstrations seeded (\`$runs\`)"
-      echo
-      done_seeds=$(for f in $runs/seed*/summary.json; do basename "$(dirname "$f")" | sed 's/seed//'; done | sort -n | xargs)
-      echo "\`scripts/results-f2.sh learn-demos $n $done_seeds\` (one invocation per seed, run in parallel), i.e. \`rtexpo demos --episodes $n --seed 0 --out $runs/demos.mcap\`"
-      echo "(the first $n of the pretraining demonstrations), then per seed the command of the table above with"
-      echo "\`--demos $runs/demos.mcap\`. The base policy is the same pretrained checkpoint (500 demonstrations)."
-      echo
-      python3 scripts/render-f2.py $runs | tail -n +5
-    } > "$OUT"
-    python3 scripts/replace-section.py "$RESULTS" F2-LEARN-DEMOS$n "$OUT"
+    learn_variant $runs F2-LEARN-DEMOS$n "learn-demos $n" "${*:-0 1 2}" \
+      "with $n demonstrations seeded" "--demos $runs/demos.mcap" \
+      "\`rtexpo demos --episodes $n --seed 0 --out $runs/demos.mcap\` (the first $n of the pretraining demonstrations), then" \
+      "The base policy is the same pretrained checkpoint (500 demonstrations)."
+    ;;
+  learn-utd)
+    # The same runs with U critic steps per update call instead of the config's 20:
+    # scripts/results-f2.sh learn-utd U [SEEDS...]; runs/f2-utdU, section F2-LEARN-UTDU.
+    shift
+    u=${1:?learn-utd U [SEEDS...]}; shift
+    runs=runs/f2-utd$u
+    freeze
+    mkdir -p $runs
+    sed "s/^utd = [0-9]*/utd = $u/" deploy/config/ball_balance.toml > $runs/config.toml
+    grep -q "^utd = $u " $runs/config.toml || { echo "learn-utd: no utd line in the config" >&2; exit 1; }
+    learn_variant $runs F2-LEARN-UTD$u "learn-utd $u" "${*:-0 1 2}" \
+      "with $u critic steps per update call" "--config $runs/config.toml" \
+      "\`$runs/config.toml\` (\`deploy/config/ball_balance.toml\` with \`utd = $u\`), then" ""
     ;;
   render) render ;;
   render-kept)
@@ -189,6 +217,6 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
+  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"

@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rtexpo_nets::bc::{BcBatch, BcConfig, BcTrainer};
 use rtexpo_nets::critic::CriticConfig;
-use rtexpo_nets::{BasePolicy, ChunkRequest, FlowConfig, Normalizer, Stats};
+use rtexpo_nets::{BasePolicy, ChunkRequest, FlowConfig, Forward, Normalizer, Stats};
 use serde::Serialize;
 
 #[derive(clap::Subcommand)]
@@ -40,6 +40,8 @@ struct Row {
     critic_step_ms: f64,
     /// 32 candidates x 10 Euler steps of the ball-balance flow policy (H=16, prefix d=5).
     sample32_ms: f64,
+    /// The same through the burn model's forward (the reference of the fused one).
+    sample32_burn_ms: f64,
     /// 1 candidate x 10 Euler steps.
     sample1_ms: f64,
     /// One prefix-conditioned BC step, batch 64.
@@ -104,15 +106,21 @@ fn bench_backend(name: &'static str, device: Device, iters: usize) -> Result<Row
     };
     let obs = vec![0.1f32; 18];
     let prefix = vec![0.2f32; 5 * 7];
-    let sample32_ms = median_ms(iters, || {
-        let req = ChunkRequest {
-            obs: &obs,
-            prefix: &prefix,
-            n: 32,
-            noise: None,
-        };
-        policy.sample(&[req], &mut rng).expect("sampling");
-    });
+    let mut sample32 = |forward| {
+        median_ms(iters, || {
+            let req = ChunkRequest {
+                obs: &obs,
+                prefix: &prefix,
+                n: 32,
+                noise: None,
+            };
+            policy
+                .sample_with(forward, &[req], &mut rng)
+                .expect("sampling");
+        })
+    };
+    let sample32_ms = sample32(Forward::Fused);
+    let sample32_burn_ms = sample32(Forward::Burn);
     let sample1_ms = median_ms(iters, || {
         let req = ChunkRequest {
             obs: &obs,
@@ -144,6 +152,7 @@ fn bench_backend(name: &'static str, device: Device, iters: usize) -> Result<Row
         backend: name,
         critic_step_ms,
         sample32_ms,
+        sample32_burn_ms,
         sample1_ms,
         bc_step_ms,
     })
@@ -171,13 +180,18 @@ pub fn run(cmd: Command) -> Result<()> {
         return Ok(());
     }
     println!(
-        "| backend | REDQ-10 critic step (B=64, in 120, 3x256 LN) | sample 32 x 10 Euler | sample 1 x 10 Euler | BC step (B=64) |"
+        "| backend | REDQ-10 critic step (B=64, in 120, 3x256 LN) | sample 32 x 10 Euler | same, burn forward | sample 1 x 10 Euler | BC step (B=64) |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms |",
-            r.backend, r.critic_step_ms, r.sample32_ms, r.sample1_ms, r.bc_step_ms
+            "| {} | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms |",
+            r.backend,
+            r.critic_step_ms,
+            r.sample32_ms,
+            r.sample32_burn_ms,
+            r.sample1_ms,
+            r.bc_step_ms
         );
     }
     println!(

@@ -122,28 +122,28 @@ impl FlowConfig {
 /// One mixer block.
 #[derive(Module, Debug)]
 pub struct MixerBlock {
-    token_in: Linear,
-    token_out: Linear,
-    channel_in: Linear,
-    channel_out: Linear,
+    pub(crate) token_in: Linear,
+    pub(crate) token_out: Linear,
+    pub(crate) channel_in: Linear,
+    pub(crate) channel_out: Linear,
     /// adaLN-zero modulation (scale, shift, gate) of the token-mixing branch.
-    adaln_token: Linear,
+    pub(crate) adaln_token: Linear,
     /// adaLN-zero modulation of the channel-mixing branch.
-    adaln_channel: Linear,
+    pub(crate) adaln_channel: Linear,
 }
 
 /// The flow model. See the module docs.
 #[derive(Module, Debug)]
 pub struct FlowModel {
     /// The noisy action's share of the input projection (concat(action, obs) -> C, split).
-    action_proj: Linear,
+    pub(crate) action_proj: Linear,
     /// The observation's share: computed once per observation, shared by candidates and steps.
-    obs_proj: Linear,
-    time_in: Linear,
-    time_out: Linear,
-    blocks: Vec<MixerBlock>,
-    final_adaln: Linear,
-    out_proj: Linear,
+    pub(crate) obs_proj: Linear,
+    pub(crate) time_in: Linear,
+    pub(crate) time_out: Linear,
+    pub(crate) blocks: Vec<MixerBlock>,
+    pub(crate) final_adaln: Linear,
+    pub(crate) out_proj: Linear,
 }
 
 /// Time conditioning of a batch: one embedding for the postfix time `tau` of every example and
@@ -173,9 +173,18 @@ impl TimeCond {
 /// Sinusoidal embedding of flow times `t: [B]` into `dim` channels (periods 4e-3 .. 4).
 pub fn time_embedding(t: Tensor<1>, dim: usize) -> Tensor<2> {
     let device = t.device();
+    let freqs = time_frequencies(dim);
+    let half = freqs.len();
+    let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim(0);
+    let arg = t.unsqueeze_dim(1) * freqs; // [B, half]
+    Tensor::cat(vec![arg.clone().sin(), arg.cos()], 1)
+}
+
+/// The `dim / 2` angular frequencies of [`time_embedding`].
+pub(crate) fn time_frequencies(dim: usize) -> Vec<f32> {
     let half = dim / 2;
     let (min_period, max_period) = (4e-3f32, 4.0f32);
-    let freqs: Vec<f32> = (0..half)
+    (0..half)
         .map(|i| {
             let fraction = if half > 1 {
                 i as f32 / (half - 1) as f32
@@ -185,16 +194,16 @@ pub fn time_embedding(t: Tensor<1>, dim: usize) -> Tensor<2> {
             let period = min_period * (max_period / min_period).powf(fraction);
             2.0 * std::f32::consts::PI / period
         })
-        .collect();
-    let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim(0);
-    let arg = t.unsqueeze_dim(1) * freqs; // [B, half]
-    Tensor::cat(vec![arg.clone().sin(), arg.cos()], 1)
+        .collect()
 }
+
+/// Epsilon of the parameter-free LayerNorm.
+pub(crate) const LAYER_NORM_EPS: f32 = 1e-6;
 
 /// LayerNorm over the last dimension without learned scale or bias.
 fn layer_norm(x: Tensor<3>) -> Tensor<3> {
     let (var, mean) = x.clone().var_mean_bias(2);
-    (x - mean) / var.add_scalar(1e-6).sqrt()
+    (x - mean) / var.add_scalar(LAYER_NORM_EPS).sqrt()
 }
 
 impl FlowModel {

@@ -8,10 +8,11 @@ pub mod critic;
 pub mod device;
 pub mod edit;
 pub mod flow;
+pub mod fused;
 pub mod normalize;
 pub mod policy;
 pub mod select;
 
 pub use flow::{FlowConfig, FlowModel};
 pub use normalize::{Normalizer, Stats};
-pub use policy::{BasePolicy, ChunkRequest, Chunks, GuidedRequest};
+pub use policy::{BasePolicy, ChunkRequest, Chunks, Forward, GuidedRequest};

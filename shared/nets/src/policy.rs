@@ -16,6 +16,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 
 use crate::flow::{FlowConfig, FlowModel};
+use crate::fused::{FusedFlow, Scratch};
 use crate::normalize::Normalizer;
 
 /// Largest guidance weight of guided inpainting (beta in Black et al. 2025).
@@ -55,6 +56,15 @@ pub struct Chunks {
     pub actions: Vec<f32>,
     /// The initial noise each candidate was integrated from (normalized action space).
     pub noise: Vec<f32>,
+}
+
+/// The forward pass that sampling integrates with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Forward {
+    /// [`crate::fused`]: no autodiff, fused elementwise passes.
+    Fused,
+    /// The burn model's `forward`, as training runs it.
+    Burn,
 }
 
 /// The flow policy and everything needed to use it on raw observations and actions.
@@ -148,8 +158,20 @@ impl BasePolicy {
 
     /// Prefix-conditioned sampling (training-time RTC) of several requests in one batched call:
     /// each observation is encoded once and shared by its candidates and all Euler steps.
+    /// Runs the fused forward ([`crate::fused`]).
     pub fn sample(
         &self,
+        requests: &[ChunkRequest],
+        rng: &mut impl Rng,
+    ) -> anyhow::Result<Vec<Chunks>> {
+        self.sample_with(Forward::Fused, requests, rng)
+    }
+
+    /// [`Self::sample`] with the forward pass of choice: the fused one, or the burn model's
+    /// (the reference the fused one is tested and benchmarked against).
+    pub fn sample_with(
+        &self,
+        forward: Forward,
         requests: &[ChunkRequest],
         rng: &mut impl Rng,
     ) -> anyhow::Result<Vec<Chunks>> {
@@ -171,7 +193,7 @@ impl BasePolicy {
             self.norm.action.normalize(&mut p);
             p.resize(h * a, 0.0);
             for _ in 0..req.n {
-                row_of.push(r as i64);
+                row_of.push(r);
                 prefix.extend_from_slice(&p);
                 mask.extend((0..h).map(|i| if i < d { 1.0f32 } else { 0.0 }));
             }
@@ -190,27 +212,47 @@ impl BasePolicy {
                 })
                 .collect());
         }
-        let device = self.device();
-        let obs = self.obs_tensor(requests.iter().map(|r| r.obs), &device);
-        let rows = Tensor::<1, Int>::from_data(TensorData::new(row_of, [b]), &device);
-        let obs_emb = self.model.encode_obs(obs).select(0, rows);
-        let prefix = Tensor::<3>::from_data(TensorData::new(prefix, [b, h, a]), &device);
-        let mask = Tensor::<3>::from_data(TensorData::new(mask, [b, h, 1]), &device);
-        let keep = mask.clone().neg().add_scalar(1.0);
-        let clean_prefix = prefix * mask.clone();
-        let mut x = Tensor::<3>::from_data(TensorData::new(noise.clone(), [b, h, a]), &device);
-        let dt = 1.0 / self.flow_steps as f32;
-        for k in 0..self.flow_steps {
-            x = x * keep.clone() + clean_prefix.clone();
-            let tau = Tensor::<1>::full([b], k as f32 * dt, &device);
-            let v = self
-                .model
-                .forward(obs_emb.clone(), x.clone(), tau, mask.clone());
-            x = x - v * dt;
-        }
-        let mut out: Vec<f32> = x
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading the sampled chunk: {e:?}"))?;
+        let mut obs: Vec<f32> = requests
+            .iter()
+            .flat_map(|r| r.obs.iter().copied())
+            .collect();
+        self.norm.obs(&mut obs);
+        let x = match forward {
+            Forward::Fused => {
+                let fused = FusedFlow::new(&self.model);
+                let per_request = fused.encode_obs(&obs);
+                let c = per_request.len() / requests.len();
+                let obs_emb: Vec<f32> = row_of
+                    .iter()
+                    .flat_map(|&r| per_request[r * c..(r + 1) * c].iter().copied())
+                    .collect();
+                let mut scratch = Scratch::default();
+                self.integrate(noise.clone(), &prefix, &mask, |x, tau| {
+                    Ok(fused.velocity(&obs_emb, x, tau, &mask, &mut scratch))
+                })?
+            }
+            Forward::Burn => {
+                let device = self.device();
+                let obs = Tensor::from_data(
+                    TensorData::new(obs, [requests.len(), self.config.obs_dim]),
+                    &device,
+                );
+                let rows: Vec<i64> = row_of.iter().map(|&r| r as i64).collect();
+                let rows = Tensor::<1, Int>::from_data(TensorData::new(rows, [b]), &device);
+                let obs_emb = self.model.encode_obs(obs).select(0, rows);
+                let mask_t =
+                    Tensor::<3>::from_data(TensorData::new(mask.clone(), [b, h, 1]), &device);
+                self.integrate(noise.clone(), &prefix, &mask, |x, tau| {
+                    let x = Tensor::<3>::from_data(TensorData::new(x.to_vec(), [b, h, a]), &device);
+                    let tau = Tensor::<1>::full([b], tau, &device);
+                    self.model
+                        .forward(obs_emb.clone(), x, tau, mask_t.clone())
+                        .try_into_vec_as::<f32>()
+                        .map_err(|e| anyhow::anyhow!("reading the velocity: {e:?}"))
+                })?
+            }
+        };
+        let mut out = x;
         self.norm.action.denormalize(&mut out);
         // Split per request; the prefix positions hold the caller's actions exactly.
         let mut chunks = Vec::with_capacity(requests.len());
@@ -227,6 +269,33 @@ impl BasePolicy {
             offset += req.n * len;
         }
         Ok(chunks)
+    }
+
+    /// Euler integration from `noise` (tau = 0) to tau = 1, the prefix tokens (mask 1) held at
+    /// their clean values before every step: `x <- x - dtau v(x, tau)`.
+    fn integrate(
+        &self,
+        mut x: Vec<f32>,
+        clean_prefix: &[f32],
+        mask: &[f32],
+        mut velocity: impl FnMut(&[f32], f32) -> anyhow::Result<Vec<f32>>,
+    ) -> anyhow::Result<Vec<f32>> {
+        let a = self.config.action_dim;
+        let dt = 1.0 / self.flow_steps as f32;
+        for k in 0..self.flow_steps {
+            for ((token, clean), &m) in x
+                .chunks_exact_mut(a)
+                .zip(clean_prefix.chunks_exact(a))
+                .zip(mask)
+            {
+                if m == 1.0 {
+                    token.copy_from_slice(clean);
+                }
+            }
+            let v = velocity(&x, k as f32 * dt)?;
+            x.iter_mut().zip(&v).for_each(|(x, v)| *x -= v * dt);
+        }
+        Ok(x)
     }
 
     /// Guided inpainting (inference-time RTC).

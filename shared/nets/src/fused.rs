@@ -1,0 +1,579 @@
+//! The flow model's forward pass for sampling, on plain `f32` buffers.
+//!
+//! The same network and weights as [`FlowModel::forward`], without autodiff and with the
+//! elementwise work fused into single passes: LayerNorm with its adaLN modulation, bias with
+//! GELU (a vectorizable rational erf, within 5e-7 of libm's), gate with residual. The token-mixing
+//! MLP multiplies each example's `[H, C]` tokens from the left, so nothing is transposed. The
+//! matmuls go to `gemm`, the kernel burn's CPU backend calls, with the same threading rule.
+//!
+//! [`BasePolicy::sample`](crate::BasePolicy::sample) integrates with this forward; training and
+//! guided sampling, which need gradients, use the burn model. The tests pin both to the same
+//! velocities.
+
+use burn::nn::Linear;
+use burn::prelude::*;
+
+use crate::flow::{FlowModel, LAYER_NORM_EPS, MixerBlock, time_frequencies};
+
+/// A dense layer's weights: `y = x W + b`, `W` row-major `[inputs, outputs]` as burn stores it.
+struct Dense {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.try_into_vec_as::<f32>().expect("f32 weights")
+}
+
+impl Dense {
+    fn new(layer: &Linear) -> Self {
+        let [inputs, outputs] = layer.weight.dims();
+        Self {
+            w: values(layer.weight.val()),
+            b: match &layer.bias {
+                Some(b) => values(b.val()),
+                None => vec![0.0; outputs],
+            },
+            inputs,
+            outputs,
+        }
+    }
+
+    /// `out[r] = x[r] W + b` for every row of `x`.
+    fn forward(&self, x: &[f32], out: &mut [f32]) {
+        let rows = x.len() / self.inputs;
+        let out = &mut out[..rows * self.outputs];
+        for row in out.chunks_exact_mut(self.outputs) {
+            row.copy_from_slice(&self.b);
+        }
+        let (k, n) = (self.inputs, self.outputs);
+        matmul_add(
+            out,
+            n,
+            Operand::new(x, rows, k, k, 1),
+            Operand::new(&self.w, k, n, n, 1),
+        );
+    }
+}
+
+/// A strided `rows x cols` view of a buffer.
+struct Operand<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> Operand<'a> {
+    fn new(
+        data: &'a [f32],
+        rows: usize,
+        cols: usize,
+        row_stride: usize,
+        col_stride: usize,
+    ) -> Self {
+        let last = (rows - 1) * row_stride + (cols - 1) * col_stride;
+        assert!(last < data.len(), "matmul operand out of bounds");
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride,
+        }
+    }
+}
+
+/// `dst += lhs rhs`, `dst` row-major with `dst_stride` between rows. Large products run on all
+/// threads, as burn's CPU backend does (its threshold: 192^3 multiply-adds).
+fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    assert_eq!(rhs.rows, k, "matmul inner dimensions");
+    assert!(
+        (m - 1) * dst_stride + n <= dst.len(),
+        "matmul output out of bounds"
+    );
+    let parallelism = if m * n * k >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the asserts above keep every index of the three views inside its slice, and `dst`
+    // is borrowed mutably, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_stride as isize,
+            true,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// `erf(x)` as an odd rational function on `[-4, 4]` (`|erf(4)| = 1` in f32), within 5e-7 of
+/// libm's `erff`. Branch-free, so loops over it vectorize.
+#[inline(always)]
+fn erf(x: f32) -> f32 {
+    const P: [f32; 7] = [
+        -1.609_603_3e-2,
+        -2.954_6e-3,
+        -7.349_906_3e-4,
+        -5.692_506_4e-5,
+        -2.101_024e-6,
+        2.770_681_4e-8,
+        -2.726_142_3e-10,
+    ];
+    const Q: [f32; 5] = [
+        -1.426_474e-2,
+        -7.373_329e-3,
+        -1.682_827e-3,
+        -2.133_740_6e-4,
+        -1.456_607_2e-5,
+    ];
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let p = P.iter().rev().fold(0.0, |acc, &c| acc * x2 + c);
+    let q = Q.iter().rev().fold(0.0, |acc, &c| acc * x2 + c);
+    x * p / q
+}
+
+/// Exact GELU, `x (1 + erf(x / sqrt 2)) / 2`, in place; 8 lanes wide where the CPU has AVX2
+/// (the same arithmetic, so the same results).
+fn gelu(x: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2.
+        return unsafe { gelu_avx2(x) };
+    }
+    gelu_portable(x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gelu_avx2(x: &mut [f32]) {
+    gelu_portable(x)
+}
+
+#[inline(always)]
+fn gelu_portable(x: &mut [f32]) {
+    for v in x {
+        *v = *v * (erf(*v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5;
+    }
+}
+
+fn silu(x: &mut [f32]) {
+    for v in x {
+        *v /= 1.0 + (-*v).exp();
+    }
+}
+
+/// The adaLN outputs of one flow time: per block (token branch, channel branch), each
+/// `[scale, shift, gate]` of `C` values, and the final `[scale, shift]`.
+struct Modulation {
+    blocks: Vec<(Vec<f32>, Vec<f32>)>,
+    last: Vec<f32>,
+}
+
+struct Block {
+    token_in: Dense,
+    token_out: Dense,
+    channel_in: Dense,
+    channel_out: Dense,
+    adaln_token: Dense,
+    adaln_channel: Dense,
+}
+
+impl Block {
+    fn new(block: &MixerBlock) -> Self {
+        Self {
+            token_in: Dense::new(&block.token_in),
+            token_out: Dense::new(&block.token_out),
+            channel_in: Dense::new(&block.channel_in),
+            channel_out: Dense::new(&block.channel_out),
+            adaln_token: Dense::new(&block.adaln_token),
+            adaln_channel: Dense::new(&block.adaln_channel),
+        }
+    }
+}
+
+/// Buffers of one forward pass, reused across Euler steps.
+#[derive(Default)]
+pub struct Scratch {
+    h: Vec<f32>,
+    y: Vec<f32>,
+    hidden: Vec<f32>,
+    token: Vec<f32>,
+}
+
+/// The flow model's weights laid out for [`FusedFlow::velocity`].
+pub struct FusedFlow {
+    channels: usize,
+    horizon: usize,
+    action_dim: usize,
+    freqs: Vec<f32>,
+    action_proj: Dense,
+    obs_proj: Dense,
+    time_in: Dense,
+    time_out: Dense,
+    blocks: Vec<Block>,
+    final_adaln: Dense,
+    out_proj: Dense,
+    /// The modulation of prefix tokens (flow time 1), the same at every step.
+    prefix: Modulation,
+}
+
+impl FusedFlow {
+    /// Copies the model's current weights.
+    pub fn new(model: &FlowModel) -> Self {
+        let [action_dim, channels] = model.action_proj.weight.dims();
+        let [horizon, _] = model.blocks[0].token_in.weight.dims();
+        let mut fused = Self {
+            channels,
+            horizon,
+            action_dim,
+            freqs: time_frequencies(channels),
+            action_proj: Dense::new(&model.action_proj),
+            obs_proj: Dense::new(&model.obs_proj),
+            time_in: Dense::new(&model.time_in),
+            time_out: Dense::new(&model.time_out),
+            blocks: model.blocks.iter().map(Block::new).collect(),
+            final_adaln: Dense::new(&model.final_adaln),
+            out_proj: Dense::new(&model.out_proj),
+            prefix: Modulation {
+                blocks: vec![],
+                last: vec![],
+            },
+        };
+        fused.prefix = fused.modulation(1.0);
+        fused
+    }
+
+    /// Observation embeddings `[R, C]` of normalized observations `[R, O]`.
+    pub fn encode_obs(&self, obs: &[f32]) -> Vec<f32> {
+        let rows = obs.len() / self.obs_proj.inputs;
+        let mut out = vec![0.0; rows * self.channels];
+        self.obs_proj.forward(obs, &mut out);
+        out
+    }
+
+    fn modulation(&self, tau: f32) -> Modulation {
+        let c = self.channels;
+        let half = c / 2;
+        let mut emb = vec![0.0; c];
+        for (i, f) in self.freqs.iter().enumerate() {
+            let arg = tau * f;
+            emb[i] = arg.sin();
+            emb[half + i] = arg.cos();
+        }
+        let mut t = vec![0.0; c];
+        self.time_in.forward(&emb, &mut t);
+        silu(&mut t);
+        self.time_out.forward(&t, &mut emb);
+        silu(&mut emb);
+        let apply = |layer: &Dense| {
+            let mut out = vec![0.0; layer.outputs];
+            layer.forward(&emb, &mut out);
+            out
+        };
+        Modulation {
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| (apply(&b.adaln_token), apply(&b.adaln_channel)))
+                .collect(),
+            last: apply(&self.final_adaln),
+        }
+    }
+
+    /// The velocity `v: [B, H, A]` at postfix flow time `tau` (the same for every example).
+    ///
+    /// - `obs_emb`: `[B, C]` from [`Self::encode_obs`] (rows may repeat across candidates).
+    /// - `x`: `[B, H, A]`, the noisy chunk (prefix tokens already clean).
+    /// - `prefix_mask`: `[B, H]`, 1 on prefix tokens (their flow time is 1).
+    pub fn velocity(
+        &self,
+        obs_emb: &[f32],
+        x: &[f32],
+        tau: f32,
+        prefix_mask: &[f32],
+        s: &mut Scratch,
+    ) -> Vec<f32> {
+        let (c, h) = (self.channels, self.horizon);
+        let rows = prefix_mask.len();
+        let batch = rows / h;
+        assert_eq!(x.len(), rows * self.action_dim, "chunk size");
+        assert_eq!(obs_emb.len(), batch * c, "observation embedding size");
+        let post = self.modulation(tau);
+        s.h.resize(rows * c, 0.0);
+        s.y.resize(rows * c, 0.0);
+        s.hidden
+            .resize(rows * self.blocks[0].channel_in.outputs, 0.0);
+        s.token
+            .resize(self.blocks[0].token_in.outputs * batch * c, 0.0);
+
+        self.action_proj.forward(x, &mut s.h);
+        for (tokens, emb) in s.h.chunks_exact_mut(h * c).zip(obs_emb.chunks_exact(c)) {
+            for row in tokens.chunks_exact_mut(c) {
+                row.iter_mut().zip(emb).for_each(|(v, e)| *v += e);
+            }
+        }
+        let m = Blend {
+            mask: prefix_mask,
+            channels: c,
+        };
+        for (i, block) in self.blocks.iter().enumerate() {
+            let (post_token, post_channel) = &post.blocks[i];
+            let (pre_token, pre_channel) = &self.prefix.blocks[i];
+            // Token mixing: the normalized tokens are written token-major, `[H, B C]`, so the MLP
+            // across tokens is two matmuls from the left over all examples at once:
+            // `[T, B C] = W_in^T [H, B C]`, then `[H, B C] = W_out^T [T, B C]`.
+            let token_major = |r: usize| (r % h) * batch + r / h;
+            m.norm_modulate(&s.h, post_token, pre_token, &mut s.y, token_major);
+            let (t, bc) = (block.token_in.outputs, batch * c);
+            fill_rows(&mut s.token, &block.token_in.b, bc);
+            matmul_add(
+                &mut s.token,
+                bc,
+                Operand::new(&block.token_in.w, t, h, 1, t),
+                Operand::new(&s.y, h, bc, bc, 1),
+            );
+            gelu(&mut s.token);
+            fill_rows(&mut s.y, &block.token_out.b, bc);
+            matmul_add(
+                &mut s.y,
+                bc,
+                Operand::new(&block.token_out.w, h, t, 1, h),
+                Operand::new(&s.token, t, bc, bc, 1),
+            );
+            m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major);
+            // Channel mixing: one [B H, C] x [C, hidden] x [hidden, C] MLP.
+            m.norm_modulate(&s.h, post_channel, pre_channel, &mut s.y, same_row);
+            block.channel_in.forward(&s.y, &mut s.hidden);
+            gelu(&mut s.hidden);
+            block.channel_out.forward(&s.hidden, &mut s.y);
+            m.gate_add(&mut s.h, &s.y, post_channel, pre_channel, same_row);
+        }
+        m.norm_modulate(&s.h, &post.last, &self.prefix.last, &mut s.y, same_row);
+        let mut v = vec![0.0; rows * self.action_dim];
+        self.out_proj.forward(&s.y, &mut v);
+        v
+    }
+}
+
+/// The row layout of an example-major `[B H, C]` buffer.
+fn same_row(r: usize) -> usize {
+    r
+}
+
+/// Sets every row of a `[rows, cols]` buffer to its row's value of `per_row`.
+fn fill_rows(buf: &mut [f32], per_row: &[f32], cols: usize) {
+    for (row, &v) in buf.chunks_exact_mut(cols).zip(per_row) {
+        row.fill(v);
+    }
+}
+
+/// Per-token adaLN modulation: a token with prefix-mask value `m` gets
+/// `post + m (pre - post)` (as [`FlowModel::forward`] blends them).
+struct Blend<'a> {
+    mask: &'a [f32],
+    channels: usize,
+}
+
+impl Blend<'_> {
+    /// The `part`-th `C` values of a token's modulation.
+    fn part<'b>(&self, m: f32, post: &'b [f32], pre: &'b [f32], part: usize, out: &'b mut [f32]) {
+        let range = part * self.channels..(part + 1) * self.channels;
+        for ((o, &a), &b) in out.iter_mut().zip(&post[range.clone()]).zip(&pre[range]) {
+            *o = a + m * (b - a);
+        }
+    }
+
+    /// `out[to(r)] = LN(x[r]) (1 + scale_r) + shift_r` for the rows `r` of `x`.
+    fn norm_modulate(
+        &self,
+        x: &[f32],
+        post: &[f32],
+        pre: &[f32],
+        out: &mut [f32],
+        to: impl Fn(usize) -> usize,
+    ) {
+        let c = self.channels;
+        let (mut scale, mut shift) = (vec![0.0; c], vec![0.0; c]);
+        for (r, (row, &m)) in x.chunks_exact(c).zip(self.mask).enumerate() {
+            let o = &mut out[to(r) * c..(to(r) + 1) * c];
+            self.part(m, post, pre, 0, &mut scale);
+            self.part(m, post, pre, 1, &mut shift);
+            let mean = row.iter().sum::<f32>() / c as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
+            let inv = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+            for (((o, &v), &sc), &sh) in o.iter_mut().zip(row).zip(&scale).zip(&shift) {
+                *o = (v - mean) * inv * (sc + 1.0) + sh;
+            }
+        }
+    }
+
+    /// `x[r] += gate_r y[from(r)]` for the rows `r` of `x`.
+    fn gate_add(
+        &self,
+        x: &mut [f32],
+        y: &[f32],
+        post: &[f32],
+        pre: &[f32],
+        from: impl Fn(usize) -> usize,
+    ) {
+        let c = self.channels;
+        let mut gate = vec![0.0; c];
+        for (r, (row, &m)) in x.chunks_exact_mut(c).zip(self.mask).enumerate() {
+            let y = &y[from(r) * c..(from(r) + 1) * c];
+            self.part(m, post, pre, 2, &mut gate);
+            for ((v, &y), &g) in row.iter_mut().zip(y).zip(&gate) {
+                *v += g * y;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flow::FlowConfig;
+    use burn::nn::LinearConfig;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn erf_matches_libm() {
+        let device = Device::flex();
+        let xs: Vec<f32> = (-60_000..=60_000).map(|i| i as f32 * 1e-4).collect();
+        let n = xs.len();
+        let reference =
+            values(Tensor::<1>::from_data(TensorData::new(xs.clone(), [n]), &device).erf());
+        let worst = xs
+            .iter()
+            .zip(&reference)
+            .map(|(&x, &r)| (erf(x) - r).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 5e-7, "max |erf - libm erff| = {worst}");
+    }
+
+    /// A model whose adaLN layers are not zero, so every block and modulation is exercised.
+    fn busy_model(config: &FlowConfig, device: &Device) -> FlowModel {
+        let mut model = config.init(device);
+        let c = config.channel_dim;
+        for block in &mut model.blocks {
+            block.adaln_token = LinearConfig::new(c, 3 * c).init(device);
+            block.adaln_channel = LinearConfig::new(c, 3 * c).init(device);
+        }
+        model.final_adaln = LinearConfig::new(c, 2 * c).init(device);
+        model
+    }
+
+    #[test]
+    fn fused_velocity_matches_the_burn_forward() {
+        let device = Device::flex();
+        let mut config = FlowConfig::new(5, 3, 8);
+        config.channel_dim = 32;
+        config.channel_hidden_dim = 48;
+        config.token_hidden_dim = 12;
+        config.num_blocks = 2;
+        let model = busy_model(&config, &device);
+        let fused = FusedFlow::new(&model);
+        let (b, h, a) = (6, 8, 3);
+        let obs = Tensor::<2>::random([b, 5], Distribution::Normal(0.0, 1.0), &device);
+        let x = Tensor::<3>::random([b, h, a], Distribution::Normal(0.0, 1.0), &device);
+        // Examples with 0, 1, .. prefix tokens.
+        let mask: Vec<f32> = (0..b)
+            .flat_map(|e| (0..h).map(move |i| if i < e { 1.0 } else { 0.0 }))
+            .collect();
+        let tau = 0.3;
+        let expected = values(model.forward(
+            model.encode_obs(obs.clone()),
+            x.clone(),
+            Tensor::<1>::full([b], tau, &device),
+            Tensor::<3>::from_data(TensorData::new(mask.clone(), [b, h, 1]), &device),
+        ));
+        let obs_emb = fused.encode_obs(&values(obs));
+        let got = fused.velocity(&obs_emb, &values(x), tau, &mask, &mut Scratch::default());
+        let scale = expected.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
+        let worst = expected
+            .iter()
+            .zip(&got)
+            .map(|(e, g)| (e - g).abs())
+            .fold(0.0f32, f32::max);
+        assert!(scale > 0.1, "a velocity of real size (max |v| = {scale})");
+        assert!(
+            worst < 1e-5 * scale.max(1.0),
+            "max |fused - burn| = {worst} (max |v| = {scale})"
+        );
+    }
+
+    #[test]
+    fn fused_sampling_matches_burn_sampling() {
+        use crate::{BasePolicy, ChunkRequest, Forward, Normalizer, Stats};
+        use rand::SeedableRng;
+        let device = Device::flex();
+        let config = FlowConfig::new(4, 2, 16);
+        let policy = BasePolicy {
+            model: busy_model(&config, &device),
+            norm: Normalizer {
+                obs: Stats::identity(4),
+                action: Stats::identity(2),
+            },
+            config,
+            flow_steps: 10,
+        };
+        let (obs_a, obs_b) = ([0.3, -0.2, 0.5, 1.0], [-1.0, 0.1, 0.0, 0.4]);
+        let prefix = [0.5, -0.5, 0.25, 0.0, 0.1, 0.2];
+        let requests = [
+            ChunkRequest {
+                obs: &obs_a,
+                prefix: &prefix,
+                n: 3,
+                noise: None,
+            },
+            ChunkRequest {
+                obs: &obs_b,
+                prefix: &[],
+                n: 2,
+                noise: None,
+            },
+        ];
+        let sample = |forward| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            policy.sample_with(forward, &requests, &mut rng).unwrap()
+        };
+        let (fused, burn) = (sample(Forward::Fused), sample(Forward::Burn));
+        for (f, b) in fused.iter().zip(&burn) {
+            assert_eq!(f.noise, b.noise);
+            let worst = f
+                .actions
+                .iter()
+                .zip(&b.actions)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "max |fused - burn| over the chunks = {worst}");
+        }
+        assert_eq!(
+            &fused[0].actions[..6],
+            &prefix,
+            "the prefix is held exactly"
+        );
+    }
+}
