@@ -14,6 +14,8 @@
 #   scripts/results-f2.sh render             renders the learning table only
 #   scripts/results-f2.sh render-kept DIR SECTION
 #                                            renders kept earlier runs (DIR/seed*) into SECTION
+#   scripts/results-f2.sh nets               rtexpo bench nets: the fused sampling forward
+#                                            against the burn forward
 #   scripts/results-f2.sh bench              rtexpo bench system (table + JSON)
 #   scripts/results-f2.sh wallclock [SECS]   wall-clock mode, 100 ms injected latency, d = 5
 #   scripts/results-f2.sh diagnose SEED      the fine-tuned run's execution-time system in-process
@@ -130,6 +132,18 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$OUT"
     ;;
+  nets)
+    {
+      echo "### The sampling forward: fused against burn (\`rtexpo bench nets\`)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh nets\`; nothing else running. \`sample 32 x 10"
+      echo "Euler\` is \`BasePolicy::sample\` (the fused forward of \`shared/nets/src/fused.rs\`); \`same, burn"
+      echo "forward\` integrates the same request with the burn model's forward, in the same process."
+      echo
+      $BIN/rtexpo bench nets 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-NETS "$OUT"
+    ;;
   bench)
     {
       echo "### \`rtexpo bench system\`"
@@ -217,6 +231,6 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
+  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | nets | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"
