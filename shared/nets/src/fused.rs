@@ -56,6 +56,20 @@ impl Dense {
             Operand::new(&self.w, k, n, n, 1),
         );
     }
+
+    /// The layer applied to the columns of `x: [inputs, cols]`:
+    /// `out[o, j] = sum_i W[i, o] x[i, j] + b[o]`, so `out: [outputs, cols]`.
+    fn forward_left(&self, x: &[f32], cols: usize, out: &mut [f32]) {
+        let (k, m) = (self.inputs, self.outputs);
+        let out = &mut out[..m * cols];
+        fill_rows(out, &self.b, cols);
+        matmul_add(
+            out,
+            cols,
+            Operand::new(&self.w, m, k, 1, m),
+            Operand::new(x, k, cols, cols, 1),
+        );
+    }
 }
 
 /// A strided `rows x cols` view of a buffer.
@@ -347,22 +361,10 @@ impl FusedFlow {
             // `[T, B C] = W_in^T [H, B C]`, then `[H, B C] = W_out^T [T, B C]`.
             let token_major = |r: usize| (r % h) * batch + r / h;
             m.norm_modulate(&s.h, post_token, pre_token, &mut s.y, token_major);
-            let (t, bc) = (block.token_in.outputs, batch * c);
-            fill_rows(&mut s.token, &block.token_in.b, bc);
-            matmul_add(
-                &mut s.token,
-                bc,
-                Operand::new(&block.token_in.w, t, h, 1, t),
-                Operand::new(&s.y, h, bc, bc, 1),
-            );
+            let bc = batch * c;
+            block.token_in.forward_left(&s.y, bc, &mut s.token);
             gelu(&mut s.token);
-            fill_rows(&mut s.y, &block.token_out.b, bc);
-            matmul_add(
-                &mut s.y,
-                bc,
-                Operand::new(&block.token_out.w, h, t, 1, h),
-                Operand::new(&s.token, t, bc, bc, 1),
-            );
+            block.token_out.forward_left(&s.token, bc, &mut s.y);
             m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major);
             // Channel mixing: one [B H, C] x [C, hidden] x [hidden, C] MLP.
             m.norm_modulate(&s.h, post_channel, pre_channel, &mut s.y, same_row);
