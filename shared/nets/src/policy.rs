@@ -150,10 +150,16 @@ impl BasePolicy {
 
     /// Normalized observations `[R, O]` of several requests.
     fn obs_tensor<'a>(&self, obs: impl Iterator<Item = &'a [f32]>, device: &Device) -> Tensor<2> {
-        let mut rows: Vec<f32> = obs.flat_map(|o| o.iter().copied()).collect();
+        let rows = self.normalized_obs(obs);
         let r = rows.len() / self.config.obs_dim;
-        self.norm.obs(&mut rows);
         Tensor::from_data(TensorData::new(rows, [r, self.config.obs_dim]), device)
+    }
+
+    /// Normalized observations of several requests, row after row.
+    fn normalized_obs<'a>(&self, obs: impl Iterator<Item = &'a [f32]>) -> Vec<f32> {
+        let mut rows: Vec<f32> = obs.flat_map(|o| o.iter().copied()).collect();
+        self.norm.obs(&mut rows);
+        rows
     }
 
     /// Prefix-conditioned sampling (training-time RTC) of several requests in one batched call:
@@ -212,15 +218,11 @@ impl BasePolicy {
                 })
                 .collect());
         }
-        let mut obs: Vec<f32> = requests
-            .iter()
-            .flat_map(|r| r.obs.iter().copied())
-            .collect();
-        self.norm.obs(&mut obs);
-        let x = match forward {
+        let mut out = match forward {
             Forward::Fused => {
                 let fused = FusedFlow::new(&self.model);
-                let per_request = fused.encode_obs(&obs);
+                let per_request =
+                    fused.encode_obs(&self.normalized_obs(requests.iter().map(|r| r.obs)));
                 let c = per_request.len() / requests.len();
                 let obs_emb: Vec<f32> = row_of
                     .iter()
@@ -233,10 +235,7 @@ impl BasePolicy {
             }
             Forward::Burn => {
                 let device = self.device();
-                let obs = Tensor::from_data(
-                    TensorData::new(obs, [requests.len(), self.config.obs_dim]),
-                    &device,
-                );
+                let obs = self.obs_tensor(requests.iter().map(|r| r.obs), &device);
                 let rows: Vec<i64> = row_of.iter().map(|&r| r as i64).collect();
                 let rows = Tensor::<1, Int>::from_data(TensorData::new(rows, [b]), &device);
                 let obs_emb = self.model.encode_obs(obs).select(0, rows);
@@ -252,7 +251,6 @@ impl BasePolicy {
                 })?
             }
         };
-        let mut out = x;
         self.norm.action.denormalize(&mut out);
         // Split per request; the prefix positions hold the caller's actions exactly.
         let mut chunks = Vec::with_capacity(requests.len());
