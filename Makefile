@@ -20,12 +20,15 @@ CKPT    := $(TASKDIR)/pretrained.ckpt
 GRID    ?= quick
 JOBS    ?= 2
 METHOD  ?= rt-expo-ft
+# A task configuration file instead of the embedded deploy/config/$(TASK).toml (empty: embedded).
+CONFIG  ?=
 
 ## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
 ## inference server and $(ACTORS) actor(s) -> evaluation table. Ctrl-C stops all cleanly.
 run: $(CKPT)
 	$(BIN) train --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --actors $(ACTORS) \
-		--seed $(SEED) --method $(METHOD) --out $(TASKDIR)/train-seed$(SEED)
+		--seed $(SEED) --method $(METHOD) $(if $(CONFIG),--config $(CONFIG)) \
+		--out $(TASKDIR)/train-seed$(SEED)
 
 ## eval: the pretrained policy alone, every execution mode, d = 0 and the task's delay
 ## (C from the task's config)
