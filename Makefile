@@ -20,7 +20,8 @@ CKPT    := $(TASKDIR)/pretrained.ckpt
 GRID    ?= quick
 JOBS    ?= 2
 METHOD  ?= rt-expo-ft
-# A task configuration file instead of the embedded deploy/config/$(TASK).toml (empty: embedded).
+# A task configuration file for `make run`'s training instead of the embedded
+# deploy/config/$(TASK).toml (empty: embedded). Demos and pretraining use the embedded one.
 CONFIG  ?=
 
 ## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
