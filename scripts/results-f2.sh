@@ -11,6 +11,10 @@
 #   scripts/results-f2.sh learn-utd U [SEEDS...]
 #                                            the same runs with U critic steps per update call
 #                                            (runs/f2-utdU, section F2-LEARN-UTDU)
+#   scripts/results-f2.sh learn-edits U E [SEEDS...]
+#                                            the same with U critic steps and E edit-policy and
+#                                            temperature steps per update call
+#                                            (runs/f2-utdU-editsE, section F2-LEARN-UTDU-EDITSE)
 #   scripts/results-f2.sh render             renders the learning table only
 #   scripts/results-f2.sh render-kept DIR SECTION
 #                                            renders kept earlier runs (DIR/seed*) into SECTION
@@ -116,6 +120,22 @@ case "${1:-learn}" in
     learn_variant $runs F2-LEARN-UTD$u "learn-utd $u" "${*:-0 1 2}" \
       "with $u critic steps per update call" "--config $runs/config.toml" \
       "\`$runs/config.toml\` (\`deploy/config/ball_balance.toml\` with \`utd = $u\`), then" ""
+    ;;
+  learn-edits)
+    # The same runs with U critic steps and E edit-policy (and temperature) steps per update
+    # call instead of the config's 20 and 1: scripts/results-f2.sh learn-edits U E [SEEDS...].
+    shift
+    u=${1:?learn-edits U E [SEEDS...]}; e=${2:?learn-edits U E [SEEDS...]}; shift 2
+    runs=runs/f2-utd$u-edits$e
+    freeze
+    mkdir -p $runs
+    sed -e "s/^utd = [0-9]*/utd = $u/" -e "s/^edit_steps = [0-9]*/edit_steps = $e/" \
+      deploy/config/ball_balance.toml > $runs/config.toml
+    grep -q "^utd = $u " $runs/config.toml && grep -q "^edit_steps = $e " $runs/config.toml ||
+      { echo "learn-edits: no utd or edit_steps line in the config" >&2; exit 1; }
+    learn_variant $runs F2-LEARN-UTD$u-EDITS$e "learn-edits $u $e" "${*:-0 1 2}" \
+      "with $u critic steps and $e edit-policy steps per update call" "--config $runs/config.toml" \
+      "\`$runs/config.toml\` (\`deploy/config/ball_balance.toml\` with \`utd = $u\` and \`edit_steps = $e\`), then" ""
     ;;
   render) render ;;
   render-kept)
@@ -231,6 +251,6 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | nets | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
+  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | learn-edits U E [SEEDS..] | nets | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"
