@@ -25,6 +25,9 @@
 #   scripts/results-f2.sh diagnose SEED      the fine-tuned run's execution-time system in-process
 #                                            (edit + Q selection vs Q selection among base
 #                                            candidates vs one base sample), 30 episodes each
+#   scripts/results-f2.sh diagnose-runs RUN...
+#                                            the same for the final weights of each run
+#                                            directory RUN (section F2-DIAGNOSE-RUNS)
 #   scripts/results-f2.sh oracle NETS...     rtexpo oracle: how the critics NETS (actor.nets
 #                                            files) rank the base candidates of chunks 0 and 1
 #                                            against the outcomes they lead to
@@ -223,6 +226,28 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-DIAGNOSE "$OUT"
     ;;
+  diagnose-runs)
+    shift
+    [ $# -gt 0 ] || { echo "diagnose-runs: give the run directories (e.g. runs/f2-utd80/seed0)" >&2; exit 2; }
+    {
+      echo "### What the critic's selection does (final weights of several runs)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f2.sh diagnose-runs $*\`. Per run, its fine-tuned"
+      echo "base policy and actor networks (\`RUN/final\`), in-process, chunk-delay d = 5, evaluation seeds"
+      echo "1000000..1000029: \`rtc-prefix\` samples one chunk; \`select=base\` samples 32 and takes the"
+      echo "argmax of min(Q_i, Q_k) among them; \`select=edit\` is the actor's rule (32 base + 32 edited)."
+      echo "Per run: \`rtexpo eval --checkpoint RUN/final/base.ckpt --actor-nets RUN/final/actor.nets --select edit,base --delay 5 --episodes 30 --seed 1000000\`."
+      for run in "$@"; do
+        [ -f "$run/final/actor.nets" ] || { echo "diagnose-runs: $run/final/actor.nets not found" >&2; exit 1; }
+        echo
+        echo "\`$run\` (trained at \`$(cat "$run/commit" 2>/dev/null || echo unknown)\`):"
+        echo
+        $BIN/rtexpo eval --checkpoint "$run/final/base.ckpt" --actor-nets "$run/final/actor.nets" \
+          --select edit,base --delay 5 --episodes 30 --seed 1000000 2>/dev/null | grep '^|'
+      done
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F2-DIAGNOSE-RUNS "$OUT"
+    ;;
   oracle)
     shift
     [ $# -gt 0 ] || { echo "oracle: give the actor.nets files of the critics to compare" >&2; exit 2; }
@@ -251,6 +276,6 @@ case "${1:-learn}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F2-ORACLE "$OUT"
     ;;
-  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | learn-edits U E [SEEDS..] | nets | render | bench | wallclock [SECS] | diagnose SEED | oracle NETS.." >&2; exit 2 ;;
+  *) echo "usage: $0 learn [SEEDS..] | learn-demos N [SEEDS..] | learn-utd U [SEEDS..] | learn-edits U E [SEEDS..] | nets | render | bench | wallclock [SECS] | diagnose SEED | diagnose-runs RUN.. | oracle NETS.." >&2; exit 2 ;;
 esac
 cat "$OUT"
