@@ -27,7 +27,8 @@
 #                                            candidates vs one base sample), 30 episodes each
 #   scripts/results-f2.sh diagnose-runs RUN...
 #                                            the same for the final weights of each run
-#                                            directory RUN (section F2-DIAGNOSE-RUNS)
+#                                            directory RUN (section F2-DIAGNOSE-RUNS, or
+#                                            $SECTION when set)
 #   scripts/results-f2.sh oracle NETS...     rtexpo oracle: how the critics NETS (actor.nets
 #                                            files) rank the base candidates of chunks 0 and 1
 #                                            against the outcomes they lead to
@@ -229,10 +230,11 @@ case "${1:-learn}" in
   diagnose-runs)
     shift
     [ $# -gt 0 ] || { echo "diagnose-runs: give the run directories (e.g. runs/f2-utd80/seed0)" >&2; exit 2; }
+    section=${SECTION:-F2-DIAGNOSE-RUNS}
     {
       echo "### What the critic's selection does (final weights of several runs)"
       echo
-      echo "$stamp Regenerate with \`scripts/results-f2.sh diagnose-runs $*\`. Per run, its fine-tuned"
+      echo "$stamp Regenerate with \`${SECTION:+SECTION=$SECTION }scripts/results-f2.sh diagnose-runs $*\`. Per run, its fine-tuned"
       echo "base policy and actor networks (\`RUN/final\`), in-process, chunk-delay d = 5, evaluation seeds"
       echo "1000000..1000029: \`rtc-prefix\` samples one chunk; \`select=base\` samples 32 and takes the"
       echo "argmax of min(Q_i, Q_k) among them; \`select=edit\` is the actor's rule (32 base + 32 edited)."
@@ -246,7 +248,7 @@ case "${1:-learn}" in
           --select edit,base --delay 5 --episodes 30 --seed 1000000 2>/dev/null | grep '^|'
       done
     } > "$OUT"
-    python3 scripts/replace-section.py "$RESULTS" F2-DIAGNOSE-RUNS "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" "$section" "$OUT"
     ;;
   oracle)
     shift
