@@ -55,6 +55,17 @@ freeze() {
   fi
 }
 
+# config_with FILE KEY=VALUE...: deploy/config/ball_balance.toml with each `KEY = n` line set to
+# VALUE, written to FILE; stops if a key has no such line.
+config_with() {
+  local file=$1 kv; shift
+  cp deploy/config/ball_balance.toml "$file"
+  for kv in "$@"; do
+    sed -i "s/^${kv%%=*} = [0-9]*/${kv%%=*} = ${kv#*=}/" "$file"
+    grep -q "^${kv%%=*} = ${kv#*=} " "$file" || { echo "no '${kv%%=*} = ' line in the config" >&2; exit 1; }
+  done
+}
+
 # learn_variant RUNS SECTION SUBCOMMAND SEEDS TITLE EXTRA-ARGS HOW NOTE: the learning runs of the
 # main table with EXTRA-ARGS added (seeds in RUNS/seed*), then the section SECTION from every
 # finished run in RUNS.
@@ -119,8 +130,7 @@ case "${1:-learn}" in
     runs=runs/f2-utd$u
     freeze
     mkdir -p $runs
-    sed "s/^utd = [0-9]*/utd = $u/" deploy/config/ball_balance.toml > $runs/config.toml
-    grep -q "^utd = $u " $runs/config.toml || { echo "learn-utd: no utd line in the config" >&2; exit 1; }
+    config_with $runs/config.toml utd=$u
     learn_variant $runs F2-LEARN-UTD$u "learn-utd $u" "${*:-0 1 2}" \
       "with $u critic steps per update call" "--config $runs/config.toml" \
       "\`$runs/config.toml\` (\`deploy/config/ball_balance.toml\` with \`utd = $u\`), then" ""
@@ -133,10 +143,7 @@ case "${1:-learn}" in
     runs=runs/f2-utd$u-edits$e
     freeze
     mkdir -p $runs
-    sed -e "s/^utd = [0-9]*/utd = $u/" -e "s/^edit_steps = [0-9]*/edit_steps = $e/" \
-      deploy/config/ball_balance.toml > $runs/config.toml
-    grep -q "^utd = $u " $runs/config.toml && grep -q "^edit_steps = $e " $runs/config.toml ||
-      { echo "learn-edits: no utd or edit_steps line in the config" >&2; exit 1; }
+    config_with $runs/config.toml utd=$u edit_steps=$e
     learn_variant $runs F2-LEARN-UTD$u-EDITS$e "learn-edits $u $e" "${*:-0 1 2}" \
       "with $u critic steps and $e edit-policy steps per update call" "--config $runs/config.toml" \
       "\`$runs/config.toml\` (\`deploy/config/ball_balance.toml\` with \`utd = $u\` and \`edit_steps = $e\`), then" ""
