@@ -23,13 +23,18 @@ METHOD  ?= rt-expo-ft
 # A task configuration file for `make run`'s training instead of the embedded
 # deploy/config/$(TASK).toml (empty: embedded). Demos and pretraining use the embedded one.
 CONFIG  ?=
+# The actors' timeline: chunk-delay (the paper's simulated delay) or wall-clock (the 30 Hz loop
+# on the monotonic clock, with INJECT_MS of latency added to every chunk).
+LATENCY ?= chunk-delay
+INJECT_MS ?= 100
 
 ## run: demos -> pretrain (both reused once made) -> online RT-EXPO-FT with the learner, the
 ## inference server and $(ACTORS) actor(s) -> evaluation table. Ctrl-C stops all cleanly.
 run: $(CKPT)
 	$(BIN) train --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --actors $(ACTORS) \
 		--seed $(SEED) --method $(METHOD) $(if $(CONFIG),--config $(CONFIG)) \
-		--out $(TASKDIR)/train-seed$(SEED)
+		--latency $(LATENCY) $(if $(filter wall-clock,$(LATENCY)),--inject-latency-ms $(INJECT_MS)) \
+		--out $(TASKDIR)/train-seed$(SEED)$(if $(filter wall-clock,$(LATENCY)),-wallclock)
 
 ## eval: the pretrained policy alone, every execution mode, d = 0 and the task's delay
 ## (C from the task's config)

@@ -18,13 +18,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rtexpo_agent::process::{RunArgs, shutdown_flag};
 use rtexpo_agent::realtime;
 use rtexpo_agent::{ActorNets, AgentDims, TransitionWire};
-use rtexpo_config::Method;
+use rtexpo_config::{Latency, Method};
 use rtexpo_ipc::{
     ChunkClient, ChunkRequest, ChunkResponse, ControlCommand, ControlPublisher, ControlSubscriber,
     IpcError, RecordPublisher, SenderId, WeightsSubscriber, names,
@@ -36,14 +36,6 @@ use rtexpo_tasks::{Observation, Step, Task};
 
 use crate::builder::Builder;
 use rtexpo_agent::selector::Selector;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Latency {
-    /// Lock-step on the paper's timeline with a fixed delay d (faster than real time).
-    ChunkDelay,
-    /// The 30 Hz loop on the monotonic clock; real latency plus `--inject-latency-ms`.
-    WallClock,
-}
 
 #[derive(Parser, Debug)]
 #[command(
@@ -69,7 +61,9 @@ struct Args {
     /// Episodes of the final evaluation (default: rl.final_eval_episodes).
     #[arg(long)]
     final_eval_episodes: Option<usize>,
-    #[arg(long, value_enum, default_value = "chunk-delay")]
+    /// chunk-delay (lock-step on the paper's timeline) or wall-clock (the control loop on the
+    /// monotonic clock).
+    #[arg(long, default_value = "chunk-delay")]
     latency: Latency,
     /// Delay d in control steps (default: the config's chunk.delay). In wall-clock mode the
     /// delay used for a request is max(this, floor(latency x f) + 1) with the measured latency.
@@ -704,6 +698,11 @@ fn evaluate(
         }
     }
     actor.training = true;
+    report_eval(actor, ok, episodes)
+}
+
+/// An evaluation's result, to the log and to the control service (`Eval`).
+pub(crate) fn report_eval(actor: &mut Actor, ok: usize, episodes: usize) -> Result<()> {
     let v = actor.version();
     eprintln!(
         "rtexpo-actor: eval at {} env steps (weights {v}): {ok}/{episodes} successes",

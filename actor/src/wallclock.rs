@@ -40,6 +40,23 @@ struct Stats {
     successes: u64,
 }
 
+/// What one wall-clock episode ended with (`None` from [`episode`]: stopped or out of time).
+struct Outcome {
+    success: bool,
+}
+
+/// The clock's fixed settings of a run.
+struct Clock {
+    period: Duration,
+    control_hz: f64,
+    inject: Duration,
+    min_delay: usize,
+    run_for: Option<Duration>,
+    started: Instant,
+    /// The actor's index (episode records).
+    actor: u32,
+}
+
 pub fn run(
     actor: &mut Actor,
     task: &mut dyn Task,
@@ -47,195 +64,60 @@ pub fn run(
     config: &TaskConfig,
     min_delay: usize,
 ) -> Result<()> {
-    let spec = task.spec().clone();
-    let f = spec.control_hz;
-    let period = Duration::from_secs_f64(1.0 / f);
-    let (h, a, c) = (
-        actor.dims.horizon,
-        actor.dims.action_dim,
-        actor.dims.exec_horizon,
-    );
-    let inject = Duration::from_secs_f64(args.inject_latency_ms.max(0.0) / 1e3);
-    let hold = vec![0f32; a];
-    let budget = args.env_steps.unwrap_or(config.rl.env_steps);
-    let run_for = args.duration_s.map(Duration::from_secs_f64);
-    let started = Instant::now();
+    let f = task.spec().control_hz;
+    let clock = Clock {
+        period: Duration::from_secs_f64(1.0 / f),
+        control_hz: f,
+        inject: Duration::from_secs_f64(args.inject_latency_ms.max(0.0) / 1e3),
+        min_delay,
+        run_for: args.duration_s.map(Duration::from_secs_f64),
+        started: Instant::now(),
+        actor: args.index,
+    };
+    let rl = &config.rl;
+    let budget = args.env_steps.unwrap_or(rl.env_steps);
+    // A timed run (`--duration-s`) only acts; a budgeted one also evaluates, in this mode.
+    let evaluates = clock.run_for.is_none();
+    let eval_every = args.eval_every.unwrap_or(rl.eval_every);
+    let eval_episodes = args.eval_episodes.unwrap_or(rl.eval_episodes);
+    let final_eval = args.final_eval_episodes.unwrap_or(rl.final_eval_episodes);
+    let mut next_eval = if evaluates && eval_every > 0 {
+        eval_every
+    } else {
+        u64::MAX
+    };
     let mut st = Stats::default();
     let mut latency_est = args.inject_latency_ms / 1e3;
+    let over = |actor: &Actor, st: &Stats| {
+        let done = match clock.run_for {
+            Some(dur) => clock.started.elapsed() >= dur,
+            None => actor.env_steps >= budget,
+        };
+        done || st.ticks == u64::MAX
+    };
     let mut id = 0u64;
-    let over = |actor: &Actor, st: &Stats| match run_for {
-        Some(dur) => started.elapsed() >= dur,
-        None => actor.env_steps >= budget,
-    } || st.ticks == u64::MAX;
-    'episodes: while !over(actor, &st) {
-        if actor.stopping() {
-            break;
-        }
+    while !over(actor, &st) && !actor.stopping() {
         // New critic/edit weights are taken between episodes (decoding them inside a tick
         // would eat into its deadline).
         actor.refresh_weights()?;
-        let seed = config.rl.train_seed + 1_000_000 * args.index as u64 + id;
-        let mut obs = task.reset(seed);
-        actor.builder.reset(id, &obs);
-        // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
-        // clock starts.
-        actor.prepare_request(&obs, &[])?;
-        actor.send_request(&obs.policy, &[])?;
-        let first = loop {
-            if actor.stopping() {
-                return Err(Stopped.into());
-            }
-            if let Some(r) = actor.client.wait(Duration::from_millis(100))? {
-                break r;
-            }
+        let seed = rl.train_seed + 1_000_000 * args.index as u64 + id;
+        let Some(outcome) = episode(actor, task, &clock, &mut st, &mut latency_est, seed, id, &over)?
+        else {
+            break;
         };
-        actor.note_response(&first);
-        let mut active = actor.choose(&obs, &first, 0)?;
-        let mut active_start = 0usize;
-        let mut window_end = c;
-        let mut requested_for = usize::MAX; // window_end a request was made for
-        let mut pending: Option<Pending> = None;
-        let mut next_tick = Instant::now();
-        let mut ret = 0f32;
-        for t in 0usize.. {
-            let work_start = Instant::now();
-            // Ask for the next chunk when d steps of the window remain.
-            let d_now = ((latency_est * f).floor() as usize + 1)
-                .max(min_delay)
-                .min(c)
-                .min(h - c);
-            if pending.is_none() && requested_for != window_end && t + d_now >= window_end {
-                let off = t - active_start;
-                let mut prefix: Vec<f32> = Vec::with_capacity(d_now * a);
-                for i in off..off + d_now {
-                    prefix.extend_from_slice(if i < h {
-                        &active[i * a..(i + 1) * a]
-                    } else {
-                        &hold
-                    });
-                }
-                actor.prepare_request(&obs, &prefix)?;
-                match actor.send_request(&obs.policy, &prefix) {
-                    Ok(_) => {
-                        pending = Some(Pending {
-                            sent: Instant::now(),
-                            t_req: t,
-                            d: d_now,
-                            ready: None,
-                        });
-                        requested_for = window_end;
-                    }
-                    Err(e) => eprintln!("rtexpo-actor: chunk request not sent: {e}"),
-                }
-            }
-            // Collect a response without waiting.
-            if let Some(p) = &mut pending
-                && p.ready.is_none()
-                && actor.client.has_response()
-            {
-                match actor.client.try_take() {
-                    Ok(Some(r)) => p.ready = Some(r),
-                    Ok(None) => {}
-                    Err(e) => {
-                        eprintln!("rtexpo-actor: chunk request failed: {e}");
-                        pending = None;
-                        requested_for = usize::MAX;
-                    }
-                }
-            }
-            // Switch at (or after) the boundary once the injected latency has passed.
-            if let Some(p) = &pending
-                && p.ready.is_some()
-                && p.sent.elapsed() >= inject
-                && t >= p.t_req + p.d
-            {
-                let p = pending.take().expect("checked");
-                let lat = p.sent.elapsed().as_secs_f64();
-                st.latency_ms.push(lat * 1e3);
-                latency_est = 0.8 * latency_est + 0.2 * lat;
-                let resp = p.ready.expect("checked");
-                actor.note_response(&resp);
-                let late = t - (p.t_req + p.d);
-                if late > 0 {
-                    st.late_chunks += 1;
-                }
-                if t - p.t_req < p.d + c {
-                    active = actor.choose(&obs, &resp, p.d)?;
-                    active_start = p.t_req;
-                    window_end = p.t_req + p.d + c;
-                    st.d_used.push(p.d as f64);
-                } else {
-                    st.dropped_chunks += 1;
-                }
-            }
-            let i = t - active_start;
-            let action: Vec<f32> = if i < h {
-                if t >= window_end {
-                    st.tail_steps += 1;
-                }
-                active[i * a..(i + 1) * a].to_vec()
-            } else {
-                st.hold_steps += 1;
-                hold.clone()
-            };
-            let step = task.step(&action);
-            ret += step.reward;
-            actor.stepped(&action, &step)?;
-            if actor.log_scene {
-                actor.log_scene(&task.scene());
-            }
-            obs = step.obs.clone();
-            st.ticks += 1;
-            st.work_ms.push(work_start.elapsed().as_secs_f64() * 1e3);
-            if step.done() {
-                st.episodes += 1;
-                st.successes += step.success as u64;
-                if let Some(log) = actor.log.as_mut() {
-                    log.episode(&rtexpo_log::EpisodeEnd {
-                        episode: id,
-                        seed,
-                        length: (t + 1) as u32,
-                        episode_return: ret,
-                        success: step.success,
-                        actor_id: args.index,
-                    })?;
-                    log.flush()?;
-                }
-                break;
-            }
-            if actor.stopping() {
-                break 'episodes;
-            }
-            if over(actor, &st) {
-                break 'episodes;
-            }
-            // Wait for the next tick.
-            next_tick += period;
-            let now = Instant::now();
-            let missed = now > next_tick;
-            if missed {
-                st.missed_deadlines += 1;
-                st.jitter_ms.push((now - next_tick).as_secs_f64() * 1e3);
-                next_tick = now;
-            } else {
-                std::thread::sleep(next_tick - now);
-                st.jitter_ms.push(
-                    Instant::now()
-                        .saturating_duration_since(next_tick)
-                        .as_secs_f64()
-                        * 1e3,
-                );
-            }
-            if let Some(log) = actor.log.as_mut() {
-                let jitter = *st.jitter_ms.last().expect("pushed above");
-                log.scalar("loop_jitter_ms", jitter, st.ticks)?;
-                log.scalar("deadline_missed", f64::from(u8::from(missed)), st.ticks)?;
-            }
-        }
-        actor.client.cancel_all();
+        st.episodes += 1;
+        st.successes += outcome.success as u64;
         id += 1;
+        if actor.env_steps >= next_eval && actor.env_steps < budget {
+            evaluate(actor, task, &clock, &mut st, &mut latency_est, config, eval_episodes)?;
+            next_eval += eval_every;
+        }
+    }
+    if evaluates && !actor.stopping() {
+        evaluate(actor, task, &clock, &mut st, &mut latency_est, config, final_eval)?;
     }
     let p = |v: &[f64], q| percentile(v, q);
+    let started = clock.started;
     eprintln!(
         "rtexpo-actor {} wall-clock: {} ticks in {:.0} s, {} episodes ({} successes); missed control deadlines {}; loop jitter p50 {:.3} ms p99 {:.3} ms max {:.3} ms; tick work p99 {:.2} ms; chunk latency p50 {:.0} ms p99 {:.0} ms (injected {:.0} ms); d p50 {:.0}; late chunks {} (dropped {}), tail steps {}, hold steps {}",
         args.index,
@@ -286,4 +168,232 @@ pub fn run(
         v,
     )?;
     Ok(())
+}
+
+/// One episode on the clock (seed `seed`, log id `id`), training or evaluating as
+/// `actor.training` says; `None` when stopped or out of time (`over`) before its end.
+#[allow(clippy::too_many_arguments)]
+fn episode(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    clock: &Clock,
+    st: &mut Stats,
+    latency_est: &mut f64,
+    seed: u64,
+    id: u64,
+    over: &dyn Fn(&Actor, &Stats) -> bool,
+) -> Result<Option<Outcome>> {
+    let (h, a, c) = (
+        actor.dims.horizon,
+        actor.dims.action_dim,
+        actor.dims.exec_horizon,
+    );
+    let (f, period, inject, min_delay) = (
+        clock.control_hz,
+        clock.period,
+        clock.inject,
+        clock.min_delay,
+    );
+    let hold = vec![0f32; a];
+    let mut obs = task.reset(seed);
+    actor.builder.reset(id, &obs);
+    // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
+    // clock starts.
+    actor.prepare_request(&obs, &[])?;
+    actor.send_request(&obs.policy, &[])?;
+    let first = loop {
+        if actor.stopping() {
+            return Err(Stopped.into());
+        }
+        if let Some(r) = actor.client.wait(Duration::from_millis(100))? {
+            break r;
+        }
+    };
+    actor.note_response(&first);
+    let mut active = actor.choose(&obs, &first, 0)?;
+    let mut active_start = 0usize;
+    let mut window_end = c;
+    let mut requested_for = usize::MAX; // window_end a request was made for
+    let mut pending: Option<Pending> = None;
+    let mut next_tick = Instant::now();
+    let mut ret = 0f32;
+    let mut outcome = None;
+    for t in 0usize.. {
+        let work_start = Instant::now();
+        // Ask for the next chunk when d steps of the window remain.
+        let d_now = ((*latency_est * f).floor() as usize + 1)
+            .max(min_delay)
+            .min(c)
+            .min(h - c);
+        if pending.is_none() && requested_for != window_end && t + d_now >= window_end {
+            let off = t - active_start;
+            let mut prefix: Vec<f32> = Vec::with_capacity(d_now * a);
+            for i in off..off + d_now {
+                prefix.extend_from_slice(if i < h {
+                    &active[i * a..(i + 1) * a]
+                } else {
+                    &hold
+                });
+            }
+            actor.prepare_request(&obs, &prefix)?;
+            match actor.send_request(&obs.policy, &prefix) {
+                Ok(_) => {
+                    pending = Some(Pending {
+                        sent: Instant::now(),
+                        t_req: t,
+                        d: d_now,
+                        ready: None,
+                    });
+                    requested_for = window_end;
+                }
+                Err(e) => eprintln!("rtexpo-actor: chunk request not sent: {e}"),
+            }
+        }
+        // Collect a response without waiting.
+        if let Some(p) = &mut pending
+            && p.ready.is_none()
+            && actor.client.has_response()
+        {
+            match actor.client.try_take() {
+                Ok(Some(r)) => p.ready = Some(r),
+                Ok(None) => {}
+                Err(e) => {
+                    eprintln!("rtexpo-actor: chunk request failed: {e}");
+                    pending = None;
+                    requested_for = usize::MAX;
+                }
+            }
+        }
+        // Switch at (or after) the boundary once the injected latency has passed.
+        if let Some(p) = &pending
+            && p.ready.is_some()
+            && p.sent.elapsed() >= inject
+            && t >= p.t_req + p.d
+        {
+            let p = pending.take().expect("checked");
+            let lat = p.sent.elapsed().as_secs_f64();
+            st.latency_ms.push(lat * 1e3);
+            *latency_est = 0.8 * *latency_est + 0.2 * lat;
+            let resp = p.ready.expect("checked");
+            actor.note_response(&resp);
+            let late = t - (p.t_req + p.d);
+            if late > 0 {
+                st.late_chunks += 1;
+            }
+            if let Some(log) = actor.log.as_mut() {
+                let n = st.latency_ms.len() as u64;
+                log.scalar("chunk_latency_ms", lat * 1e3, n)?;
+                log.scalar("chunk_late_steps", late as f64, n)?;
+            }
+            if t - p.t_req < p.d + c {
+                active = actor.choose(&obs, &resp, p.d)?;
+                active_start = p.t_req;
+                window_end = p.t_req + p.d + c;
+                st.d_used.push(p.d as f64);
+            } else {
+                st.dropped_chunks += 1;
+            }
+        }
+        let i = t - active_start;
+        let (tail, held) = (i < h && t >= window_end, i >= h);
+        st.tail_steps += tail as u64;
+        st.hold_steps += held as u64;
+        let action: Vec<f32> = if held {
+            hold.clone()
+        } else {
+            active[i * a..(i + 1) * a].to_vec()
+        };
+        let step = task.step(&action);
+        ret += step.reward;
+        actor.stepped(&action, &step)?;
+        if actor.log_scene {
+            actor.log_scene(&task.scene());
+        }
+        obs = step.obs.clone();
+        st.ticks += 1;
+        st.work_ms.push(work_start.elapsed().as_secs_f64() * 1e3);
+        if let Some(log) = actor.log.as_mut() {
+            log.scalar("tail_step", f64::from(u8::from(tail)), st.ticks)?;
+            log.scalar("hold_step", f64::from(u8::from(held)), st.ticks)?;
+        }
+        if step.done() {
+            if let Some(log) = actor.log.as_mut() {
+                log.episode(&rtexpo_log::EpisodeEnd {
+                    episode: id,
+                    seed,
+                    length: (t + 1) as u32,
+                    episode_return: ret,
+                    success: step.success,
+                    actor_id: clock.actor,
+                })?;
+                log.flush()?;
+            }
+            outcome = Some(Outcome {
+                success: step.success,
+            });
+            break;
+        }
+        if actor.stopping() || over(actor, st) {
+            break;
+        }
+        // Wait for the next tick.
+        next_tick += period;
+        let now = Instant::now();
+        let missed = now > next_tick;
+        if missed {
+            st.missed_deadlines += 1;
+            st.jitter_ms.push((now - next_tick).as_secs_f64() * 1e3);
+            next_tick = now;
+        } else {
+            std::thread::sleep(next_tick - now);
+            st.jitter_ms.push(
+                Instant::now()
+                    .saturating_duration_since(next_tick)
+                    .as_secs_f64()
+                    * 1e3,
+            );
+        }
+        if let Some(log) = actor.log.as_mut() {
+            let jitter = *st.jitter_ms.last().expect("pushed above");
+            log.scalar("loop_jitter_ms", jitter, st.ticks)?;
+            log.scalar("deadline_missed", f64::from(u8::from(missed)), st.ticks)?;
+        }
+    }
+    actor.client.cancel_all();
+    Ok(outcome)
+}
+
+/// Evaluation episodes (seeds `eval.seed ..`) on the clock: the full execution-time system,
+/// no transitions; the result goes to the log and the control service as in chunk-delay mode.
+fn evaluate(
+    actor: &mut Actor,
+    task: &mut dyn Task,
+    clock: &Clock,
+    st: &mut Stats,
+    latency_est: &mut f64,
+    config: &TaskConfig,
+    episodes: usize,
+) -> Result<()> {
+    if episodes == 0 {
+        return Ok(());
+    }
+    actor.training = false;
+    let never = |_: &Actor, _: &Stats| false;
+    let mut ok = 0;
+    for i in 0..episodes {
+        let seed = config.eval.seed + i as u64;
+        match episode(actor, task, clock, st, latency_est, seed, u64::MAX - i as u64, &never) {
+            Ok(Some(o)) => ok += o.success as usize,
+            Ok(None) => {
+                actor.training = true;
+                return Err(Stopped.into());
+            }
+            Err(e) => {
+                actor.training = true;
+                return Err(e);
+            }
+        }
+    }
+    actor.training = true;
+    crate::report_eval(actor, ok, episodes)
 }

@@ -1,22 +1,25 @@
-//! `rtexpo bench nets`: the network operations on the hot paths, per CPU backend built in.
-//! Prints a table (or JSON with `--json`); medians over repeated runs, measured in one process
-//! so the ratios between backends are comparable.
+//! `rtexpo bench nets`: the network operations on the hot paths at ball-balancing sizes, beside
+//! PyTorch on identical shapes and this machine's single-thread SGEMM rate, all measured in one
+//! run where they can be (the PyTorch column comes from `make bench-torch`, a separate process
+//! run just before). Prints a table (or JSON with `--json`); medians over repeated runs.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rtexpo_nets::bc::{BcBatch, BcConfig, BcTrainer};
 use rtexpo_nets::critic::CriticConfig;
-use rtexpo_nets::{BasePolicy, ChunkRequest, FlowConfig, Forward, Normalizer, Stats};
+use rtexpo_nets::{BasePolicy, ChunkRequest, FlowConfig, Forward, Normalizer, Stats, device};
 use serde::Serialize;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
-    /// Critic train step, chunk sampling and BC step on every CPU backend built in.
+    /// Network operations (critic step, sampling, backup decode, BC step) beside PyTorch and
+    /// the machine's single-thread SGEMM rate.
     Nets(NetsArgs),
     /// The running system: selection latency, chunk round trip, update call, env steps/s.
     System(crate::bench_system::SystemArgs),
@@ -29,31 +32,35 @@ pub struct NetsArgs {
     /// Timed repetitions per measurement (after 3 warm-up runs).
     #[arg(long, default_value_t = 20)]
     iters: usize,
+    /// PyTorch timings of the same operations (`make bench-torch` writes it); the column is
+    /// left empty when the file is missing.
+    #[arg(long, default_value = "target/bench-torch.json")]
+    torch: PathBuf,
     #[arg(long)]
     json: bool,
 }
 
-#[derive(Serialize)]
-struct Row {
-    backend: &'static str,
-    /// REDQ-10 critic train step: batch 64, input 120, 3x256 LayerNorm, Adam.
-    critic_step_ms: f64,
-    /// 32 candidates x 10 Euler steps of the ball-balance flow policy (H=16, prefix d=5).
-    sample32_ms: f64,
-    /// The same through the burn model's forward (the reference of the fused one).
-    sample32_burn_ms: f64,
-    /// 1 candidate x 10 Euler steps.
-    sample1_ms: f64,
-    /// One prefix-conditioned BC step, batch 64.
-    bc_step_ms: f64,
-}
+/// Ball-balancing sizes: policy observation, action, horizon, prefix (d), critic input.
+const OBS: usize = 18;
+const ACT: usize = 7;
+const H: usize = 16;
+const PREFIX: usize = 5;
+const CRITIC_IN: usize = 120;
+const BATCH: usize = 64;
+/// The SGEMM reference product, `[M, K] x [K, N]`.
+const SGEMM: (usize, usize, usize) = (512, 256, 512);
 
-fn backends() -> Vec<(&'static str, Device)> {
-    #[allow(unused_mut)]
-    let mut list = vec![("flex", Device::flex())];
-    #[cfg(feature = "ndarray")]
-    list.push(("ndarray", Device::ndarray()));
-    list
+/// One measured operation.
+#[derive(Serialize)]
+struct Op {
+    /// Key shared with `scripts/bench-torch.py`'s JSON.
+    key: &'static str,
+    what: &'static str,
+    threads: usize,
+    ms: f64,
+    /// Matmul work of one run (2 m n k summed), when counted.
+    gflop: Option<f64>,
+    torch_ms: Option<f64>,
 }
 
 fn median_ms(iters: usize, mut f: impl FnMut()) -> f64 {
@@ -71,91 +78,235 @@ fn median_ms(iters: usize, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-fn bench_backend(name: &'static str, device: Device, iters: usize) -> Result<Row> {
+/// Single-thread SGEMM with the kernel the fused forward uses (`gemm`), in GFLOP/s.
+fn sgemm_gflops(iters: usize) -> f64 {
+    let (m, k, n) = SGEMM;
+    let a = vec![0.5f32; m * k];
+    let b = vec![0.25f32; k * n];
+    let mut c = vec![0f32; m * n];
+    let reps = 10;
+    let ms = median_ms(iters, || {
+        for _ in 0..reps {
+            // SAFETY: the three buffers are row-major m x k, k x n and m x n, as described.
+            unsafe {
+                gemm::gemm(
+                    m,
+                    n,
+                    k,
+                    c.as_mut_ptr(),
+                    1,
+                    n as isize,
+                    false,
+                    a.as_ptr(),
+                    1,
+                    k as isize,
+                    b.as_ptr(),
+                    1,
+                    n as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+        }
+    }) / reps as f64;
+    2.0 * (m * k * n) as f64 / (ms * 1e-3) / 1e9
+}
+
+/// Matmul GFLOP of one flow-model forward over `examples` examples (`requests` observations
+/// encoded), plus the time conditioning, which is computed once per flow time.
+fn flow_forward_gflop(c: &FlowConfig, examples: usize, requests: usize) -> f64 {
+    let (h, ch, hid, t) = (
+        c.horizon,
+        c.channel_dim,
+        c.channel_hidden_dim,
+        c.token_hidden_dim,
+    );
+    let per_example = 2 * h * c.action_dim * ch // action_proj
+        + c.num_blocks * (2 * 2 * t * h * ch + 2 * 2 * h * ch * hid) // token + channel MLPs
+        + 2 * h * ch * c.action_dim; // out_proj
+    (per_example * examples + 2 * c.obs_dim * ch * requests) as f64 / 1e9
+}
+
+/// PyTorch milliseconds by operation key, with the torch version.
+fn torch_times(path: &PathBuf) -> Result<(String, serde_json::Map<String, serde_json::Value>)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let version = v["torch_version"].as_str().unwrap_or("?").to_string();
+    let ops = v["ms"]
+        .as_object()
+        .cloned()
+        .with_context(|| format!("{}: no \"ms\" object", path.display()))?;
+    Ok((version, ops))
+}
+
+fn bench(iters: usize) -> Result<Vec<Op>> {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let train = device.clone().autodiff();
+    let device = device::inference();
+    let train = device::training();
+    let mut ops = Vec::new();
+    let op = |key, what, threads, ms, gflop| Op {
+        key,
+        what,
+        threads,
+        ms,
+        gflop,
+        torch_ms: None,
+    };
 
     // Critic ensemble step.
-    let (batch, input) = (64, 120);
-    let mut critics = CriticConfig::new(input).init(&train);
+    let mut critics = CriticConfig::new(CRITIC_IN).init(&train);
+    let critic_gflop = {
+        let c = CriticConfig::new(CRITIC_IN);
+        let mut w = c.input_dim;
+        let mut macs = 0;
+        for &h in &c.hidden {
+            macs += w * h;
+            w = h;
+        }
+        // forward, and the backward's two products per layer
+        3.0 * 2.0 * (BATCH * (macs + w) * c.ensemble) as f64 / 1e9
+    };
     let mut adam = AdamConfig::new().init();
-    let x: Vec<f32> = (0..batch * input)
+    let x: Vec<f32> = (0..BATCH * CRITIC_IN)
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
-    let y: Vec<f32> = (0..batch).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let x = Tensor::<2>::from_data(TensorData::new(x, [batch, input]), &train);
-    let y = Tensor::<1>::from_data(TensorData::new(y, [batch]), &train);
-    let critic_step_ms = median_ms(iters, || {
-        let q = critics.forward_all(x.clone()); // [10, B]
-        let err = q - y.clone().unsqueeze_dim(0);
+    let y: Vec<f32> = (0..BATCH).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let xt = Tensor::<2>::from_data(TensorData::new(x, [BATCH, CRITIC_IN]), &train);
+    let yt = Tensor::<1>::from_data(TensorData::new(y, [BATCH]), &train);
+    let ms = median_ms(iters, || {
+        let q = critics.forward_all(xt.clone()); // [10, B]
+        let err = q - yt.clone().unsqueeze_dim(0);
         let loss = (err.clone() * err).mean();
         let grads = GradientsParams::from_grads(loss.backward(), &critics);
         critics = adam.step(3e-4, critics.clone(), grads);
     });
+    ops.push(op(
+        "critic_step",
+        "REDQ-10 critic step, B=64, in 120, 3x256 LN, Adam (burn autodiff)",
+        1,
+        ms,
+        Some(critic_gflop),
+    ));
 
-    // Flow policy sampling (ball-balance sizes).
-    let config = FlowConfig::new(18, 7, 16);
-    let policy = BasePolicy {
-        model: config.init(&device),
-        norm: Normalizer {
-            obs: Stats::identity(18),
-            action: Stats::identity(7),
+    // Flow policy sampling and the learner's backup decode.
+    let config = FlowConfig::new(OBS, ACT, H);
+    let policy = BasePolicy::new(
+        config.clone(),
+        Normalizer {
+            obs: Stats::identity(OBS),
+            action: Stats::identity(ACT),
         },
-        config: config.clone(),
-        flow_steps: 10,
+        config.init(&device),
+        10,
+    );
+    policy.fused();
+    let obs = vec![0.1f32; OBS];
+    let prefix = vec![0.2f32; PREFIX * ACT];
+    let steps = policy.flow_steps as f64;
+    let one = |n| ChunkRequest {
+        obs: &obs,
+        prefix: &prefix,
+        n,
+        noise: None,
     };
-    let obs = vec![0.1f32; 18];
-    let prefix = vec![0.2f32; 5 * 7];
-    let mut sample32 = |forward| {
+    let mut sample_rng = ChaCha8Rng::seed_from_u64(2);
+    let mut time_sample = |forward, requests: &[ChunkRequest], threads| {
         median_ms(iters, || {
-            let req = ChunkRequest {
-                obs: &obs,
-                prefix: &prefix,
-                n: 32,
-                noise: None,
-            };
             policy
-                .sample_with(forward, &[req], &mut rng)
+                .sample_on(forward, requests, &mut sample_rng, threads)
                 .expect("sampling");
         })
     };
-    let sample32_ms = sample32(Forward::Fused);
-    let sample32_burn_ms = sample32(Forward::Burn);
-    let sample1_ms = median_ms(iters, || {
-        let req = ChunkRequest {
-            obs: &obs,
+    let g32 = steps * flow_forward_gflop(&config, 32, 1);
+    let threads = device::compute_threads();
+    let s32 = time_sample(Forward::Fused, &[one(32)], 1);
+    ops.push(op(
+        "sample32",
+        "sample 32 x 10 Euler, H=16, mixer 256/512/64 x 4 (fused)",
+        1,
+        s32,
+        Some(g32),
+    ));
+    if threads > 1 {
+        let ms = time_sample(Forward::Fused, &[one(32)], threads);
+        ops.push(op(
+            "sample32",
+            "the same, batch split over the threads",
+            threads,
+            ms,
+            Some(g32),
+        ));
+    }
+    let ms = time_sample(Forward::Burn, &[one(32)], 1);
+    ops.push(op(
+        "sample32_burn",
+        "the same through the burn model's forward",
+        1,
+        ms,
+        Some(g32),
+    ));
+    let ms = time_sample(Forward::Fused, &[one(1)], 1);
+    ops.push(op(
+        "sample1",
+        "sample 1 x 10 Euler (fused)",
+        1,
+        ms,
+        Some(steps * flow_forward_gflop(&config, 1, 1)),
+    ));
+    // Backup decode: one survivor for each of 64 transitions, each its own observation.
+    let observations: Vec<Vec<f32>> = (0..BATCH)
+        .map(|_| (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect();
+    let decode: Vec<ChunkRequest> = observations
+        .iter()
+        .map(|o| ChunkRequest {
+            obs: o,
             prefix: &prefix,
             n: 1,
             noise: None,
-        };
-        policy.sample(&[req], &mut rng).expect("sampling");
-    });
+        })
+        .collect();
+    let g64 = steps * flow_forward_gflop(&config, BATCH, BATCH);
+    for t in if threads > 1 { vec![1, threads] } else { vec![1] } {
+        let ms = time_sample(Forward::Fused, &decode, t);
+        ops.push(op(
+            "decode64",
+            "backup decode: 64 transitions x 1 survivor x 10 Euler (fused)",
+            t,
+            ms,
+            Some(g64),
+        ));
+    }
 
     // BC step.
     let mut model = config.init(&train);
     let mut trainer = BcTrainer::new(BcConfig::default());
-    let b = 64;
     let bc_batch = BcBatch {
-        obs: (0..b * 18).map(|_| rng.random_range(-1.0..1.0)).collect(),
-        actions: (0..b * 16 * 7)
+        obs: (0..BATCH * OBS).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        actions: (0..BATCH * H * ACT)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect(),
-        valid: vec![1.0; b * 16],
-        prefix_len: (0..b).map(|_| rng.random_range(0..=5)).collect(),
+        valid: vec![1.0; BATCH * H],
+        prefix_len: (0..BATCH).map(|_| rng.random_range(0..=PREFIX)).collect(),
     };
     let mut step_rng = ChaCha8Rng::seed_from_u64(1);
-    let bc_step_ms = median_ms(iters, || {
+    let ms = median_ms(iters, || {
         let m = model.clone();
-        (model, _) = trainer.step(m, &bc_batch, 16, 7, &mut step_rng);
+        (model, _) = trainer.step(m, &bc_batch, H, ACT, &mut step_rng);
     });
-    Ok(Row {
-        backend: name,
-        critic_step_ms,
-        sample32_ms,
-        sample32_burn_ms,
-        sample1_ms,
-        bc_step_ms,
-    })
+    ops.push(op(
+        "bc_step",
+        "BC step, B=64, AdamW + clip (burn autodiff)",
+        1,
+        ms,
+        Some(3.0 * flow_forward_gflop(&config, BATCH, BATCH)),
+    ));
+    Ok(ops)
 }
 
 pub fn run(cmd: Command) -> Result<()> {
@@ -164,45 +315,57 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::System(args) => return crate::bench_system::run(args),
         Command::Learn(args) => return crate::bench_learn::run(args),
     };
-    let rows: Vec<Row> = backends()
-        .into_iter()
-        .map(|(name, device)| bench_backend(name, device, args.iters))
-        .collect::<Result<_>>()?;
+    let torch = torch_times(&args.torch);
+    let sgemm = sgemm_gflops(args.iters);
+    let mut ops = bench(args.iters)?;
+    if let Ok((_, t)) = &torch {
+        for op in &mut ops {
+            // The PyTorch script runs on one thread.
+            if op.threads == 1 {
+                op.torch_ms = t.get(op.key).and_then(|v| v.as_f64());
+            }
+        }
+    }
+    let torch_label = match &torch {
+        Ok((version, _)) => format!("PyTorch {version} ({})", args.torch.display()),
+        Err(e) => format!("PyTorch: none ({e:#}; `make bench-torch` makes it)"),
+    };
     if args.json {
         println!(
             "{}",
             serde_json::to_string(&serde_json::json!({
-                "rayon_threads": std::env::var("RAYON_NUM_THREADS").ok(),
                 "iters": args.iters,
-                "rows": rows,
+                "sgemm_gflops": sgemm,
+                "sgemm_shape": [SGEMM.0, SGEMM.1, SGEMM.2],
+                "compute_threads": device::compute_threads(),
+                "torch": torch_label,
+                "ops": ops,
             }))?
         );
         return Ok(());
     }
     println!(
-        "| backend | REDQ-10 critic step (B=64, in 120, 3x256 LN) | sample 32 x 10 Euler | same, burn forward | sample 1 x 10 Euler | BC step (B=64) |"
+        "| operation | threads | rtexpo | {torch_label} | rtexpo / PyTorch | GFLOP | GFLOP/s | of SGEMM |"
     );
-    println!("|---|---|---|---|---|---|");
-    for r in &rows {
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for op in &ops {
+        let rate = op.gflop.map(|g| g / (op.ms * 1e-3));
         println!(
-            "| {} | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms |",
-            r.backend,
-            r.critic_step_ms,
-            r.sample32_ms,
-            r.sample32_burn_ms,
-            r.sample1_ms,
-            r.bc_step_ms
+            "| {} | {} | {:.2} ms | {} | {} | {} | {} | {} |",
+            op.what,
+            op.threads,
+            op.ms,
+            op.torch_ms.map_or("–".into(), |t| format!("{t:.2} ms")),
+            op.torch_ms
+                .map_or("–".into(), |t| format!("{:.2}x", op.ms / t)),
+            op.gflop.map_or("–".into(), |g| format!("{g:.2}")),
+            rate.map_or("–".into(), |r| format!("{r:.0}")),
+            rate.map_or("–".into(), |r| format!("{:.0}%", 100.0 * r / sgemm)),
         );
     }
     println!(
-        "medians of {} runs; RAYON_NUM_THREADS={}; backends built in: {} (build with `--features ndarray` to add ndarray)",
-        args.iters,
-        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into()),
-        backends()
-            .iter()
-            .map(|(n, _)| *n)
-            .collect::<Vec<_>>()
-            .join(", ")
+        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), same run: {sgemm:.1} GFLOP/s; GFLOP counts matmuls only (2mnk); threads > 1 split the batch",
+        args.iters, SGEMM.0, SGEMM.1, SGEMM.2
     );
     Ok(())
 }

@@ -157,15 +157,15 @@ fn round_trips(
         small.token_hidden_dim,
         small.num_blocks,
     ) = (16, 32, 8, 1);
-    let policy = BasePolicy {
-        model: small.init(&device::inference()),
-        config: small,
-        norm: Normalizer {
+    let policy = BasePolicy::new(
+        small.clone(),
+        Normalizer {
             obs: Stats::identity(spec.policy_obs_dim),
             action: Stats::identity(spec.action_dim),
         },
-        flow_steps: 1,
-    };
+        small.init(&device::inference()),
+        1,
+    );
     let ckpt = tmp.join("small.ckpt");
     checkpoint::save(
         &ckpt,
@@ -382,15 +382,15 @@ pub fn run(args: SystemArgs) -> Result<()> {
                 "bench system: {e}; timing a freshly initialized base policy of the configured size"
             );
             let f = config.flow(spec.policy_obs_dim, spec.action_dim);
-            BasePolicy {
-                model: f.init(&device::inference()),
-                config: f,
-                norm: Normalizer {
+            BasePolicy::new(
+                f.clone(),
+                Normalizer {
                     obs: Stats::identity(spec.policy_obs_dim),
                     action: Stats::identity(a),
                 },
-                flow_steps: config.chunk.flow_steps,
-            }
+                f.init(&device::inference()),
+                config.chunk.flow_steps,
+            )
         }
     };
     let d = dims(&config, &spec);

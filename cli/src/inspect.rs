@@ -285,7 +285,16 @@ const LATENCIES: &[(&str, &str)] = &[
     ("server_queue_ms", "server queue"),
     ("selection_ms", "selection (edit + Q)"),
     ("chunk_rtt_ms", "chunk round trip"),
+    ("chunk_latency_ms", "chunk latency (wall-clock: request to use)"),
     ("loop_jitter_ms", "loop jitter"),
+];
+
+/// The wall-clock loop's deadline counters: (scalar, what a non-zero value counts, per what).
+const DEADLINE_COUNTERS: &[(&str, &str, &str)] = &[
+    ("deadline_missed", "missed control deadlines", "control ticks"),
+    ("tail_step", "tail steps (the chunk after ran late)", "control ticks"),
+    ("hold_step", "hold steps (no chunk left: zero velocity)", "control ticks"),
+    ("chunk_late_steps", "late chunks", "chunks used"),
 ];
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -313,18 +322,23 @@ fn latency(args: Files) -> Result<()> {
             });
         }
     }
-    let misses: Vec<(&str, usize, usize)> = series(&logs, "deadline_missed")
-        .into_iter()
-        .map(|(t, pts)| (t, pts.iter().filter(|p| p.value > 0.0).count(), pts.len()))
-        .collect();
+    let mut counters = Vec::new();
+    for &(name, what, per) in DEADLINE_COUNTERS {
+        for (topic, pts) in series(&logs, name) {
+            let hits = pts.iter().filter(|p| p.value > 0.0).count();
+            counters.push((name, what, per, topic, hits, pts.len()));
+        }
+    }
     if args.json {
-        let misses: Vec<_> = misses
+        let counters: Vec<_> = counters
             .iter()
-            .map(|(t, m, n)| serde_json::json!({"topic": t, "missed": m, "ticks": n}))
+            .map(|(name, _, _, t, m, n)| {
+                serde_json::json!({"counter": name, "topic": t, "count": m, "of": n})
+            })
             .collect();
         println!(
             "{}",
-            serde_json::json!({"latency": rows, "deadline_misses": misses})
+            serde_json::json!({"latency": rows, "deadline_counters": counters})
         );
         return Ok(());
     }
@@ -340,8 +354,9 @@ fn latency(args: Files) -> Result<()> {
             );
         }
     }
-    for (t, m, n) in misses {
-        println!("deadline misses ({t}): {m} of {n} control ticks");
+    for (_, what, per, t, m, n) in counters {
+        let pct = 100.0 * m as f64 / n.max(1) as f64;
+        println!("{what} ({t}): {m} of {n} {per} ({pct:.2}%)");
     }
     Ok(())
 }

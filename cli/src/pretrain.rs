@@ -211,12 +211,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     bar.finish();
-    let policy = BasePolicy {
-        config: flow,
-        norm,
-        model: model.valid(),
-        flow_steps: config.chunk.flow_steps,
-    };
+    let policy = BasePolicy::new(flow, norm, model.valid(), config.chunk.flow_steps);
     let meta = serde_json::json!({
         "demos": args.demos.display().to_string(),
         "episodes": episodes.len(),

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail, ensure};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rtexpo_config::Method;
+use rtexpo_config::{Latency, Method};
 use rtexpo_ipc::{ControlCommand, Ipc, Role, SenderId, remove_domain};
 use rtexpo_nets::{checkpoint, device};
 use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
@@ -68,6 +68,15 @@ pub struct Args {
     /// Episodes of the final evaluation (default: rl.final_eval_episodes).
     #[arg(long)]
     final_eval_episodes: Option<usize>,
+    /// The actors' timeline: chunk-delay (lock-step on the paper's timeline, delay d from the
+    /// config) or wall-clock (the control loop on the monotonic clock; the delay is the real
+    /// latency plus --inject-latency-ms, at least the config's d). Both train and evaluate.
+    #[arg(long, default_value = "chunk-delay")]
+    latency: Latency,
+    /// Wall-clock mode: extra latency added to every chunk, in milliseconds (the paper's robot
+    /// experiments inject 100).
+    #[arg(long, default_value_t = 0.0)]
+    inject_latency_ms: f64,
     /// Print the summary as one JSON line on stdout instead of the table.
     #[arg(long)]
     json: bool,
@@ -96,6 +105,8 @@ struct Summary {
     env_steps: u64,
     delay: usize,
     exec_horizon: usize,
+    latency: Latency,
+    injected_latency_ms: f64,
     training_episodes: u64,
     training_successes: u64,
     update_calls: u64,
@@ -105,6 +116,15 @@ struct Summary {
     final_eval: Vec<EvalRow>,
     eval_seed: u64,
     exit_codes: Vec<(String, Option<i32>)>,
+    /// Each actor's own summary (selection and round-trip times; in wall-clock mode the
+    /// deadline counters: missed deadlines, jitter, chunk latency, late chunks, tail and hold
+    /// steps).
+    actor_summaries: Vec<serde_json::Value>,
+}
+
+/// Where actor `i` writes its own summary line.
+fn actor_summary(out: &Path, i: u32) -> PathBuf {
+    out.join(format!("actor{i}-summary.json"))
 }
 
 fn sibling(name: &str) -> Result<PathBuf> {
@@ -167,6 +187,11 @@ pub fn run(args: Args) -> Result<()> {
             exec_horizon: config.chunk.exec_horizon,
         }
     };
+    ensure!(
+        args.latency == Latency::ChunkDelay || !(args.method.eval_mode().is_some() || args.method.per_step()),
+        "--latency wall-clock needs a method with a chunk policy and a learner (not {})",
+        args.method
+    );
     if let Some(mode) = args.method.eval_mode() {
         return run_pretrained(&args, &config, timing, mode.parse()?, &out);
     }
@@ -247,6 +272,12 @@ pub fn run(args: Args) -> Result<()> {
             i.to_string(),
             "--env-steps".into(),
             per_actor.to_string(),
+            "--latency".into(),
+            args.latency.to_string(),
+            "--inject-latency-ms".into(),
+            args.inject_latency_ms.to_string(),
+            "--summary".into(),
+            path(&actor_summary(&out, i)),
         ]);
         for (flag, v) in [
             ("--eval-every", args.eval_every.map(|v| v.to_string())),
@@ -407,6 +438,12 @@ pub fn run(args: Args) -> Result<()> {
         final_eval,
         eval_seed: config.eval.seed,
         exit_codes: codes.clone(),
+        latency: args.latency,
+        injected_latency_ms: args.inject_latency_ms,
+        actor_summaries: (0..args.actors)
+            .filter_map(|i| std::fs::read_to_string(actor_summary(&out, i)).ok())
+            .filter_map(|line| serde_json::from_str(&line).ok())
+            .collect(),
     };
     report(args.json, &summary, &out)?;
     if let Some(f) = failed {
@@ -486,6 +523,9 @@ fn run_pretrained(
         final_eval: vec![row],
         eval_seed: config.eval.seed,
         exit_codes: Vec::new(),
+        latency: Latency::ChunkDelay,
+        injected_latency_ms: 0.0,
+        actor_summaries: Vec::new(),
     };
     report(args.json, &summary, out)?;
     Ok(())
@@ -524,8 +564,15 @@ fn evaluate_pretrained(
 }
 
 fn print_table(s: &Summary) {
+    let timeline = match s.latency {
+        Latency::ChunkDelay => "chunk-delay d=".to_string(),
+        Latency::WallClock => format!(
+            "wall-clock ({} ms injected) d>=",
+            s.injected_latency_ms
+        ),
+    };
     println!(
-        "\n{} chunk-delay d={} C={}, learner seed {}, {} actor(s), {} env steps, {} training episodes ({} successes), {} update calls, {:.0} s",
+        "\n{} {timeline}{} C={}, learner seed {}, {} actor(s), {} env steps, {} training episodes ({} successes), {} update calls, {:.0} s",
         s.task,
         s.delay,
         s.exec_horizon,
@@ -560,5 +607,29 @@ fn print_table(s: &Summary) {
     }
     for e in &s.evals {
         row(&format!("{} actor {}", s.method, e.actor), e);
+    }
+    if s.latency == Latency::WallClock {
+        println!("\nThe pretrained row ran in chunk-delay mode (in-process); the actors' rows on the clock.");
+        println!(
+            "\n| actor | ticks | missed deadlines | jitter p99 | chunk latency p50 / p99 | d p50 | late chunks | tail steps | hold steps |"
+        );
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for a in &s.actor_summaries {
+            let n = |k: &str| a.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+            println!(
+                "| {} | {} | {} | {:.2} ms | {:.0} / {:.0} ms | {} | {} | {} | {} ({:.2}%) |",
+                n("actor"),
+                n("ticks"),
+                n("missed_deadlines"),
+                n("jitter_ms_p99"),
+                n("chunk_latency_ms_p50"),
+                n("chunk_latency_ms_p99"),
+                n("d_p50"),
+                n("late_chunks"),
+                n("tail_steps"),
+                n("hold_steps"),
+                100.0 * n("hold_steps") / n("ticks").max(1.0)
+            );
+        }
     }
 }

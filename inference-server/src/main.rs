@@ -51,6 +51,7 @@ fn run(args: Args) -> Result<()> {
     let stop = shutdown_flag()?;
     let dev = device::inference();
     let (_, mut policy) = checkpoint::load(&args.checkpoint, &dev)?;
+    policy.fused();
     let mut version = 0u64;
     let ipc = args.run.ipc(SenderId::server(0))?;
     let shape = ChunkShape {
@@ -90,6 +91,9 @@ fn run(args: Args) -> Result<()> {
         {
             Ok(Some((v, Ok((_, p))))) => {
                 if p.config == policy.config {
+                    // The fused forward's copy of the new weights, made now rather than in the
+                    // next request's latency.
+                    p.fused();
                     policy = p;
                     version = v;
                     swaps += 1;

@@ -68,6 +68,11 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    // Batch work: the actors' control loops and the server's sampling come first; the learner's
+    // threads (both cores when free) take what they leave idle.
+    if let Err(e) = rtexpo_agent::realtime::background_priority() {
+        eprintln!("rtexpo-learner: running at normal CPU priority (SCHED_IDLE refused: {e})");
+    }
     let stop = shutdown_flag()?;
     let config = rtexpo_config::load(&args.run.task, args.run.config.as_deref())?;
     let rl = config.rl.clone();

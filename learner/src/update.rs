@@ -207,7 +207,7 @@ impl Learner {
         let base_train = base
             .config
             .init(&train)
-            .try_load_record(base.model.clone().into_record())
+            .try_load_record(base.model().clone().into_record())
             .map_err(|e| anyhow!("base policy onto the training device: {e:?}"))?;
         let adam = || AdamConfig::new().init();
         Ok(Self {
@@ -520,12 +520,12 @@ impl Learner {
             self.base_trainer
                 .step(self.base_train.clone(), &batch, h, a, &mut self.rng);
         self.base_train = model;
-        self.live.model = self.base_train.valid();
-        self.base.model = soft_update(
-            self.base.model.clone(),
+        self.live.set_model(self.base_train.valid());
+        self.base.set_model(soft_update(
+            self.base.model().clone(),
             &self.base_train.valid(),
             self.cfg.base_polyak,
-        );
+        ));
         Some(loss)
     }
 

@@ -19,6 +19,34 @@ pub fn realtime_priority() -> Result<(), String> {
     }
 }
 
+/// The lowest CPU priority for the calling thread (SCHED_IDLE), for batch work that must give
+/// way to the control loop and the inference server: it runs only on CPU time they leave idle.
+/// Call it first thing in `main`, so every thread started later inherits it. Lowering one's own
+/// priority needs no privilege; returns why not when the OS refuses anyway.
+pub fn background_priority() -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on the calling thread with a valid sched_param.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
+    }
+}
+
+/// The scheduling policy of the calling thread, by name (for logs and tests).
+pub fn scheduling_policy() -> &'static str {
+    // SAFETY: plain syscall on the calling thread.
+    match unsafe { libc::sched_getscheduler(0) } {
+        libc::SCHED_OTHER => "SCHED_OTHER",
+        libc::SCHED_FIFO => "SCHED_FIFO",
+        libc::SCHED_RR => "SCHED_RR",
+        libc::SCHED_BATCH => "SCHED_BATCH",
+        libc::SCHED_IDLE => "SCHED_IDLE",
+        _ => "unknown",
+    }
+}
+
 /// The PM QoS device: a value written to it bounds the CPU wake-up latency, for as long as
 /// the file stays open.
 const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";

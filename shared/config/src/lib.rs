@@ -10,7 +10,9 @@ use rtexpo_nets::FlowConfig;
 use rtexpo_nets::bc::BcConfig;
 use serde::{Deserialize, Serialize};
 
+mod latency;
 mod method;
+pub use latency::Latency;
 pub use method::Method;
 
 /// The embedded default configurations, by task name (`kinetix` serves every

@@ -74,7 +74,7 @@ pub fn save(
 pub fn encode(header: &CheckpointHeader, policy: &BasePolicy) -> Result<Vec<u8>> {
     let header_json = serde_json::to_vec(header)?;
     let weights = policy
-        .model
+        .model()
         .clone()
         .into_record()
         .into_bytes()
@@ -138,12 +138,12 @@ pub fn decode(bytes: &[u8], device: &Device) -> Result<(CheckpointHeader, BasePo
         .init(device)
         .try_load_record(record)
         .map_err(|e| anyhow!("weights do not match the model config: {e:?}"))?;
-    let policy = BasePolicy {
-        config: header.model.clone(),
-        norm: header.norm.clone(),
+    let policy = BasePolicy::new(
+        header.model.clone(),
+        header.norm.clone(),
         model,
-        flow_steps: header.flow_steps,
-    };
+        header.flow_steps,
+    );
     Ok((header, policy))
 }
 

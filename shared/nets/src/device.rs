@@ -22,6 +22,22 @@ pub fn training() -> Device {
 /// with the simulator and the IPC).
 pub const DEFAULT_THREADS: usize = 1;
 
+/// Threads the fused sampling forward spreads one batch over (its examples split between
+/// them): `RTEXPO_COMPUTE_THREADS`, else every CPU this process may run on. A process that must
+/// not take both cores sets it to 1; the learner instead runs at the lowest CPU priority
+/// (`rtexpo_agent::realtime::background_priority`), so its threads use only what the actors and
+/// the server leave idle.
+pub fn compute_threads() -> usize {
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| {
+        std::env::var("RTEXPO_COMPUTE_THREADS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|&n: &usize| n > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    })
+}
+
 /// Applies [`DEFAULT_THREADS`]. Call first thing in `main`, before any thread exists.
 pub fn limit_threads() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {

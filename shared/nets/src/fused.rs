@@ -4,7 +4,15 @@
 //! elementwise work fused into single passes: LayerNorm with its adaLN modulation, bias with
 //! GELU (a vectorizable rational erf, within 5e-7 of libm's), gate with residual. The token-mixing
 //! MLP multiplies each example's `[H, C]` tokens from the left, so nothing is transposed. The
-//! matmuls go to `gemm`, the kernel burn's CPU backend calls, with the same threading rule.
+//! matmuls go to `gemm`, the kernel burn's CPU backend calls, on the calling thread: the caller
+//! spreads a batch over threads by splitting its examples (every example is independent), which
+//! keeps each product large and needs no synchronization between Euler steps.
+//!
+//! What does not change between Euler steps or candidates is done once: the weights are copied
+//! when a policy's weights are set (and kept until they change), the time conditioning (adaLN
+//! modulations) of every Euler step's flow time is computed with them, and an observation's
+//! embedding is shared by its candidates. A forward pass allocates nothing once its [`Scratch`]
+//! has grown to the batch.
 //!
 //! [`BasePolicy::sample`](crate::BasePolicy::sample) integrates with this forward; training and
 //! guided sampling, which need gradients, use the burn model. The tests pin both to the same
@@ -101,8 +109,7 @@ impl<'a> Operand<'a> {
     }
 }
 
-/// `dst += lhs rhs`, `dst` row-major with `dst_stride` between rows. Large products run on all
-/// threads, as burn's CPU backend does (its threshold: 192^3 multiply-adds).
+/// `dst += lhs rhs`, `dst` row-major with `dst_stride` between rows, on the calling thread.
 fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     assert_eq!(rhs.rows, k, "matmul inner dimensions");
@@ -110,11 +117,6 @@ fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
         (m - 1) * dst_stride + n <= dst.len(),
         "matmul output out of bounds"
     );
-    let parallelism = if m * n * k >= 192 * 192 * 192 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
     // SAFETY: the asserts above keep every index of the three views inside its slice, and `dst`
     // is borrowed mutably, so it aliases neither operand.
     unsafe {
@@ -137,7 +139,7 @@ fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
             false,
             false,
             false,
-            parallelism,
+            gemm::Parallelism::None,
         );
     }
 }
@@ -228,13 +230,15 @@ impl Block {
     }
 }
 
-/// Buffers of one forward pass, reused across Euler steps.
+/// Buffers of one forward pass, reused across Euler steps (one per thread).
 #[derive(Default)]
 pub struct Scratch {
     h: Vec<f32>,
     y: Vec<f32>,
     hidden: Vec<f32>,
     token: Vec<f32>,
+    /// One token's blended modulation (only for a prefix mask strictly between 0 and 1).
+    blend: Vec<f32>,
 }
 
 /// The flow model's weights laid out for [`FusedFlow::velocity`].
@@ -252,11 +256,14 @@ pub struct FusedFlow {
     out_proj: Dense,
     /// The modulation of prefix tokens (flow time 1), the same at every step.
     prefix: Modulation,
+    /// The modulations of the flow times given to [`Self::new`] (the Euler steps' times).
+    steps: Vec<(f32, Modulation)>,
 }
 
 impl FusedFlow {
-    /// Copies the model's current weights.
-    pub fn new(model: &FlowModel) -> Self {
+    /// Copies the model's current weights and computes the time conditioning of the flow times
+    /// `taus` (other times are computed when asked for).
+    pub fn new(model: &FlowModel, taus: &[f32]) -> Self {
         let [action_dim, channels] = model.action_proj.weight.dims();
         let [horizon, _] = model.blocks[0].token_in.weight.dims();
         let mut fused = Self {
@@ -275,9 +282,15 @@ impl FusedFlow {
                 blocks: vec![],
                 last: vec![],
             },
+            steps: Vec::new(),
         };
         fused.prefix = fused.modulation(1.0);
+        fused.steps = taus.iter().map(|&t| (t, fused.modulation(t))).collect();
         fused
+    }
+
+    pub fn channels(&self) -> usize {
+        self.channels
     }
 
     /// Observation embeddings `[R, C]` of normalized observations `[R, O]`.
@@ -317,7 +330,8 @@ impl FusedFlow {
         }
     }
 
-    /// The velocity `v: [B, H, A]` at postfix flow time `tau` (the same for every example).
+    /// The velocity `v: [B, H, A]` at postfix flow time `tau` (the same for every example),
+    /// written into `v`.
     ///
     /// - `obs_emb`: `[B, C]` from [`Self::encode_obs`] (rows may repeat across candidates).
     /// - `x`: `[B, H, A]`, the noisy chunk (prefix tokens already clean).
@@ -329,13 +343,23 @@ impl FusedFlow {
         tau: f32,
         prefix_mask: &[f32],
         s: &mut Scratch,
-    ) -> Vec<f32> {
+        v: &mut [f32],
+    ) {
         let (c, h) = (self.channels, self.horizon);
         let rows = prefix_mask.len();
         let batch = rows / h;
         assert_eq!(x.len(), rows * self.action_dim, "chunk size");
+        assert_eq!(v.len(), rows * self.action_dim, "velocity size");
         assert_eq!(obs_emb.len(), batch * c, "observation embedding size");
-        let post = self.modulation(tau);
+        let computed;
+        let post = match self.steps.iter().find(|(t, _)| *t == tau) {
+            Some((_, m)) => m,
+            None => {
+                computed = self.modulation(tau);
+                &computed
+            }
+        };
+        s.blend.resize(3 * c, 0.0);
         s.h.resize(rows * c, 0.0);
         s.y.resize(rows * c, 0.0);
         s.hidden
@@ -360,23 +384,23 @@ impl FusedFlow {
             // across tokens is two matmuls from the left over all examples at once:
             // `[T, B C] = W_in^T [H, B C]`, then `[H, B C] = W_out^T [T, B C]`.
             let token_major = |r: usize| (r % h) * batch + r / h;
-            m.norm_modulate(&s.h, post_token, pre_token, &mut s.y, token_major);
+            let b = &mut s.blend;
+            m.norm_modulate(&s.h, post_token, pre_token, &mut s.y, token_major, b);
             let bc = batch * c;
             block.token_in.forward_left(&s.y, bc, &mut s.token);
             gelu(&mut s.token);
             block.token_out.forward_left(&s.token, bc, &mut s.y);
-            m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major);
+            m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major, b);
             // Channel mixing: one [B H, C] x [C, hidden] x [hidden, C] MLP.
-            m.norm_modulate(&s.h, post_channel, pre_channel, &mut s.y, same_row);
+            m.norm_modulate(&s.h, post_channel, pre_channel, &mut s.y, same_row, b);
             block.channel_in.forward(&s.y, &mut s.hidden);
             gelu(&mut s.hidden);
             block.channel_out.forward(&s.hidden, &mut s.y);
-            m.gate_add(&mut s.h, &s.y, post_channel, pre_channel, same_row);
+            m.gate_add(&mut s.h, &s.y, post_channel, pre_channel, same_row, b);
         }
-        m.norm_modulate(&s.h, &post.last, &self.prefix.last, &mut s.y, same_row);
-        let mut v = vec![0.0; rows * self.action_dim];
-        self.out_proj.forward(&s.y, &mut v);
-        v
+        let b = &mut s.blend;
+        m.norm_modulate(&s.h, &post.last, &self.prefix.last, &mut s.y, same_row, b);
+        self.out_proj.forward(&s.y, v);
     }
 }
 
@@ -400,12 +424,28 @@ struct Blend<'a> {
 }
 
 impl Blend<'_> {
-    /// The `part`-th `C` values of a token's modulation.
-    fn part<'b>(&self, m: f32, post: &'b [f32], pre: &'b [f32], part: usize, out: &'b mut [f32]) {
+    /// The `part`-th `C` values of the modulation of a token with mask value `m`: `post` (m = 0)
+    /// and `pre` (m = 1) as they are, anything between blended into `buf`.
+    fn part<'b>(
+        &self,
+        m: f32,
+        post: &'b [f32],
+        pre: &'b [f32],
+        part: usize,
+        buf: &'b mut [f32],
+    ) -> &'b [f32] {
         let range = part * self.channels..(part + 1) * self.channels;
+        if m == 0.0 {
+            return &post[range];
+        }
+        if m == 1.0 {
+            return &pre[range];
+        }
+        let out = &mut buf[range.clone()];
         for ((o, &a), &b) in out.iter_mut().zip(&post[range.clone()]).zip(&pre[range]) {
             *o = a + m * (b - a);
         }
+        out
     }
 
     /// `out[to(r)] = LN(x[r]) (1 + scale_r) + shift_r` for the rows `r` of `x`.
@@ -416,17 +456,18 @@ impl Blend<'_> {
         pre: &[f32],
         out: &mut [f32],
         to: impl Fn(usize) -> usize,
+        buf: &mut [f32],
     ) {
         let c = self.channels;
-        let (mut scale, mut shift) = (vec![0.0; c], vec![0.0; c]);
+        let (scale_buf, shift_buf) = buf[..2 * c].split_at_mut(c);
         for (r, (row, &m)) in x.chunks_exact(c).zip(self.mask).enumerate() {
             let o = &mut out[to(r) * c..(to(r) + 1) * c];
-            self.part(m, post, pre, 0, &mut scale);
-            self.part(m, post, pre, 1, &mut shift);
+            let scale = self.part(m, post, pre, 0, scale_buf);
+            let shift = self.part(m, &post[c..], &pre[c..], 0, shift_buf);
             let mean = row.iter().sum::<f32>() / c as f32;
             let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
             let inv = 1.0 / (var + LAYER_NORM_EPS).sqrt();
-            for (((o, &v), &sc), &sh) in o.iter_mut().zip(row).zip(&scale).zip(&shift) {
+            for (((o, &v), &sc), &sh) in o.iter_mut().zip(row).zip(scale).zip(shift) {
                 *o = (v - mean) * inv * (sc + 1.0) + sh;
             }
         }
@@ -440,13 +481,13 @@ impl Blend<'_> {
         post: &[f32],
         pre: &[f32],
         from: impl Fn(usize) -> usize,
+        buf: &mut [f32],
     ) {
         let c = self.channels;
-        let mut gate = vec![0.0; c];
         for (r, (row, &m)) in x.chunks_exact_mut(c).zip(self.mask).enumerate() {
             let y = &y[from(r) * c..(from(r) + 1) * c];
-            self.part(m, post, pre, 2, &mut gate);
-            for ((v, &y), &g) in row.iter_mut().zip(y).zip(&gate) {
+            let gate = self.part(m, post, pre, 2, buf);
+            for ((v, &y), &g) in row.iter_mut().zip(y).zip(gate) {
                 *v += g * y;
             }
         }
@@ -496,15 +537,15 @@ mod tests {
         config.token_hidden_dim = 12;
         config.num_blocks = 2;
         let model = busy_model(&config, &device);
-        let fused = FusedFlow::new(&model);
         let (b, h, a) = (6, 8, 3);
+        let tau = 0.3;
+        let fused = FusedFlow::new(&model, &[tau]);
         let obs = Tensor::<2>::random([b, 5], Distribution::Normal(0.0, 1.0), &device);
         let x = Tensor::<3>::random([b, h, a], Distribution::Normal(0.0, 1.0), &device);
         // Examples with 0, 1, .. prefix tokens.
         let mask: Vec<f32> = (0..b)
             .flat_map(|e| (0..h).map(move |i| if i < e { 1.0 } else { 0.0 }))
             .collect();
-        let tau = 0.3;
         let expected = values(model.forward(
             model.encode_obs(obs.clone()),
             x.clone(),
@@ -512,7 +553,20 @@ mod tests {
             Tensor::<3>::from_data(TensorData::new(mask.clone(), [b, h, 1]), &device),
         ));
         let obs_emb = fused.encode_obs(&values(obs));
-        let got = fused.velocity(&obs_emb, &values(x), tau, &mask, &mut Scratch::default());
+        let x = values(x);
+        let mut got = vec![0.0; x.len()];
+        fused.velocity(&obs_emb, &x, tau, &mask, &mut Scratch::default(), &mut got);
+        // A flow time not computed in advance gives the same velocities.
+        let mut again = vec![0.0; x.len()];
+        FusedFlow::new(&model, &[]).velocity(
+            &obs_emb,
+            &x,
+            tau,
+            &mask,
+            &mut Scratch::default(),
+            &mut again,
+        );
+        assert_eq!(got, again, "precomputed and on-demand time conditioning");
         let scale = expected.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
         let worst = expected
             .iter()
@@ -532,15 +586,15 @@ mod tests {
         use rand::SeedableRng;
         let device = Device::flex();
         let config = FlowConfig::new(4, 2, 16);
-        let policy = BasePolicy {
-            model: busy_model(&config, &device),
-            norm: Normalizer {
+        let policy = BasePolicy::new(
+            config.clone(),
+            Normalizer {
                 obs: Stats::identity(4),
                 action: Stats::identity(2),
             },
-            config,
-            flow_steps: 10,
-        };
+            busy_model(&config, &device),
+            10,
+        );
         let (obs_a, obs_b) = ([0.3, -0.2, 0.5, 1.0], [-1.0, 0.1, 0.0, 0.4]);
         let prefix = [0.5, -0.5, 0.25, 0.0, 0.1, 0.2];
         let requests = [
@@ -577,5 +631,31 @@ mod tests {
             &prefix,
             "the prefix is held exactly"
         );
+        // The batch split over threads gives the chunks of one thread.
+        for threads in [2, 3, 5] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let split = policy
+                .sample_on(Forward::Fused, &requests, &mut rng, threads)
+                .unwrap();
+            for (s, f) in split.iter().zip(&fused) {
+                let worst = s
+                    .actions
+                    .iter()
+                    .zip(&f.actions)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(worst < 1e-6, "{threads} threads: max |split - one| = {worst}");
+            }
+        }
+        // New weights replace the fused copy of the old ones.
+        let mut other = policy.clone();
+        other.set_model(config_model(&policy));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let changed = other.sample(&requests, &mut rng).unwrap();
+        assert_ne!(changed[0].actions, fused[0].actions, "sampled with the new weights");
+    }
+
+    fn config_model(policy: &crate::BasePolicy) -> FlowModel {
+        busy_model(&policy.config, &Device::flex())
     }
 }

@@ -11,6 +11,8 @@
 //!   pulled toward the previous chunk by a vector-Jacobian product through the model, with
 //!   per-position weights (1 on the prefix, decaying to 0 over the overlap).
 
+use std::sync::{Arc, OnceLock};
+
 use burn::prelude::*;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -72,9 +74,23 @@ pub enum Forward {
 pub struct BasePolicy {
     pub config: FlowConfig,
     pub norm: Normalizer,
-    pub model: FlowModel,
+    /// Set through [`Self::set_model`], which drops the fused copy of the old weights.
+    model: FlowModel,
     /// Euler steps used by sampling.
     pub flow_steps: usize,
+    /// The fused forward's copy of `model`'s weights, made at the first sample after the
+    /// weights were set (clones share it: they hold the same weights).
+    fused: FusedCache,
+}
+
+#[derive(Clone, Default)]
+struct FusedCache(Arc<OnceLock<FusedFlow>>);
+
+impl std::fmt::Debug for FusedCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = if self.0.get().is_some() { "made" } else { "not made" };
+        write!(f, "FusedCache({state})")
+    }
 }
 
 /// Prefix weights of guided inpainting for a chunk of `horizon` positions: 1 for `i < d`,
@@ -109,6 +125,38 @@ fn fresh_noise(len: usize, rng: &mut impl Rng) -> Vec<f32> {
 }
 
 impl BasePolicy {
+    pub fn new(config: FlowConfig, norm: Normalizer, model: FlowModel, flow_steps: usize) -> Self {
+        Self {
+            config,
+            norm,
+            model,
+            flow_steps,
+            fused: FusedCache::default(),
+        }
+    }
+
+    /// The flow model (burn): training, guided sampling, checkpoints.
+    pub fn model(&self) -> &FlowModel {
+        &self.model
+    }
+
+    /// Replaces the weights (and drops the fused copy of the old ones).
+    pub fn set_model(&mut self, model: FlowModel) {
+        self.model = model;
+        self.fused = FusedCache::default();
+    }
+
+    /// The fused forward of the current weights, with the time conditioning of the Euler
+    /// steps' flow times; made once per weights. Call it where new weights arrive to keep that
+    /// copy off the first request's latency.
+    pub fn fused(&self) -> &FusedFlow {
+        self.fused.0.get_or_init(|| {
+            let dt = 1.0 / self.flow_steps as f32;
+            let taus: Vec<f32> = (0..self.flow_steps).map(|k| k as f32 * dt).collect();
+            FusedFlow::new(&self.model, &taus)
+        })
+    }
+
     pub fn horizon(&self) -> usize {
         self.config.horizon
     }
@@ -181,6 +229,17 @@ impl BasePolicy {
         requests: &[ChunkRequest],
         rng: &mut impl Rng,
     ) -> anyhow::Result<Vec<Chunks>> {
+        self.sample_on(forward, requests, rng, crate::device::compute_threads())
+    }
+
+    /// [`Self::sample_with`] with the fused forward's batch spread over `threads` threads.
+    pub fn sample_on(
+        &self,
+        forward: Forward,
+        requests: &[ChunkRequest],
+        rng: &mut impl Rng,
+        threads: usize,
+    ) -> anyhow::Result<Vec<Chunks>> {
         let (h, a) = (self.config.horizon, self.config.action_dim);
         let mut row_of = Vec::new(); // request index of every candidate row
         let mut prefix = Vec::new(); // [B, H, A] normalized prefix (0 beyond d)
@@ -218,20 +277,58 @@ impl BasePolicy {
                 })
                 .collect());
         }
-        let mut out = match forward {
+        let mut out = noise.clone();
+        match forward {
             Forward::Fused => {
-                let fused = FusedFlow::new(&self.model);
+                let fused = self.fused();
                 let per_request =
                     fused.encode_obs(&self.normalized_obs(requests.iter().map(|r| r.obs)));
-                let c = per_request.len() / requests.len();
+                let c = fused.channels();
                 let obs_emb: Vec<f32> = row_of
                     .iter()
                     .flat_map(|&r| per_request[r * c..(r + 1) * c].iter().copied())
                     .collect();
-                let mut scratch = Scratch::default();
-                self.integrate(noise.clone(), &prefix, &mask, |x, tau| {
-                    Ok(fused.velocity(&obs_emb, x, tau, &mask, &mut scratch))
-                })?
+                // Every example integrates independently: split the rows over the threads,
+                // each integrating its share through all Euler steps.
+                let parts = threads.clamp(1, b);
+                let (per, extra) = (b / parts, b % parts);
+                let ranges: Vec<std::ops::Range<usize>> = (0..parts)
+                    .scan(0, |start, p| {
+                        let len = per + usize::from(p < extra);
+                        let r = *start..*start + len;
+                        *start += len;
+                        Some(r)
+                    })
+                    .collect();
+                let run = |rows: std::ops::Range<usize>, x: &mut [f32]| {
+                    let mask = &mask[rows.start * h..rows.end * h];
+                    let emb = &obs_emb[rows.start * c..rows.end * c];
+                    let clean = &prefix[rows.start * h * a..rows.end * h * a];
+                    let mut scratch = Scratch::default();
+                    self.integrate(x, clean, mask, |x, tau, v| {
+                        fused.velocity(emb, x, tau, mask, &mut scratch, v);
+                        Ok(())
+                    })
+                };
+                std::thread::scope(|scope| {
+                    let mut rest = out.as_mut_slice();
+                    let mut shares = Vec::with_capacity(parts);
+                    for rows in &ranges {
+                        let (mine, tail) = rest.split_at_mut(rows.len() * h * a);
+                        rest = tail;
+                        shares.push((rows.clone(), mine));
+                    }
+                    let (first_rows, first) = shares.remove(0);
+                    let others: Vec<_> = shares
+                        .into_iter()
+                        .map(|(rows, x)| scope.spawn(|| run(rows, x)))
+                        .collect();
+                    run(first_rows, first)?;
+                    others.into_iter().try_for_each(|t| {
+                        t.join()
+                            .map_err(|_| anyhow::anyhow!("a sampling thread panicked"))?
+                    })
+                })?;
             }
             Forward::Burn => {
                 let device = self.device();
@@ -241,16 +338,19 @@ impl BasePolicy {
                 let obs_emb = self.model.encode_obs(obs).select(0, rows);
                 let mask_t =
                     Tensor::<3>::from_data(TensorData::new(mask.clone(), [b, h, 1]), &device);
-                self.integrate(noise.clone(), &prefix, &mask, |x, tau| {
+                self.integrate(&mut out, &prefix, &mask, |x, tau, v| {
                     let x = Tensor::<3>::from_data(TensorData::new(x.to_vec(), [b, h, a]), &device);
                     let tau = Tensor::<1>::full([b], tau, &device);
-                    self.model
+                    let velocity = self
+                        .model
                         .forward(obs_emb.clone(), x, tau, mask_t.clone())
                         .try_into_vec_as::<f32>()
-                        .map_err(|e| anyhow::anyhow!("reading the velocity: {e:?}"))
-                })?
+                        .map_err(|e| anyhow::anyhow!("reading the velocity: {e:?}"))?;
+                    v.copy_from_slice(&velocity);
+                    Ok(())
+                })?;
             }
-        };
+        }
         self.norm.action.denormalize(&mut out);
         // Split per request; the prefix positions hold the caller's actions exactly.
         let mut chunks = Vec::with_capacity(requests.len());
@@ -269,17 +369,19 @@ impl BasePolicy {
         Ok(chunks)
     }
 
-    /// Euler integration from `noise` (tau = 0) to tau = 1, the prefix tokens (mask 1) held at
-    /// their clean values before every step: `x <- x - dtau v(x, tau)`.
+    /// Euler integration of `x` in place from the noise it holds (tau = 0) to tau = 1, the
+    /// prefix tokens (mask 1) held at their clean values before every step:
+    /// `x <- x - dtau v(x, tau)`; `velocity(x, tau, v)` writes `v`.
     fn integrate(
         &self,
-        mut x: Vec<f32>,
+        x: &mut [f32],
         clean_prefix: &[f32],
         mask: &[f32],
-        mut velocity: impl FnMut(&[f32], f32) -> anyhow::Result<Vec<f32>>,
-    ) -> anyhow::Result<Vec<f32>> {
+        mut velocity: impl FnMut(&[f32], f32, &mut [f32]) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
         let a = self.config.action_dim;
         let dt = 1.0 / self.flow_steps as f32;
+        let mut v = vec![0.0; x.len()];
         for k in 0..self.flow_steps {
             for ((token, clean), &m) in x
                 .chunks_exact_mut(a)
@@ -290,10 +392,10 @@ impl BasePolicy {
                     token.copy_from_slice(clean);
                 }
             }
-            let v = velocity(&x, k as f32 * dt)?;
+            velocity(x, k as f32 * dt, &mut v)?;
             x.iter_mut().zip(&v).for_each(|(x, v)| *x -= v * dt);
         }
-        Ok(x)
+        Ok(())
     }
 
     /// Guided inpainting (inference-time RTC).

@@ -25,18 +25,18 @@ fn small_config() -> FlowConfig {
 fn policy(config: FlowConfig) -> BasePolicy {
     let dev = device::inference();
     dev.seed(0);
-    BasePolicy {
-        model: config.init(&dev),
-        norm: Normalizer {
+    BasePolicy::new(
+        config.clone(),
+        Normalizer {
             obs: Stats::identity(OBS),
             action: Stats {
                 mean: vec![0.1, -0.2, 0.0],
                 std: vec![0.5, 2.0, 1.0],
             },
         },
-        config,
-        flow_steps: 10,
-    }
+        config.init(&dev),
+        10,
+    )
 }
 
 #[test]
