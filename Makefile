@@ -15,7 +15,7 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn
+.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn bench-torch
 
 GRID    ?= quick
 JOBS    ?= 2
@@ -72,6 +72,12 @@ bench-nets: build
 
 bench-system: $(CKPT)
 	$(BIN) bench system --checkpoint $(CKPT)
+
+## bench-torch: the operations of `rtexpo bench nets` in PyTorch (CPU, eager, one thread) ->
+## target/bench-torch.json; the venv (target/torchenv, about 4 GiB) is made once
+bench-torch:
+	bash scripts/torchenv.sh >/dev/null
+	target/torchenv/bin/python scripts/bench-torch.py --out target/bench-torch.json
 
 ## bench-learn: the grid deploy/grids/$(GRID).toml (tasks x methods x seeds), $(JOBS) runs at a
 ## time; results/$(GRID)/{table.md,curves.png,runs/*.json}. Finished runs are kept.
