@@ -365,6 +365,12 @@ def bench_sample(model, iters, gen):
         assert torch.equal(chunk[:, :PREFIX], prefix.expand(n, -1, -1))
         out[n] = median_ms(iters, lambda: sample(model, obs, prefix, n, FLOW_STEPS, gen))
         log(f"sample{n}: {out[n]:.2f} ms")
+    # The learner's backup decode: 64 transitions, each its own observation, one candidate.
+    many = torch.rand(BATCH, OBS, generator=gen) * 2 - 1
+    chunk = sample(model, many, prefix, BATCH, FLOW_STEPS, gen)
+    assert chunk.shape == (BATCH, HORIZON, ACTION) and torch.isfinite(chunk).all()
+    out["decode64"] = median_ms(iters, lambda: sample(model, many, prefix, BATCH, FLOW_STEPS, gen))
+    log(f"decode64: {out['decode64']:.2f} ms")
     return out
 
 
@@ -516,6 +522,7 @@ def main():
             "critic_step_batched": critic["batched"],
             "sample32": samples[32],
             "sample1": samples[1],
+            "decode64": samples["decode64"],
             "bc_step": bc,
             "sgemm": sgemm["ms"],
         },

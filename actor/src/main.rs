@@ -283,13 +283,13 @@ impl Actor {
                 self.dims.action_dim,
                 self.dims.exec_horizon,
             );
-            let chunk = resp.chunks[..h * a].to_vec();
+            let chunk = resp.chunks()[..h * a].to_vec();
             self.start_chunk(latest, &chunk[d * a..(d + c) * a])?;
             return Ok(chunk);
         }
         let n = resp.header.n as usize;
         let seen = self.builder.selection_obs(latest);
-        let chosen = self.selector.choose(seen, &resp.chunks, n, d)?;
+        let chosen = self.selector.choose(seen, resp.chunks(), n, d)?;
         self.start_chunk(latest, &chosen.base_window)?;
         self.edited_wins += chosen.edited as u64;
         self.selection_ms.push(chosen.ms);

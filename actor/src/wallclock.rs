@@ -101,7 +101,16 @@ pub fn run(
         // would eat into its deadline).
         actor.refresh_weights()?;
         let seed = rl.train_seed + 1_000_000 * args.index as u64 + id;
-        let Some(outcome) = episode(actor, task, &clock, &mut st, &mut latency_est, seed, id, &over)?
+        let Some(outcome) = episode(
+            actor,
+            task,
+            &clock,
+            &mut st,
+            &mut latency_est,
+            seed,
+            id,
+            &over,
+        )?
         else {
             break;
         };
@@ -109,12 +118,28 @@ pub fn run(
         st.successes += outcome.success as u64;
         id += 1;
         if actor.env_steps >= next_eval && actor.env_steps < budget {
-            evaluate(actor, task, &clock, &mut st, &mut latency_est, config, eval_episodes)?;
+            evaluate(
+                actor,
+                task,
+                &clock,
+                &mut st,
+                &mut latency_est,
+                config,
+                eval_episodes,
+            )?;
             next_eval += eval_every;
         }
     }
     if evaluates && !actor.stopping() {
-        evaluate(actor, task, &clock, &mut st, &mut latency_est, config, final_eval)?;
+        evaluate(
+            actor,
+            task,
+            &clock,
+            &mut st,
+            &mut latency_est,
+            config,
+            final_eval,
+        )?;
     }
     let p = |v: &[f64], q| percentile(v, q);
     let started = clock.started;
@@ -382,7 +407,16 @@ fn evaluate(
     let mut ok = 0;
     for i in 0..episodes {
         let seed = config.eval.seed + i as u64;
-        match episode(actor, task, clock, st, latency_est, seed, u64::MAX - i as u64, &never) {
+        match episode(
+            actor,
+            task,
+            clock,
+            st,
+            latency_est,
+            seed,
+            u64::MAX - i as u64,
+            &never,
+        ) {
             Ok(Some(o)) => ok += o.success as usize,
             Ok(None) => {
                 actor.training = true;

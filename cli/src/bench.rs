@@ -36,6 +36,10 @@ pub struct NetsArgs {
     /// left empty when the file is missing.
     #[arg(long, default_value = "target/bench-torch.json")]
     torch: PathBuf,
+    /// Only these operations (keys: critic_step, sample32, sample32_burn, sample1, decode64,
+    /// bc_step), e.g. to profile one.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
     #[arg(long)]
     json: bool,
 }
@@ -144,7 +148,8 @@ fn torch_times(path: &PathBuf) -> Result<(String, serde_json::Map<String, serde_
     Ok((version, ops))
 }
 
-fn bench(iters: usize) -> Result<Vec<Op>> {
+fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
+    let want = |key: &str| only.is_empty() || only.iter().any(|k| k == key);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let device = device::inference();
     let train = device::training();
@@ -178,13 +183,18 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
     let y: Vec<f32> = (0..BATCH).map(|_| rng.random_range(-1.0..1.0)).collect();
     let xt = Tensor::<2>::from_data(TensorData::new(x, [BATCH, CRITIC_IN]), &train);
     let yt = Tensor::<1>::from_data(TensorData::new(y, [BATCH]), &train);
-    let ms = median_ms(iters, || {
-        let q = critics.forward_all(xt.clone()); // [10, B]
-        let err = q - yt.clone().unsqueeze_dim(0);
-        let loss = (err.clone() * err).mean();
-        let grads = GradientsParams::from_grads(loss.backward(), &critics);
-        critics = adam.step(3e-4, critics.clone(), grads);
-    });
+    let ms = if !want("critic_step") {
+        f64::NAN
+    } else {
+        median_ms(iters, || {
+            // The learner's loss: sum_j mean_b (Q_j - y)^2.
+            let q = critics.forward_all(xt.clone()); // [10, B]
+            let err = q - yt.clone().unsqueeze_dim(0);
+            let loss = (err.clone() * err).mean() * 10.0;
+            let grads = GradientsParams::from_grads(loss.backward(), &critics);
+            critics = adam.step(3e-4, critics.clone(), grads);
+        })
+    };
     ops.push(op(
         "critic_step",
         "REDQ-10 critic step, B=64, in 120, 3x256 LN, Adam (burn autodiff)",
@@ -215,7 +225,10 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
         noise: None,
     };
     let mut sample_rng = ChaCha8Rng::seed_from_u64(2);
-    let mut time_sample = |forward, requests: &[ChunkRequest], threads| {
+    let mut time_sample = |key: &str, forward, requests: &[ChunkRequest], threads| {
+        if !want(key) {
+            return f64::NAN;
+        }
         median_ms(iters, || {
             policy
                 .sample_on(forward, requests, &mut sample_rng, threads)
@@ -224,7 +237,7 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
     };
     let g32 = steps * flow_forward_gflop(&config, 32, 1);
     let threads = device::compute_threads();
-    let s32 = time_sample(Forward::Fused, &[one(32)], 1);
+    let s32 = time_sample("sample32", Forward::Fused, &[one(32)], 1);
     ops.push(op(
         "sample32",
         "sample 32 x 10 Euler, H=16, mixer 256/512/64 x 4 (fused)",
@@ -233,7 +246,7 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
         Some(g32),
     ));
     if threads > 1 {
-        let ms = time_sample(Forward::Fused, &[one(32)], threads);
+        let ms = time_sample("sample32", Forward::Fused, &[one(32)], threads);
         ops.push(op(
             "sample32",
             "the same, batch split over the threads",
@@ -242,7 +255,7 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
             Some(g32),
         ));
     }
-    let ms = time_sample(Forward::Burn, &[one(32)], 1);
+    let ms = time_sample("sample32_burn", Forward::Burn, &[one(32)], 1);
     ops.push(op(
         "sample32_burn",
         "the same through the burn model's forward",
@@ -250,7 +263,7 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
         ms,
         Some(g32),
     ));
-    let ms = time_sample(Forward::Fused, &[one(1)], 1);
+    let ms = time_sample("sample1", Forward::Fused, &[one(1)], 1);
     ops.push(op(
         "sample1",
         "sample 1 x 10 Euler (fused)",
@@ -272,8 +285,12 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
         })
         .collect();
     let g64 = steps * flow_forward_gflop(&config, BATCH, BATCH);
-    for t in if threads > 1 { vec![1, threads] } else { vec![1] } {
-        let ms = time_sample(Forward::Fused, &decode, t);
+    for t in if threads > 1 {
+        vec![1, threads]
+    } else {
+        vec![1]
+    } {
+        let ms = time_sample("decode64", Forward::Fused, &decode, t);
         ops.push(op(
             "decode64",
             "backup decode: 64 transitions x 1 survivor x 10 Euler (fused)",
@@ -287,7 +304,9 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
     let mut model = config.init(&train);
     let mut trainer = BcTrainer::new(BcConfig::default());
     let bc_batch = BcBatch {
-        obs: (0..BATCH * OBS).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        obs: (0..BATCH * OBS)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
         actions: (0..BATCH * H * ACT)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect(),
@@ -295,10 +314,14 @@ fn bench(iters: usize) -> Result<Vec<Op>> {
         prefix_len: (0..BATCH).map(|_| rng.random_range(0..=PREFIX)).collect(),
     };
     let mut step_rng = ChaCha8Rng::seed_from_u64(1);
-    let ms = median_ms(iters, || {
-        let m = model.clone();
-        (model, _) = trainer.step(m, &bc_batch, H, ACT, &mut step_rng);
-    });
+    let ms = if !want("bc_step") {
+        f64::NAN
+    } else {
+        median_ms(iters, || {
+            let m = model.clone();
+            (model, _) = trainer.step(m, &bc_batch, H, ACT, &mut step_rng);
+        })
+    };
     ops.push(op(
         "bc_step",
         "BC step, B=64, AdamW + clip (burn autodiff)",
@@ -317,7 +340,7 @@ pub fn run(cmd: Command) -> Result<()> {
     };
     let torch = torch_times(&args.torch);
     let sgemm = sgemm_gflops(args.iters);
-    let mut ops = bench(args.iters)?;
+    let mut ops = bench(args.iters, &args.only)?;
     if let Ok((_, t)) = &torch {
         for op in &mut ops {
             // The PyTorch script runs on one thread.
@@ -330,6 +353,7 @@ pub fn run(cmd: Command) -> Result<()> {
         Ok((version, _)) => format!("PyTorch {version} ({})", args.torch.display()),
         Err(e) => format!("PyTorch: none ({e:#}; `make bench-torch` makes it)"),
     };
+    ops.retain(|op| !op.ms.is_nan());
     if args.json {
         println!(
             "{}",

@@ -285,15 +285,30 @@ const LATENCIES: &[(&str, &str)] = &[
     ("server_queue_ms", "server queue"),
     ("selection_ms", "selection (edit + Q)"),
     ("chunk_rtt_ms", "chunk round trip"),
-    ("chunk_latency_ms", "chunk latency (wall-clock: request to use)"),
+    (
+        "chunk_latency_ms",
+        "chunk latency (wall-clock: request to use)",
+    ),
     ("loop_jitter_ms", "loop jitter"),
 ];
 
 /// The wall-clock loop's deadline counters: (scalar, what a non-zero value counts, per what).
 const DEADLINE_COUNTERS: &[(&str, &str, &str)] = &[
-    ("deadline_missed", "missed control deadlines", "control ticks"),
-    ("tail_step", "tail steps (the chunk after ran late)", "control ticks"),
-    ("hold_step", "hold steps (no chunk left: zero velocity)", "control ticks"),
+    (
+        "deadline_missed",
+        "missed control deadlines",
+        "control ticks",
+    ),
+    (
+        "tail_step",
+        "tail steps (the chunk after ran late)",
+        "control ticks",
+    ),
+    (
+        "hold_step",
+        "hold steps (no chunk left: zero velocity)",
+        "control ticks",
+    ),
     ("chunk_late_steps", "late chunks", "chunks used"),
 ];
 

@@ -188,7 +188,8 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     ensure!(
-        args.latency == Latency::ChunkDelay || !(args.method.eval_mode().is_some() || args.method.per_step()),
+        args.latency == Latency::ChunkDelay
+            || !(args.method.eval_mode().is_some() || args.method.per_step()),
         "--latency wall-clock needs a method with a chunk policy and a learner (not {})",
         args.method
     );
@@ -566,10 +567,7 @@ fn evaluate_pretrained(
 fn print_table(s: &Summary) {
     let timeline = match s.latency {
         Latency::ChunkDelay => "chunk-delay d=".to_string(),
-        Latency::WallClock => format!(
-            "wall-clock ({} ms injected) d>=",
-            s.injected_latency_ms
-        ),
+        Latency::WallClock => format!("wall-clock ({} ms injected) d>=", s.injected_latency_ms),
     };
     println!(
         "\n{} {timeline}{} C={}, learner seed {}, {} actor(s), {} env steps, {} training episodes ({} successes), {} update calls, {:.0} s",
@@ -609,7 +607,9 @@ fn print_table(s: &Summary) {
         row(&format!("{} actor {}", s.method, e.actor), e);
     }
     if s.latency == Latency::WallClock {
-        println!("\nThe pretrained row ran in chunk-delay mode (in-process); the actors' rows on the clock.");
+        println!(
+            "\nThe pretrained row ran in chunk-delay mode (in-process); the actors' rows on the clock."
+        );
         println!(
             "\n| actor | ticks | missed deadlines | jitter p99 | chunk latency p50 / p99 | d p50 | late chunks | tail steps | hold steps |"
         );

@@ -18,7 +18,7 @@ use rtexpo_ipc::{
     wait_any,
 };
 use rtexpo_nets::checkpoint;
-use rtexpo_nets::{BasePolicy, ChunkRequest, device};
+use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, SampledBatch, device};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -121,11 +121,13 @@ fn run(args: Args) -> Result<()> {
         let result = sample(&policy, &batch, &mut rng);
         let infer_ms = start.elapsed().as_secs_f64() * 1e3;
         match result {
-            Ok(chunks) => {
-                for ((req, c), queue_ms) in batch.drain(..).zip(chunks).zip(&waited) {
+            Ok(sampled) => {
+                // Each request's chunks go from the batch's buffer straight into its loaned
+                // response sample.
+                for (r, (req, queue_ms)) in batch.drain(..).zip(&waited).enumerate() {
                     let reply = ChunkReply {
-                        chunks: &c.actions,
-                        noise: &c.noise,
+                        chunks: sampled.actions(r),
+                        noise: sampled.noise(r),
                         policy_version: version,
                         infer_ms: infer_ms as f32,
                         batch_size: n_req as u32,
@@ -173,7 +175,7 @@ fn sample(
     policy: &BasePolicy,
     batch: &[IncomingChunkRequest],
     rng: &mut ChaCha8Rng,
-) -> Result<Vec<rtexpo_nets::Chunks>> {
+) -> Result<SampledBatch> {
     let requests: Vec<ChunkRequest> = batch
         .iter()
         .map(|r| ChunkRequest {
@@ -183,5 +185,7 @@ fn sample(
             noise: r.noise(),
         })
         .collect();
-    policy.sample(&requests, rng)
+    // One batch over every core: the actors' control loops preempt it (real-time priority),
+    // the learner gives way to it (SCHED_IDLE).
+    policy.sample_batch(Forward::Fused, &requests, rng, device::compute_threads())
 }

@@ -362,8 +362,10 @@ impl Inbox {
         let a = self.wire.action_dim;
         let mut ended = None;
         loop {
-            match self.transitions.try_recv() {
-                Ok(Some(r)) => match self.wire.decode(&r, a) {
+            // Decoded in place, straight from the sample into the replay's transition.
+            let wire = &self.wire;
+            match self.transitions.try_recv_with(|r| wire.decode(r, a)) {
+                Ok(Some(decoded)) => match decoded {
                     Ok(t) => {
                         let lag = calls + 1 - t.policy_version.min(calls + 1);
                         if let Some(log) = log {

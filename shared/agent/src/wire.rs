@@ -3,7 +3,7 @@
 //! version travel in the record header ([`RecordMeta`]), the flags below in `flags`.
 
 use anyhow::{Result, anyhow, ensure};
-use rtexpo_ipc::{Record, RecordLayout, RecordMeta, RecordPublisher};
+use rtexpo_ipc::{RecordLayout, RecordMeta, RecordPublisher, RecordRef};
 use rtexpo_rollout::ChunkTransition;
 
 use crate::nets::AgentDims;
@@ -101,7 +101,7 @@ impl TransitionWire {
     }
 
     /// Decodes a received record (already validated against the layout by the subscriber).
-    pub fn decode(&self, r: &Record, action_dim: usize) -> Result<ChunkTransition> {
+    pub fn decode(&self, r: RecordRef<'_>, action_dim: usize) -> Result<ChunkTransition> {
         ensure!(
             r.header.layout == LAYOUT_ID,
             "record layout {} is not a transition",
@@ -195,7 +195,7 @@ mod tests {
             wire.publish(&mut publ, &t, 2).unwrap();
             sub.wait(std::time::Duration::from_secs(1)).unwrap();
             let r = sub.try_recv().unwrap().expect("a record");
-            assert_eq!(wire.decode(&r, 2).unwrap(), t);
+            assert_eq!(wire.decode(r.as_ref(), 2).unwrap(), t);
             // A transition that breaks the layout is refused before it is sent.
             let mut bad = t.clone();
             bad.critic_obs.push(1.0);

@@ -101,7 +101,7 @@ fn client_run(ipc: &Ipc, label: &str, n: u32, h: u32, a: u32, iters: usize) -> R
             .expect("response within 5 s");
         let dt = t0.elapsed().as_secs_f64() * 1e6 - resp.header.infer_ms as f64 * 1e3;
         let dc = thread_cpu_ns() - c0;
-        assert_eq!(resp.chunks[0], i as f32);
+        assert_eq!(resp.chunks()[0], i as f32);
         if i >= warmup {
             rtts.push(dt);
             cpu += dc;

@@ -22,6 +22,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::response::Response;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::request_response::PortFactory as RrFactory;
 
@@ -206,15 +207,13 @@ pub struct ChunkRequest<'a> {
     pub noise: Option<&'a [f32]>,
 }
 
-/// A validated response.
-#[derive(Debug, Clone)]
+/// A validated response, read in place: it holds the response sample in shared memory (no
+/// copy-out), released when it is dropped.
+#[derive(Debug)]
 pub struct ChunkResponse {
     /// The header as received.
     pub header: ChunkResponseHeader,
-    /// `N * H * A` floats, `[candidate][step][action]`.
-    pub chunks: Vec<f32>,
-    /// The noise each candidate was integrated from, same layout.
-    pub noise: Vec<f32>,
+    sample: Response<Svc, [f32], ChunkResponseHeader>,
     /// Client-measured round trip, request written -> response taken.
     pub rtt_ms: f64,
 }
@@ -231,15 +230,25 @@ impl ChunkResponse {
     fn chunk_len(&self) -> usize {
         self.header.horizon as usize * self.header.action_dim as usize
     }
+    /// `N * H * A` floats, `[candidate][step][action]`, in the response sample.
+    pub fn chunks(&self) -> &[f32] {
+        let one = self.header.n as usize * self.chunk_len();
+        &self.sample.payload()[..one]
+    }
+    /// The noise each candidate was integrated from, same layout, in the response sample.
+    pub fn noise(&self) -> &[f32] {
+        let one = self.header.n as usize * self.chunk_len();
+        &self.sample.payload()[one..]
+    }
     /// Candidate `i` (`H * A` floats).
     pub fn chunk(&self, i: usize) -> &[f32] {
         let l = self.chunk_len();
-        &self.chunks[i * l..(i + 1) * l]
+        &self.chunks()[i * l..(i + 1) * l]
     }
     /// The noise of candidate `i` (`H * A` floats).
     pub fn noise_of(&self, i: usize) -> &[f32] {
         let l = self.chunk_len();
-        &self.noise[i * l..(i + 1) * l]
+        &self.noise()[i * l..(i + 1) * l]
     }
 }
 
@@ -436,7 +445,7 @@ impl ChunkClient {
                 .map_err(ice(format!("receive response on {}", self.service)))?;
             if let Some(resp) = received {
                 let f = self.in_flight.remove(i).expect("index in range");
-                return Self::validate(&f, resp.user_header(), resp.payload()).map(Some);
+                return Self::validate(&f, resp).map(Some);
             }
             if !connected {
                 let f = self.in_flight.remove(i).expect("index in range");
@@ -449,9 +458,9 @@ impl ChunkClient {
 
     fn validate(
         f: &InFlight,
-        h: &ChunkResponseHeader,
-        payload: &[f32],
+        sample: Response<Svc, [f32], ChunkResponseHeader>,
     ) -> Result<ChunkResponse, IpcError> {
+        let (h, payload) = (sample.user_header(), sample.payload());
         let what = "chunk response";
         let s = h.msg.sender;
         h.msg
@@ -499,9 +508,8 @@ impl ChunkClient {
         }
         Ok(ChunkResponse {
             header: *h,
-            chunks: payload[..one].to_vec(),
-            noise: payload[one..].to_vec(),
             rtt_ms: now_ns().saturating_sub(f.sent_ns) as f64 * 1e-6,
+            sample,
         })
     }
 

@@ -196,3 +196,18 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
 pub(crate) fn first_non_finite(v: &[f32]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
+
+/// Bytes the copying conveniences ([`crate::RecordSubscriber::try_recv`],
+/// [`crate::WeightsSubscriber::try_recv`]) have copied out of shared memory in this process.
+/// The hot paths read in place (`try_recv_with`, [`crate::ChunkResponse::chunks`]), so in the
+/// three processes this stays 0; a test pins it.
+static COPIED_OUT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+pub(crate) fn count_copied_out(bytes: usize) {
+    COPIED_OUT.fetch_add(bytes as u64, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// See [`COPIED_OUT`].
+pub fn copied_out_bytes() -> u64 {
+    COPIED_OUT.load(std::sync::atomic::Ordering::Relaxed)
+}

@@ -123,14 +123,16 @@ pub use chunk::{
 };
 pub use control::{ControlCommand, ControlMsg, ControlPublisher, ControlSubscriber};
 pub use error::IpcError;
-pub use header::{MsgHeader, MsgKind, Role, SCHEMA_VERSION, SenderId, now_ns, thread_cpu_ns};
+pub use header::{
+    MsgHeader, MsgKind, Role, SCHEMA_VERSION, SenderId, copied_out_bytes, now_ns, thread_cpu_ns,
+};
 pub use ipc::{
     DEFAULT_PREFIX, DomainRemoval, Ipc, SHM_DIR, ShmUsage, Svc, iceoryx2_root_dir,
     leftover_resources, names, remove_domain, shm_usage,
 };
 pub use limits::Limits;
 pub use record::{
-    MAX_SEGMENTS, Record, RecordHeader, RecordLayout, RecordMeta, RecordPublisher,
+    MAX_SEGMENTS, Record, RecordHeader, RecordLayout, RecordMeta, RecordPublisher, RecordRef,
     RecordSubscriber, SegLen,
 };
 pub use wait::{Wakeable, wait_any};

@@ -153,7 +153,8 @@ pub struct RecordMeta {
     pub flags: u32,
 }
 
-/// A received, validated record.
+/// A received, validated record, copied out of shared memory
+/// ([`RecordSubscriber::try_recv`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Record {
     /// The header as received.
@@ -162,23 +163,59 @@ pub struct Record {
     pub data: Vec<f32>,
 }
 
-impl Record {
+/// A received, validated record read in place: its data is the sample in shared memory
+/// ([`RecordSubscriber::try_recv_with`]).
+#[derive(Debug, Clone, Copy)]
+pub struct RecordRef<'a> {
+    /// The header as received.
+    pub header: &'a RecordHeader,
+    /// All segments, concatenated.
+    pub data: &'a [f32],
+}
+
+impl<'a> RecordRef<'a> {
     /// Segment lengths.
-    pub fn lens(&self) -> &[u32] {
+    pub fn lens(&self) -> &'a [u32] {
         &self.header.segment_lens[..self.header.n_segments as usize]
     }
     /// Segment `i`.
-    pub fn segment(&self, i: usize) -> &[f32] {
+    pub fn segment(&self, i: usize) -> &'a [f32] {
         let lens = self.lens();
         let start: usize = lens[..i].iter().map(|&l| l as usize).sum();
         &self.data[start..start + lens[i] as usize]
     }
     /// The segment called `name` in `layout` (None if the record is of another layout).
-    pub fn named(&self, layout: &RecordLayout, name: &str) -> Option<&[f32]> {
+    pub fn named(&self, layout: &RecordLayout, name: &str) -> Option<&'a [f32]> {
         if layout.id != self.header.layout {
             return None;
         }
         layout.index(name).map(|i| self.segment(i))
+    }
+    /// The sender.
+    pub fn sender(&self) -> SenderId {
+        self.header.msg.sender_id()
+    }
+}
+
+impl Record {
+    /// The record as [`RecordRef`], whose accessors it shares.
+    pub fn as_ref(&self) -> RecordRef<'_> {
+        RecordRef {
+            header: &self.header,
+            data: &self.data,
+        }
+    }
+    /// Segment lengths.
+    pub fn lens(&self) -> &[u32] {
+        self.as_ref().lens()
+    }
+    /// Segment `i`.
+    pub fn segment(&self, i: usize) -> &[f32] {
+        self.as_ref().segment(i)
+    }
+    /// The segment called `name` in `layout` (None if the record is of another layout).
+    pub fn named(&self, layout: &RecordLayout, name: &str) -> Option<&[f32]> {
+        self.as_ref().named(layout, name)
     }
     /// The sender.
     pub fn sender(&self) -> SenderId {
@@ -339,9 +376,26 @@ impl RecordSubscriber {
         wait_until(&self.listener, timeout, || self.has_records())
     }
 
-    /// Takes one record; never blocks. `Err(IpcError::Invalid)`: one malformed record was
-    /// dropped; keep calling.
+    /// Takes one record, copied out of shared memory; never blocks. `Err(IpcError::Invalid)`:
+    /// one malformed record was dropped; keep calling. The hot path uses
+    /// [`Self::try_recv_with`].
     pub fn try_recv(&mut self) -> Result<Option<Record>, IpcError> {
+        let rec = self.try_recv_with(|r| Record {
+            header: *r.header,
+            data: r.data.to_vec(),
+        })?;
+        if let Some(r) = &rec {
+            crate::header::count_copied_out(r.data.len() * size_of::<f32>());
+        }
+        Ok(rec)
+    }
+
+    /// Takes one record and gives it to `read` in place (the sample in shared memory, released
+    /// when `read` returns); never blocks. Errors as [`Self::try_recv`].
+    pub fn try_recv_with<R>(
+        &mut self,
+        read: impl FnOnce(RecordRef<'_>) -> R,
+    ) -> Result<Option<R>, IpcError> {
         let Some(sample) = self
             .subscriber
             .receive()
@@ -350,19 +404,16 @@ impl RecordSubscriber {
             return Ok(None);
         };
         let h = *sample.user_header();
-        let payload = sample.payload();
-        self.validate(&h, payload)?;
-        let rec = Record {
-            header: h,
-            data: payload.to_vec(),
-        };
-        drop(sample);
+        self.validate(&h, sample.payload())?;
         if let Some(last) = self.last_seq.insert(h.msg.sender, h.msg.seq)
             && h.msg.seq > last + 1
         {
             self.lost += h.msg.seq - last - 1;
         }
-        Ok(Some(rec))
+        Ok(Some(read(RecordRef {
+            header: &h,
+            data: sample.payload(),
+        })))
     }
 
     fn validate(&self, h: &RecordHeader, payload: &[f32]) -> Result<(), IpcError> {

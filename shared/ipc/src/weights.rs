@@ -309,9 +309,12 @@ impl WeightsSubscriber {
 
     /// The newest waiting weights, copied out. `Ok(None)`: nothing new.
     pub fn try_recv(&mut self) -> Result<Option<Weights>, IpcError> {
-        self.try_recv_with(|h, b| Weights {
-            header: *h,
-            bytes: b.to_vec(),
+        self.try_recv_with(|h, b| {
+            crate::header::count_copied_out(b.len());
+            Weights {
+                header: *h,
+                bytes: b.to_vec(),
+            }
         })
     }
 }

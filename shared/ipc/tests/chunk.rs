@@ -98,10 +98,11 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
                 .expect("response answers one of our requests");
             let (chunks, noise) = fake_policy(&[key], n as usize);
             assert_eq!(
-                resp.chunks, chunks,
+                resp.chunks(),
+                chunks,
                 "actor {actor} got someone else's chunks"
             );
-            assert_eq!(resp.noise, noise);
+            assert_eq!(resp.noise(), noise);
             assert_eq!(resp.header.n, n);
             assert_eq!(resp.policy_version(), 7);
             assert_eq!(resp.header.msg.sender_id(), SenderId::server(0));
@@ -129,7 +130,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
             Duration::from_secs(10),
         )
         .unwrap();
-    assert_eq!(resp.chunks, fake_policy(&obs, 1).0);
+    assert_eq!(resp.chunks(), fake_policy(&obs, 1).0);
 }
 
 #[test]
@@ -380,7 +381,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
         assert_eq!(served, 1);
         let resp = client.wait(Duration::from_secs(5)).unwrap().unwrap();
         assert_eq!(resp.seq(), resp_seq);
-        assert_eq!(resp.chunks, fake_policy(&obs, 3).0);
+        assert_eq!(resp.chunks(), fake_policy(&obs, 3).0);
 
         // a reply with NaN is not sent; the client learns of a server error
         client

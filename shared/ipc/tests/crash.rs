@@ -101,7 +101,7 @@ fn sigkilled_process_is_cleaned_up_and_services_reopen() {
         }
         let resp = client.wait(Duration::from_secs(5)).unwrap().unwrap();
         assert_eq!(resp.seq(), seq);
-        assert_eq!(resp.chunks, vec![1.0, 2.0]);
+        assert_eq!(resp.chunks(), [1.0, 2.0]);
         // node creation already removed the dead node
         assert_eq!(ipc.cleanup_dead_nodes(), (0, 0));
     }

@@ -51,28 +51,31 @@ impl Dense {
 
     /// `out[r] = x[r] W + b` for every row of `x`.
     fn forward(&self, x: &[f32], out: &mut [f32]) {
+        self.matmul(x, out);
         let rows = x.len() / self.inputs;
-        let out = &mut out[..rows * self.outputs];
-        for row in out.chunks_exact_mut(self.outputs) {
-            row.copy_from_slice(&self.b);
+        for row in out[..rows * self.outputs].chunks_exact_mut(self.outputs) {
+            row.iter_mut().zip(&self.b).for_each(|(v, b)| *v += b);
         }
+    }
+
+    /// `out[r] = x[r] W` (without the bias: the pass after it adds [`Self::b`]).
+    fn matmul(&self, x: &[f32], out: &mut [f32]) {
+        let rows = x.len() / self.inputs;
         let (k, n) = (self.inputs, self.outputs);
-        matmul_add(
-            out,
+        matmul(
+            &mut out[..rows * n],
             n,
             Operand::new(x, rows, k, k, 1),
             Operand::new(&self.w, k, n, n, 1),
         );
     }
 
-    /// The layer applied to the columns of `x: [inputs, cols]`:
-    /// `out[o, j] = sum_i W[i, o] x[i, j] + b[o]`, so `out: [outputs, cols]`.
-    fn forward_left(&self, x: &[f32], cols: usize, out: &mut [f32]) {
+    /// The layer's weights applied to the columns of `x: [inputs, cols]`, without the bias:
+    /// `out[o, j] = sum_i W[i, o] x[i, j]`, so `out: [outputs, cols]`.
+    fn matmul_left(&self, x: &[f32], cols: usize, out: &mut [f32]) {
         let (k, m) = (self.inputs, self.outputs);
-        let out = &mut out[..m * cols];
-        fill_rows(out, &self.b, cols);
-        matmul_add(
-            out,
+        matmul(
+            &mut out[..m * cols],
             cols,
             Operand::new(&self.w, m, k, 1, m),
             Operand::new(x, k, cols, cols, 1),
@@ -109,8 +112,8 @@ impl<'a> Operand<'a> {
     }
 }
 
-/// `dst += lhs rhs`, `dst` row-major with `dst_stride` between rows, on the calling thread.
-fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
+/// `dst = lhs rhs`, `dst` row-major with `dst_stride` between rows, on the calling thread.
+fn matmul(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     assert_eq!(rhs.rows, k, "matmul inner dimensions");
     assert!(
@@ -127,7 +130,7 @@ fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
             dst.as_mut_ptr(),
             1,
             dst_stride as isize,
-            true,
+            false,
             lhs.data.as_ptr(),
             lhs.col_stride as isize,
             lhs.row_stride as isize,
@@ -145,9 +148,10 @@ fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
 }
 
 /// `erf(x)` as an odd rational function on `[-4, 4]` (`|erf(4)| = 1` in f32), within 5e-7 of
-/// libm's `erff`. Branch-free, so loops over it vectorize.
+/// libm's `erff`. Branch-free, so loops over it vectorize; `FMA` evaluates the polynomials
+/// with fused multiply-adds (for code compiled with the `fma` target feature).
 #[inline(always)]
-fn erf(x: f32) -> f32 {
+fn erf_with<const FMA: bool>(x: f32) -> f32 {
     const P: [f32; 7] = [
         -1.609_603_3e-2,
         -2.954_6e-3,
@@ -164,35 +168,103 @@ fn erf(x: f32) -> f32 {
         -2.133_740_6e-4,
         -1.456_607_2e-5,
     ];
+    let madd = |a: f32, b: f32, c: f32| if FMA { a.mul_add(b, c) } else { a * b + c };
     let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
-    let p = P.iter().rev().fold(0.0, |acc, &c| acc * x2 + c);
-    let q = Q.iter().rev().fold(0.0, |acc, &c| acc * x2 + c);
+    let p = P.iter().rev().fold(0.0, |acc, &c| madd(acc, x2, c));
+    let q = Q.iter().rev().fold(0.0, |acc, &c| madd(acc, x2, c));
     x * p / q
 }
 
-/// Exact GELU, `x (1 + erf(x / sqrt 2)) / 2`, in place; 8 lanes wide where the CPU has AVX2
-/// (the same arithmetic, so the same results).
-fn gelu(x: &mut [f32]) {
+#[cfg(test)]
+fn erf(x: f32) -> f32 {
+    erf_with::<false>(x)
+}
+
+/// Where an elementwise pass takes the bias of the matmul before it (the matmuls write
+/// `x W` only, so the output is not filled with the bias first and read back).
+#[derive(Clone, Copy)]
+enum Bias<'a> {
+    /// One value per column: the rows are `[.., len]` rows of a row-major output.
+    Cols(&'a [f32]),
+    /// One value per row of `cols` values (the matmuls from the left).
+    Rows(&'a [f32], usize),
+}
+
+/// Exact GELU of `x + bias`, `v (1 + erf(v / sqrt 2)) / 2`, in place; 8 lanes wide with fused
+/// multiply-adds where the CPU has AVX2 and FMA.
+fn bias_gelu(x: &mut [f32], bias: Bias) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2.
-        return unsafe { gelu_avx2(x) };
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA.
+        return unsafe { bias_gelu_avx2(x, bias) };
     }
-    gelu_portable(x)
+    bias_gelu_with::<false>(x, bias)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn gelu_avx2(x: &mut [f32]) {
-    gelu_portable(x)
+#[target_feature(enable = "avx2,fma")]
+fn bias_gelu_avx2(x: &mut [f32], bias: Bias) {
+    bias_gelu_with::<true>(x, bias)
 }
 
 #[inline(always)]
-fn gelu_portable(x: &mut [f32]) {
-    for v in x {
-        *v = *v * (erf(*v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5;
+fn bias_gelu_with<const FMA: bool>(x: &mut [f32], bias: Bias) {
+    let gelu = |v: f32| v * (erf_with::<FMA>(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5;
+    // 32 values at a time: four independent 8-lane polynomial chains in flight, so the FMA
+    // latency of one is hidden behind the others.
+    const UNROLL: usize = 32;
+    match bias {
+        Bias::Cols(b) => {
+            for row in x.chunks_exact_mut(b.len()) {
+                let mut vs = row.chunks_exact_mut(UNROLL);
+                let mut bs = b.chunks_exact(UNROLL);
+                for (v, b) in (&mut vs).zip(&mut bs) {
+                    for (v, b) in v.iter_mut().zip(b) {
+                        *v = gelu(*v + b);
+                    }
+                }
+                let (v, b) = (vs.into_remainder(), bs.remainder());
+                v.iter_mut().zip(b).for_each(|(v, b)| *v = gelu(*v + b));
+            }
+        }
+        Bias::Rows(b, cols) => {
+            for (row, &b) in x.chunks_exact_mut(cols).zip(b) {
+                let mut vs = row.chunks_exact_mut(UNROLL);
+                for v in &mut vs {
+                    for v in v.iter_mut() {
+                        *v = gelu(*v + b);
+                    }
+                }
+                vs.into_remainder()
+                    .iter_mut()
+                    .for_each(|v| *v = gelu(*v + b));
+            }
+        }
     }
+}
+
+/// `sum_i f(row_i)` in 8 lanes, so the loop vectorizes (a plain f32 sum is kept in order).
+#[inline(always)]
+fn lanes_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = row.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += f(v);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// Mean and `1 / sqrt(var + eps)` of a row.
+#[inline(always)]
+fn mean_inv_std(row: &[f32]) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = lanes_sum(row, |v| v) / n;
+    let var = lanes_sum(row, |v| (v - mean) * (v - mean)) / n;
+    (mean, 1.0 / (var + LAYER_NORM_EPS).sqrt())
 }
 
 fn silu(x: &mut [f32]) {
@@ -376,6 +448,7 @@ impl FusedFlow {
         let m = Blend {
             mask: prefix_mask,
             channels: c,
+            horizon: h,
         };
         for (i, block) in self.blocks.iter().enumerate() {
             let (post_token, post_channel) = &post.blocks[i];
@@ -387,16 +460,18 @@ impl FusedFlow {
             let b = &mut s.blend;
             m.norm_modulate(&s.h, post_token, pre_token, &mut s.y, token_major, b);
             let bc = batch * c;
-            block.token_in.forward_left(&s.y, bc, &mut s.token);
-            gelu(&mut s.token);
-            block.token_out.forward_left(&s.token, bc, &mut s.y);
-            m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major, b);
+            block.token_in.matmul_left(&s.y, bc, &mut s.token);
+            bias_gelu(&mut s.token, Bias::Rows(&block.token_in.b, bc));
+            block.token_out.matmul_left(&s.token, bc, &mut s.y);
+            let bias = GateBias::Token(&block.token_out.b);
+            m.gate_add(&mut s.h, &s.y, post_token, pre_token, token_major, bias, b);
             // Channel mixing: one [B H, C] x [C, hidden] x [hidden, C] MLP.
             m.norm_modulate(&s.h, post_channel, pre_channel, &mut s.y, same_row, b);
-            block.channel_in.forward(&s.y, &mut s.hidden);
-            gelu(&mut s.hidden);
-            block.channel_out.forward(&s.hidden, &mut s.y);
-            m.gate_add(&mut s.h, &s.y, post_channel, pre_channel, same_row, b);
+            block.channel_in.matmul(&s.y, &mut s.hidden);
+            bias_gelu(&mut s.hidden, Bias::Cols(&block.channel_in.b));
+            block.channel_out.matmul(&s.hidden, &mut s.y);
+            let bias = GateBias::Channel(&block.channel_out.b);
+            m.gate_add(&mut s.h, &s.y, post_channel, pre_channel, same_row, bias, b);
         }
         let b = &mut s.blend;
         m.norm_modulate(&s.h, &post.last, &self.prefix.last, &mut s.y, same_row, b);
@@ -409,18 +484,21 @@ fn same_row(r: usize) -> usize {
     r
 }
 
-/// Sets every row of a `[rows, cols]` buffer to its row's value of `per_row`.
-fn fill_rows(buf: &mut [f32], per_row: &[f32], cols: usize) {
-    for (row, &v) in buf.chunks_exact_mut(cols).zip(per_row) {
-        row.fill(v);
-    }
-}
-
 /// Per-token adaLN modulation: a token with prefix-mask value `m` gets
 /// `post + m (pre - post)` (as [`FlowModel::forward`] blends them).
 struct Blend<'a> {
     mask: &'a [f32],
     channels: usize,
+    horizon: usize,
+}
+
+/// The bias of the branch output [`Blend::gate_add`] adds (the matmul before it leaves it out).
+#[derive(Clone, Copy)]
+enum GateBias<'a> {
+    /// The channel MLP's: one value per channel.
+    Channel(&'a [f32]),
+    /// The token MLP's: one value per token position (row `r` is token `r % H`).
+    Token(&'a [f32]),
 }
 
 impl Blend<'_> {
@@ -464,16 +542,15 @@ impl Blend<'_> {
             let o = &mut out[to(r) * c..(to(r) + 1) * c];
             let scale = self.part(m, post, pre, 0, scale_buf);
             let shift = self.part(m, &post[c..], &pre[c..], 0, shift_buf);
-            let mean = row.iter().sum::<f32>() / c as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
-            let inv = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+            let (mean, inv) = mean_inv_std(row);
             for (((o, &v), &sc), &sh) in o.iter_mut().zip(row).zip(scale).zip(shift) {
                 *o = (v - mean) * inv * (sc + 1.0) + sh;
             }
         }
     }
 
-    /// `x[r] += gate_r y[from(r)]` for the rows `r` of `x`.
+    /// `x[r] += gate_r (y[from(r)] + bias)` for the rows `r` of `x`.
+    #[allow(clippy::too_many_arguments)]
     fn gate_add(
         &self,
         x: &mut [f32],
@@ -481,14 +558,25 @@ impl Blend<'_> {
         post: &[f32],
         pre: &[f32],
         from: impl Fn(usize) -> usize,
+        bias: GateBias,
         buf: &mut [f32],
     ) {
         let c = self.channels;
         for (r, (row, &m)) in x.chunks_exact_mut(c).zip(self.mask).enumerate() {
             let y = &y[from(r) * c..(from(r) + 1) * c];
             let gate = self.part(m, post, pre, 2, buf);
-            for ((v, &y), &g) in row.iter_mut().zip(y).zip(gate) {
-                *v += g * y;
+            match bias {
+                GateBias::Channel(b) => {
+                    for ((v, &y), (&g, &b)) in row.iter_mut().zip(y).zip(gate.iter().zip(b)) {
+                        *v += g * (y + b);
+                    }
+                }
+                GateBias::Token(b) => {
+                    let b = b[r % self.horizon];
+                    for ((v, &y), &g) in row.iter_mut().zip(y).zip(gate) {
+                        *v += g * (y + b);
+                    }
+                }
             }
         }
     }
@@ -508,12 +596,51 @@ mod tests {
         let n = xs.len();
         let reference =
             values(Tensor::<1>::from_data(TensorData::new(xs.clone(), [n]), &device).erf());
-        let worst = xs
-            .iter()
-            .zip(&reference)
-            .map(|(&x, &r)| (erf(x) - r).abs())
-            .fold(0.0f32, f32::max);
-        assert!(worst < 5e-7, "max |erf - libm erff| = {worst}");
+        for fma in [false, true] {
+            let worst = xs
+                .iter()
+                .zip(&reference)
+                .map(|(&x, &r)| {
+                    let e = if fma { erf_with::<true>(x) } else { erf(x) };
+                    (e - r).abs()
+                })
+                .fold(0.0f32, f32::max);
+            assert!(worst < 5e-7, "max |erf - libm erff| = {worst} (fma {fma})");
+        }
+        // The GELU pass with its bias, as the forward runs it (AVX2 + FMA where present).
+        let mut v: Vec<f32> = xs.iter().map(|x| x * 1.5).collect();
+        let bias = [0.25f32];
+        bias_gelu(&mut v, Bias::Cols(&bias));
+        for (&x, &g) in xs.iter().zip(&v).step_by(97) {
+            let u = (x * 1.5 + 0.25) as f64;
+            let exact = u * (1.0 + libm_erf(u / std::f64::consts::SQRT_2)) / 2.0;
+            assert!(
+                (g as f64 - exact).abs() < 2e-6 * (1.0 + u.abs()),
+                "gelu({u}) = {g}, not {exact}"
+            );
+        }
+    }
+
+    /// erf in f64 (Abramowitz-Stegun 7.1.26 is too coarse; this is the series/continued
+    /// fraction pair, accurate to ~1e-12 on the range used).
+    fn libm_erf(x: f64) -> f64 {
+        if x.abs() < 3.0 {
+            // Maclaurin series.
+            let (mut term, mut sum, x2) = (x, x, x * x);
+            for n in 1..200 {
+                term *= -x2 / n as f64;
+                sum += term / (2 * n + 1) as f64;
+            }
+            sum * 2.0 / std::f64::consts::PI.sqrt()
+        } else {
+            // Continued fraction for erfc.
+            let mut f = 0.0;
+            for n in (1..60).rev() {
+                f = (n as f64 / 2.0) / (x.abs() + f);
+            }
+            let erfc = (-x * x).exp() / std::f64::consts::PI.sqrt() / (x.abs() + f);
+            x.signum() * (1.0 - erfc)
+        }
     }
 
     /// A model whose adaLN layers are not zero, so every block and modulation is exercised.
@@ -644,7 +771,10 @@ mod tests {
                     .zip(&f.actions)
                     .map(|(x, y)| (x - y).abs())
                     .fold(0.0f32, f32::max);
-                assert!(worst < 1e-6, "{threads} threads: max |split - one| = {worst}");
+                assert!(
+                    worst < 1e-6,
+                    "{threads} threads: max |split - one| = {worst}"
+                );
             }
         }
         // New weights replace the fused copy of the old ones.
@@ -652,7 +782,10 @@ mod tests {
         other.set_model(config_model(&policy));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let changed = other.sample(&requests, &mut rng).unwrap();
-        assert_ne!(changed[0].actions, fused[0].actions, "sampled with the new weights");
+        assert_ne!(
+            changed[0].actions, fused[0].actions,
+            "sampled with the new weights"
+        );
     }
 
     fn config_model(policy: &crate::BasePolicy) -> FlowModel {

@@ -15,4 +15,4 @@ pub mod select;
 
 pub use flow::{FlowConfig, FlowModel};
 pub use normalize::{Normalizer, Stats};
-pub use policy::{BasePolicy, ChunkRequest, Chunks, Forward, GuidedRequest};
+pub use policy::{BasePolicy, ChunkRequest, Chunks, Forward, GuidedRequest, SampledBatch};

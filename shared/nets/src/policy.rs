@@ -60,6 +60,26 @@ pub struct Chunks {
     pub noise: Vec<f32>,
 }
 
+/// The chunks of several requests in one buffer, request after request.
+#[derive(Debug, Clone)]
+pub struct SampledBatch {
+    actions: Vec<f32>,
+    noise: Vec<f32>,
+    /// Where each request's values start, and the end.
+    offsets: Vec<usize>,
+}
+
+impl SampledBatch {
+    /// Raw actions of request `r`, `n * H * A` values (candidate-major).
+    pub fn actions(&self, r: usize) -> &[f32] {
+        &self.actions[self.offsets[r]..self.offsets[r + 1]]
+    }
+    /// The initial noise of request `r`'s candidates (normalized action space).
+    pub fn noise(&self, r: usize) -> &[f32] {
+        &self.noise[self.offsets[r]..self.offsets[r + 1]]
+    }
+}
+
 /// The forward pass that sampling integrates with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Forward {
@@ -88,7 +108,11 @@ struct FusedCache(Arc<OnceLock<FusedFlow>>);
 
 impl std::fmt::Debug for FusedCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let state = if self.0.get().is_some() { "made" } else { "not made" };
+        let state = if self.0.get().is_some() {
+            "made"
+        } else {
+            "not made"
+        };
         write!(f, "FusedCache({state})")
     }
 }
@@ -240,6 +264,24 @@ impl BasePolicy {
         rng: &mut impl Rng,
         threads: usize,
     ) -> anyhow::Result<Vec<Chunks>> {
+        let all = self.sample_batch(forward, requests, rng, threads)?;
+        Ok((0..requests.len())
+            .map(|r| Chunks {
+                actions: all.actions(r).to_vec(),
+                noise: all.noise(r).to_vec(),
+            })
+            .collect())
+    }
+
+    /// [`Self::sample_on`] with every request's chunks in one buffer (what the inference
+    /// server writes into its response samples, with no copy per request in between).
+    pub fn sample_batch(
+        &self,
+        forward: Forward,
+        requests: &[ChunkRequest],
+        rng: &mut impl Rng,
+        threads: usize,
+    ) -> anyhow::Result<SampledBatch> {
         let (h, a) = (self.config.horizon, self.config.action_dim);
         let mut row_of = Vec::new(); // request index of every candidate row
         let mut prefix = Vec::new(); // [B, H, A] normalized prefix (0 beyond d)
@@ -268,14 +310,22 @@ impl BasePolicy {
             }
         }
         let b = row_of.len();
+        let len = h * a;
+        let offsets: Vec<usize> = requests
+            .iter()
+            .scan(0, |at, req| {
+                let start = *at;
+                *at += req.n * len;
+                Some(start)
+            })
+            .chain(std::iter::once(b * len))
+            .collect();
         if b == 0 {
-            return Ok(requests
-                .iter()
-                .map(|_| Chunks {
-                    actions: vec![],
-                    noise: vec![],
-                })
-                .collect());
+            return Ok(SampledBatch {
+                actions: vec![],
+                noise,
+                offsets,
+            });
         }
         let mut out = noise.clone();
         match forward {
@@ -352,21 +402,17 @@ impl BasePolicy {
             }
         }
         self.norm.action.denormalize(&mut out);
-        // Split per request; the prefix positions hold the caller's actions exactly.
-        let mut chunks = Vec::with_capacity(requests.len());
-        let (mut offset, len) = (0, h * a);
-        for req in requests {
-            let mut actions = out[offset..offset + req.n * len].to_vec();
-            for cand in actions.chunks_mut(len) {
+        // The prefix positions hold the caller's actions exactly.
+        for (req, &start) in requests.iter().zip(&offsets) {
+            for cand in out[start..start + req.n * len].chunks_mut(len) {
                 cand[..req.prefix.len()].copy_from_slice(req.prefix);
             }
-            chunks.push(Chunks {
-                actions,
-                noise: noise[offset..offset + req.n * len].to_vec(),
-            });
-            offset += req.n * len;
         }
-        Ok(chunks)
+        Ok(SampledBatch {
+            actions: out,
+            noise,
+            offsets,
+        })
     }
 
     /// Euler integration of `x` in place from the noise it holds (tau = 0) to tau = 1, the
