@@ -59,6 +59,12 @@ struct Report {
     /// Without the request: idle CPUs may halt between events.
     round_trip_minus_model_idle_us_p50: f64,
     round_trip_minus_model_idle_us_p99: f64,
+    /// With the request, while a learner runs update calls on the same cores (at SCHED_IDLE,
+    /// as the learner process runs).
+    round_trip_minus_model_learning_us_p50: f64,
+    round_trip_minus_model_learning_us_p99: f64,
+    /// Update calls the background learner finished meanwhile.
+    background_update_calls: usize,
     round_trip_payload_floats: usize,
     update_call_s: f64,
     critic_steps_per_s: f64,
@@ -257,6 +263,49 @@ fn synthetic_replay(d: &AgentDims, rng: &mut ChaCha8Rng) -> Replay {
     replay
 }
 
+/// A learner with the checkpoint's base policy (or a fresh one of the configured size), for
+/// update calls on synthetic data.
+fn learner(
+    config: &rtexpo_config::TaskConfig,
+    spec: &rtexpo_tasks::TaskSpec,
+    checkpoint: &Path,
+) -> Result<Learner> {
+    let a = spec.action_dim;
+    let base = match checkpoint::load(checkpoint, &device::inference()) {
+        Ok((_, p)) => p,
+        Err(e) => {
+            eprintln!(
+                "bench system: {e}; timing a freshly initialized base policy of the configured size"
+            );
+            let f = config.flow(spec.policy_obs_dim, spec.action_dim);
+            BasePolicy::new(
+                f.clone(),
+                Normalizer {
+                    obs: Stats::identity(spec.policy_obs_dim),
+                    action: Stats::identity(a),
+                },
+                f.init(&device::inference()),
+                config.chunk.flow_steps,
+            )
+        }
+    };
+    let d = dims(config, spec);
+    let norm = InputNorm {
+        critic_obs: Stats::identity(d.critic_obs_dim),
+        action: base.norm.action.clone(),
+        action_half_range: None,
+    };
+    Learner::new(
+        config.rl.clone(),
+        d,
+        norm,
+        base,
+        &spec.action_mask,
+        vec![],
+        0,
+    )
+}
+
 /// Env steps per second of `n` actor processes (chunk-delay, no training) sharing one server.
 fn env_rate(
     args: &SystemArgs,
@@ -375,45 +424,41 @@ pub fn run(args: SystemArgs) -> Result<()> {
         "bench system: {} learner update call(s) (UTD {})",
         args.update_calls, config.rl.utd
     );
-    let base = match checkpoint::load(&args.checkpoint, &device::inference()) {
-        Ok((_, p)) => p,
-        Err(e) => {
-            eprintln!(
-                "bench system: {e}; timing a freshly initialized base policy of the configured size"
-            );
-            let f = config.flow(spec.policy_obs_dim, spec.action_dim);
-            BasePolicy::new(
-                f.clone(),
-                Normalizer {
-                    obs: Stats::identity(spec.policy_obs_dim),
-                    action: Stats::identity(a),
-                },
-                f.init(&device::inference()),
-                config.chunk.flow_steps,
-            )
-        }
-    };
-    let d = dims(&config, &spec);
-    let replay = synthetic_replay(&d, &mut rng);
-    let norm = InputNorm {
-        critic_obs: Stats::identity(d.critic_obs_dim),
-        action: base.norm.action.clone(),
-        action_half_range: None,
-    };
-    let mut learner = Learner::new(
-        config.rl.clone(),
-        d,
-        norm,
-        base,
-        &spec.action_mask,
-        vec![],
-        0,
-    )?;
+    let mut learner = learner(&config, &spec, &args.checkpoint)?;
+    let replay = synthetic_replay(&learner.dims, &mut rng);
     let mut calls = Vec::new();
     for _ in 0..args.update_calls.max(1) {
         calls.push(learner.update_call(&replay)?.seconds);
     }
     let update_call_s = calls.iter().sum::<f64>() / calls.len() as f64;
+
+    eprintln!(
+        "bench system: {} chunk round trips while the learner runs update calls at SCHED_IDLE",
+        args.round_trips
+    );
+    let wake = rtexpo_agent::realtime::request_wake_latency(0);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (net_learning, background_update_calls) = std::thread::scope(|scope| {
+        let busy = scope.spawn(|| -> Result<usize> {
+            // Per thread on Linux: this thread and the decode threads it starts.
+            let _ = rtexpo_agent::realtime::background_priority();
+            let mut n = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                learner.update_call(&replay)?;
+                n += 1;
+            }
+            Ok(n)
+        });
+        // Let the learner get going first.
+        std::thread::sleep(Duration::from_secs(1));
+        let trips = round_trips(&args, &config, &spec, &tmp);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let calls = busy
+            .join()
+            .map_err(|_| anyhow::anyhow!("the background learner panicked"))?;
+        anyhow::Ok((trips?.0, calls?))
+    })?;
+    drop(wake);
     drop(learner);
 
     let has_ckpt = args.checkpoint.exists();
@@ -443,6 +488,9 @@ pub fn run(args: SystemArgs) -> Result<()> {
         wake_latency_refused,
         round_trip_minus_model_idle_us_p50: pct(&net_idle, 0.5),
         round_trip_minus_model_idle_us_p99: pct(&net_idle, 0.99),
+        round_trip_minus_model_learning_us_p50: pct(&net_learning, 0.5),
+        round_trip_minus_model_learning_us_p99: pct(&net_learning, 0.99),
+        background_update_calls,
         round_trip_payload_floats: 2 * n * h * a,
         update_call_s,
         critic_steps_per_s: config.rl.utd as f64 / update_call_s,
@@ -459,7 +507,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
     println!("| measurement | p50 | p99 | target |");
     println!("|---|---:|---:|---|");
     println!(
-        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates) | {:.2} ms | {:.2} ms | p99 <= 2 ms |",
+        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates) | {:.2} ms | {:.2} ms | p99 <= 1 ms |",
         n,
         4 * n,
         2 * n,
@@ -471,7 +519,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
         Some(e) => format!("PM QoS request refused: {e}"),
     };
     println!(
-        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | p99 <= 200 us |",
+        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | p99 <= 100 us |",
         report.round_trip_payload_floats,
         report.round_trip_minus_model_us_p50,
         report.round_trip_minus_model_us_p99
@@ -480,11 +528,17 @@ pub fn run(args: SystemArgs) -> Result<()> {
         "| the same round trip, idle CPUs free to halt (no PM QoS request) | {:.0} us | {:.0} us | |",
         report.round_trip_minus_model_idle_us_p50, report.round_trip_minus_model_idle_us_p99
     );
+    println!(
+        "| the same round trip (PM QoS) while a learner runs update calls at SCHED_IDLE on the same cores ({} calls meanwhile) | {:.0} us | {:.0} us | p99 <= 200 us |",
+        report.background_update_calls,
+        report.round_trip_minus_model_learning_us_p50,
+        report.round_trip_minus_model_learning_us_p99
+    );
     println!();
     println!("| measurement | value |");
     println!("|---|---:|");
     println!(
-        "| learner update call (UTD {}, batch {}) | {:.1} s |",
+        "| learner update call (UTD {}, batch {}; target <= 6 s) | {:.1} s |",
         config.rl.utd, config.rl.batch_size, update_call_s
     );
     println!(
