@@ -72,7 +72,9 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
-bench-nets: build
+## bench-nets: the network operations beside PyTorch (bench-torch, run first) and this machine's
+## single-thread SGEMM rate, one table
+bench-nets: build bench-torch
 	$(BIN) bench nets
 
 bench-system: $(CKPT)

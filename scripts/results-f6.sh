@@ -1,0 +1,120 @@
+#!/usr/bin/env bash
+# Regenerates the [F6] sections of docs/RESULTS.md from commands run here. Run each with
+# nothing else on the machine: every figure is a time.
+# Usage:
+#   scripts/results-f6.sh nets              make bench-torch, then rtexpo bench nets (F6-NETS)
+#   scripts/results-f6.sh bench             rtexpo bench system (F6-BENCH)
+#   scripts/results-f6.sh wallclock [STEPS] rtexpo train --latency wall-clock --inject-latency-ms
+#                                           100: training on the clock for STEPS env steps
+#                                           (default 9000: 5 min at 30 Hz), then 20 evaluation
+#                                           episodes on the clock (F6-WALLCLOCK)
+#   scripts/results-f6.sh run               make run from an empty runs directory, each phase
+#                                           timed (F6-RUN)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=target/release
+DIR=runs/ball_balance
+RESULTS=docs/RESULTS.md
+OUT=$(mktemp)
+commit=$(git rev-parse --short HEAD)
+dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
+stamp="Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores ($cpu)."
+make build >/dev/null
+
+case "${1:-}" in
+  nets)
+    make bench-torch >/dev/null
+    {
+      echo "### Network operations beside PyTorch (\`rtexpo bench nets\`)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh nets\`; nothing else running. The"
+      echo "PyTorch column is \`scripts/bench-torch.py\` (\`make bench-torch\`: torch from PyPI in"
+      echo "\`target/torchenv\`, eager mode, one thread, the same shapes), run just before; every other"
+      echo "column is one \`rtexpo bench nets\` process, the SGEMM rate included."
+      echo
+      echo '```'
+      echo "\$ make bench-torch && rtexpo bench nets"
+      echo '```'
+      echo
+      $BIN/rtexpo bench nets 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-NETS "$OUT"
+    ;;
+  bench)
+    make pretrain >/dev/null
+    {
+      echo "### \`rtexpo bench system\`"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh bench\`; nothing else running."
+      echo
+      echo '```'
+      echo "\$ rtexpo bench system --checkpoint $DIR/pretrained.ckpt"
+      echo '```'
+      echo
+      $BIN/rtexpo bench system --checkpoint $DIR/pretrained.ckpt 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-BENCH "$OUT"
+    ;;
+  wallclock)
+    steps=${2:-9000}
+    make pretrain >/dev/null
+    out=runs/f6-wallclock
+    rm -rf "$out"
+    cmd=(train --task ball_balance --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap
+         --latency wall-clock --inject-latency-ms 100 --env-steps "$steps" --eval-every 0
+         --final-eval-episodes 20 --baseline-episodes 0 --out "$out")
+    $BIN/rtexpo "${cmd[@]}" > "$out.table" 2>/dev/null
+    {
+      echo "### Wall-clock training: 30 Hz on the monotonic clock, 100 ms injected latency, learner beside"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh wallclock $steps\`: the three processes"
+      echo "from \`rtexpo train\`, the actor training on the clock for $steps env steps (the learner"
+      echo "running update calls on the same cores at SCHED_IDLE), then 20 evaluation episodes on"
+      echo "the clock (seeds 1000000..1000019); d >= 5 (the config's delay), C = 8, H = 16."
+      echo
+      echo '```'
+      echo "\$ rtexpo ${cmd[*]}"
+      echo '```'
+      cat "$out.table"
+      echo
+      echo '```'
+      echo "\$ rtexpo inspect latency $out/actor0.mcap $out/server.mcap"
+      echo '```'
+      echo
+      $BIN/rtexpo inspect latency "$out/actor0.mcap" "$out/server.mcap" 2>/dev/null
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-WALLCLOCK "$OUT"
+    ;;
+  run)
+    runs=$(mktemp -d /tmp/rtexpo-f6-run.XXXX)
+    t0=$(date +%s)
+    make demos RUNS="$runs" >/dev/null 2>&1
+    t1=$(date +%s)
+    make pretrain RUNS="$runs" >/dev/null 2>&1
+    t2=$(date +%s)
+    make run RUNS="$runs" > "$runs/table" 2>/dev/null
+    t3=$(date +%s)
+    {
+      echo "### \`make run\` from an empty runs directory"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh run\` (binaries already built;"
+      echo "nothing else running). \`make run\` uses the embedded \`deploy/config/ball_balance.toml\`"
+      echo "(the paper's settings: UTD 20, one edit step per update call, 18k env steps, seed 0)."
+      echo
+      echo "| phase | command | wall time |"
+      echo "|---|---|---:|"
+      echo "| demonstrations | \`make demos\` | $((t1 - t0)) s |"
+      echo "| pretraining | \`make pretrain\` | $((t2 - t1)) s |"
+      echo "| demos + pretraining | | $(((t2 - t0) / 60)) min $(((t2 - t0) % 60)) s |"
+      echo "| online training + evaluation | \`make run\` | $(((t3 - t2) / 60)) min $(((t3 - t2) % 60)) s |"
+      echo
+      echo "The table \`make run\` printed:"
+      cat "$runs/table"
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-RUN "$OUT"
+    rm -rf "$runs"
+    ;;
+  *) echo "usage: $0 nets | bench | wallclock [STEPS] | run" >&2; exit 2 ;;
+esac
+rm -f "$OUT"
