@@ -43,6 +43,7 @@ struct Stats {
 /// What one wall-clock episode ended with (`None` from [`episode`]: stopped or out of time).
 struct Outcome {
     success: bool,
+    episode_return: f32,
 }
 
 /// The clock's fixed settings of a run.
@@ -117,6 +118,14 @@ pub fn run(
         st.episodes += 1;
         st.successes += outcome.success as u64;
         id += 1;
+        let v = actor.version();
+        actor.announce.send(
+            rtexpo_ipc::ControlCommand::EpisodeEnd,
+            actor.env_steps,
+            outcome.episode_return as f64,
+            outcome.success as u32,
+            v,
+        )?;
         if actor.env_steps >= next_eval && actor.env_steps < budget {
             evaluate(
                 actor,
@@ -355,6 +364,7 @@ fn episode(
             }
             outcome = Some(Outcome {
                 success: step.success,
+                episode_return: ret,
             });
             break;
         }

@@ -607,9 +607,11 @@ fn print_table(s: &Summary) {
         row(&format!("{} actor {}", s.method, e.actor), e);
     }
     if s.latency == Latency::WallClock {
-        println!(
-            "\nThe pretrained row ran in chunk-delay mode (in-process); the actors' rows on the clock."
-        );
+        if s.baseline.is_some() {
+            println!(
+                "\nThe pretrained row ran in chunk-delay mode (in-process); the actors' rows on the clock."
+            );
+        }
         println!(
             "\n| actor | ticks | missed deadlines | jitter p99 | chunk latency p50 / p99 | d p50 | late chunks | tail steps | hold steps |"
         );
