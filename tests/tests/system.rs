@@ -261,3 +261,94 @@ fn train_launcher_runs_a_budget_and_reports() {
         assert!(Path::new(&out).join(f).exists(), "{f}");
     }
 }
+
+/// `rtexpo train --latency wall-clock` (what `make run LATENCY=wall-clock` calls): the actor
+/// trains and evaluates on the 30 Hz clock with latency injected, and its deadline counters
+/// reach the summary and `rtexpo inspect latency`.
+#[test]
+fn train_launcher_runs_wall_clock_mode() {
+    let dir = Scratch::new("trainwall");
+    let cfg = dir.path("tiny.toml");
+    let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
+    std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
+    let (cfg, demos, ckpt, out) = (
+        cfg.to_str().unwrap().to_string(),
+        dir.path("demos.mcap").to_str().unwrap().to_string(),
+        dir.path("p.ckpt").to_str().unwrap().to_string(),
+        dir.path("run").to_str().unwrap().to_string(),
+    );
+    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
+    ok(rtexpo(&[
+        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
+    ]));
+    let stdout = ok(rtexpo(&[
+        "train",
+        "--config",
+        &cfg,
+        "--checkpoint",
+        &ckpt,
+        "--demos",
+        &demos,
+        "--env-steps",
+        "150",
+        "--baseline-episodes",
+        "0",
+        "--latency",
+        "wall-clock",
+        "--inject-latency-ms",
+        "50",
+        "--out",
+        &out,
+        "--json",
+    ]));
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    assert_eq!(s["latency"], "wall-clock", "{s}");
+    assert_eq!(s["injected_latency_ms"], 50.0, "{s}");
+    assert!(s["env_steps"].as_u64().unwrap() >= 150, "{s}");
+    assert_eq!(
+        s["final_eval"][0]["episodes"], 2,
+        "evaluated on the clock: {s}"
+    );
+    let a = &s["actor_summaries"][0];
+    assert_eq!(a["mode"], "wall-clock", "{s}");
+    assert!(a["ticks"].as_u64().unwrap() >= 150, "{a}");
+    for k in [
+        "missed_deadlines",
+        "late_chunks",
+        "tail_steps",
+        "hold_steps",
+    ] {
+        assert!(a[k].is_u64(), "{k} counted: {a}");
+    }
+    // The chunks arrive no earlier than the injected latency after their requests.
+    assert!(a["chunk_latency_ms_p50"].as_f64().unwrap() >= 50.0, "{a}");
+    let latency = ok(rtexpo(&[
+        "inspect",
+        "latency",
+        "--json",
+        &format!("{out}/actor0.mcap"),
+    ]));
+    let l: serde_json::Value = serde_json::from_str(latency.trim()).unwrap();
+    let counters: Vec<&str> = l["deadline_counters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["counter"].as_str().unwrap())
+        .collect();
+    for c in [
+        "deadline_missed",
+        "tail_step",
+        "hold_step",
+        "chunk_late_steps",
+    ] {
+        assert!(counters.contains(&c), "{c} in the log: {l}");
+    }
+    for (name, code) in s["exit_codes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c[0].clone(), c[1].clone()))
+    {
+        assert_eq!(code, 0, "{name} exit code");
+    }
+}
