@@ -189,7 +189,7 @@ impl Actor {
             Ok(Some((_, Ok(nets)))) => {
                 if nets.header.dims == self.dims {
                     let v = nets.version();
-                    self.selector.nets = nets;
+                    self.selector.set_nets(nets);
                     if let Some(log) = &mut self.log {
                         log.scalar("weights_version", v as f64, self.env_steps)?;
                     }
@@ -205,7 +205,7 @@ impl Actor {
     }
 
     pub fn version(&self) -> u64 {
-        self.selector.nets.version()
+        self.selector.nets().version()
     }
 
     /// Notes a request about to be made from `obs` with `prefix` in flight; DSRL picks the

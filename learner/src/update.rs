@@ -43,13 +43,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use rtexpo_agent::nets::ActorNetsHeader;
+use rtexpo_agent::select::Scorer;
 use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair};
 use rtexpo_config::{Method, ObsNoise, RlConfig};
 use rtexpo_nets::bc::BcTrainer;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
+use rtexpo_nets::ensemble::{self, Ensemble};
 use rtexpo_nets::edit::{EditPolicy, std_at_log_prob};
 use rtexpo_nets::select::best_in_groups;
-use rtexpo_nets::{BasePolicy, ChunkRequest, FlowModel, device};
+use rtexpo_nets::{BasePolicy, ChunkRequest, FlowModel, Forward, device};
 
 use crate::polyak::soft_update;
 use crate::replay::Replay;
@@ -140,15 +142,19 @@ pub struct Learner {
     base_train: FlowModel,
     base_trainer: BcTrainer,
     obs_noise: Vec<ObsNoise>,
-    critic: CriticEnsemble,
-    target: CriticEnsemble,
-    filter: CriticEnsemble,
+    /// The critic ensemble, the noise filter and the target critics on plain buffers, trained
+    /// with the hand-written backward and burn's Adam ([`rtexpo_nets::ensemble`]).
+    critic: Ensemble,
+    /// The target critics, with the buffers of the backup's selection.
+    target: Scorer,
+    filter: Ensemble,
+    filter_scratch: ensemble::Scratch,
     edit: EditPolicy,
     header: ActorNetsHeader,
     log_alpha: f32,
     alpha_opt: ScalarAdam,
-    critic_opt: ModuleOptimizer,
-    filter_opt: ModuleOptimizer,
+    critic_opt: ensemble::Trainer,
+    filter_opt: ensemble::Trainer,
     edit_opt: ModuleOptimizer,
     train: Device,
     infer: Device,
@@ -198,12 +204,16 @@ impl Learner {
         } else {
             nets
         };
-        let critic = nets.critic;
-        let target = critic.valid();
+        let critic = Ensemble::from_burn(&nets.critic);
+        let target = Scorer::new(critic.clone());
         let mut fcfg = CriticConfig::new(dims.filter_input_dim());
         fcfg.hidden = cfg.hidden.clone();
         fcfg.ensemble = cfg.filter_ensemble;
-        let filter = fcfg.init(&train);
+        let filter = Ensemble::from_burn(&fcfg.init(&train));
+        // Members split over the cores (the learner runs at SCHED_IDLE: only idle time).
+        let threads = device::compute_threads();
+        let critic_opt = ensemble::Trainer::new(&critic).with_threads(threads);
+        let filter_opt = ensemble::Trainer::new(&filter).with_threads(threads);
         let base_train = base
             .config
             .init(&train)
@@ -227,8 +237,9 @@ impl Learner {
             edit: nets.edit,
             header: nets.header,
             alpha_opt: ScalarAdam::default(),
-            critic_opt: adam(),
-            filter_opt: adam(),
+            critic_opt,
+            filter_opt,
+            filter_scratch: ensemble::Scratch::default(),
             edit_opt: adam(),
             train,
             infer,
@@ -254,7 +265,7 @@ impl Learner {
         header.version = self.calls + 1;
         ActorNets {
             header,
-            critic: self.target.clone(),
+            critic: self.target.critic.to_burn(&self.infer),
             edit: self.edit.valid(),
         }
     }
@@ -317,30 +328,24 @@ impl Learner {
         let noise_len = self.dims.horizon * self.dims.action_dim;
         let infer = self.infer.clone();
 
-        let s2 = self.t2(m.s2.clone(), o, &infer);
         let eps: Vec<f32> = (0..b * seeds * noise_len)
             .map(|_| self.rng.sample(StandardNormal))
             .collect();
         // Noise filter: the best of `seeds` raw seeds by Q_f on the delayed next observation
         // (without the filter every seed survives).
         let survivors = if self.variant.noise_filter {
-            let filter = self.filter.valid();
-            let p2 = self.t2(m.p2.clone(), p, &infer);
-            let rep = |x: Tensor<2>, k: usize| {
-                let [r, c] = x.dims();
-                x.reshape([r, 1, c]).repeat_dim(1, k).reshape([r * k, c])
+            let rep = |x: &[f32], cols: usize| -> Vec<f32> {
+                x.chunks_exact(cols)
+                    .flat_map(|row| std::iter::repeat_n(row, seeds).flatten().copied())
+                    .collect()
             };
-            let fin = Tensor::cat(
-                vec![
-                    rep(s2.clone(), seeds),
-                    rep(p2, seeds),
-                    self.t2(eps.clone(), noise_len, &infer),
-                ],
-                1,
-            );
-            let fscore: Vec<f32> = filter_score(&filter, fin)
-                .try_into_vec_as::<f32>()
-                .map_err(|e| anyhow!("filter scores: {e:?}"))?;
+            let fin = concat_rows(&[
+                (&rep(&m.s2, o), o),
+                (&rep(&m.p2, p), p),
+                (&eps, noise_len),
+            ]);
+            let mut fscore = vec![0.0; b * seeds];
+            filter_score(&self.filter, &fin, &mut fscore, &mut self.filter_scratch);
             let best = best_in_groups(&fscore, seeds);
             best.iter()
                 .enumerate()
@@ -371,72 +376,55 @@ impl Learner {
                 }
             })
             .collect();
-        let chunks = self.live.sample(&requests, &mut self.rng)?;
+        let chunks = self.live.sample_batch(
+            Forward::Fused,
+            &requests,
+            &mut self.rng,
+            device::compute_threads(),
+        )?;
         let decode_seconds = decode_start.elapsed().as_secs_f64();
         let (a, h) = (self.dims.action_dim, self.dims.horizon);
         let mut next_windows = Vec::with_capacity(b * per * d);
-        for (c, &i) in chunks.iter().zip(idx) {
+        for (g, &i) in idx.iter().enumerate() {
             let dd = replay.get(i).next_prefix.len() / a;
+            let c = chunks.actions(g);
             for k in 0..per {
                 let at = k * h * a + dd * a;
-                next_windows.extend(self.window(&c.actions[at..at + self.dims.exec_horizon * a]));
+                next_windows.extend(self.window(&c[at..at + self.dims.exec_horizon * a]));
             }
         }
 
         // One edit, argmax of the target pair over {a', a' + e'}.
         let pair = sample_pair(self.cfg.ensemble, &mut self.rng);
         let sel = edit_and_select(
-            &self.target,
+            &mut self.target,
             pair,
             &self.edit.valid(),
             self.cfg.edit_scale,
             &self.header.edit_gain,
-            s2,
-            self.t2(next_windows, d, &infer),
+            &m.s2,
+            &next_windows,
             per,
             &mut self.rng,
         )?;
-        let q_next: Vec<f32> = sel
-            .q
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow!("target Q: {e:?}"))?;
+        let q_next = sel.q;
         let edit_wins = sel.best.iter().filter(|&&i| i >= per).count() as f64 / b as f64;
         let y: Vec<f32> = (0..b).map(|i| m.r[i] + m.disc[i] * q_next[i]).collect();
 
         // Critic regression: every member onto y.
-        let train = self.train.clone();
-        let x = Tensor::cat(vec![self.t2(m.s, o, &train), self.t2(m.a, d, &train)], 1);
+        let x = concat_rows(&[(&m.s, o), (&m.a, d)]);
         let lr = self.cfg.learning_rate;
-        let (critic, critic_loss_v, q_mean) =
-            regress_ensemble(self.critic.clone(), &mut self.critic_opt, lr, x, &y);
-        self.critic = critic;
+        let (critic_loss_v, q_mean) = self.critic_opt.step(&mut self.critic, &x, &y, lr);
 
         // Filter regression onto the survivor's target value (stop-gradient: plain data).
         let filter_loss_v = if self.variant.noise_filter {
-            let fx = Tensor::cat(
-                vec![
-                    self.t2(m.s2, o, &train),
-                    self.t2(m.p2, p, &train),
-                    self.t2(survivors, noise_len, &train),
-                ],
-                1,
-            );
-            let f_all = self.filter.forward_all(fx);
-            let nf = f_all.dims()[0] as f32;
-            let ft = self.t1(q_next.clone(), &train).reshape([1, b]);
-            let fd = f_all - ft;
-            let filter_loss = (fd.clone() * fd).mean() * nf;
-            let v = filter_loss.clone().into_scalar::<f32>();
-            let grads = GradientsParams::from_grads(filter_loss.backward(), &self.filter);
-            self.filter = self
-                .filter_opt
-                .step(self.cfg.learning_rate, self.filter.clone(), grads);
-            v
+            let fx = concat_rows(&[(&m.s2, o), (&m.p2, p), (&survivors, noise_len)]);
+            self.filter_opt.step(&mut self.filter, &fx, &q_next, lr).0
         } else {
             0.0
         };
 
-        self.target = soft_update(self.target.clone(), &self.critic.valid(), self.cfg.tau_q);
+        self.target.critic.polyak(&self.critic, self.cfg.tau_q);
         self.critic_steps += 1;
         let target_mean = y.iter().sum::<f32>() / b as f32;
         Ok([
@@ -449,8 +437,14 @@ impl Learner {
         ])
     }
 
-    /// Edit-policy and temperature steps on the transitions `idx`.
-    fn edit_step(&mut self, replay: &Replay, idx: &[usize]) -> Result<(f32, f32, f32)> {
+    /// Edit-policy and temperature steps on the transitions `idx`; `critic` is the online
+    /// ensemble on the training device (the edit's gradient flows through it).
+    fn edit_step(
+        &mut self,
+        replay: &Replay,
+        idx: &[usize],
+        critic: &CriticEnsemble,
+    ) -> Result<(f32, f32, f32)> {
         let m = self.minibatch(replay, idx);
         let (o, d) = (self.dims.critic_obs_dim, self.dims.window_dim());
         let train = self.train.clone();
@@ -470,7 +464,7 @@ impl Learner {
             TensorData::new(self.header.edit_gain.clone(), [1, d]),
             &train,
         );
-        let q = self.critic.min_pair(
+        let q = critic.min_pair(
             Tensor::cat(vec![s, a + sample.edit.clone() * gain], 1),
             pair,
         );
@@ -545,8 +539,10 @@ impl Learner {
         let n = utd as f64;
         let bc_loss = self.base_step(replay);
         let mut edit_acc = [0f32; 3];
+        // The online critics in burn for the edit steps' gradient (fixed meanwhile).
+        let critic = self.critic.to_burn(&self.train);
         for idx in &batches[utd..] {
-            let v = self.edit_step(replay, idx)?;
+            let v = self.edit_step(replay, idx, &critic)?;
             for (a, x) in edit_acc.iter_mut().zip([v.0, v.1, v.2]) {
                 *a += x / edits as f32;
             }
@@ -618,11 +614,26 @@ pub(crate) fn regress_ensemble(
     (opt.step(lr, critic, grads), loss_v, q_mean)
 }
 
-/// Filter score of every row: the minimum over the filter members (one member: its value).
-fn filter_score(filter: &CriticEnsemble, x: Tensor<2>) -> Tensor<1> {
-    if filter.members.len() >= 2 {
-        filter.min_pair(x, (0, 1))
+/// Filter score of every row of `x`: the minimum over the first two filter members (one
+/// member: its value).
+fn filter_score(filter: &Ensemble, x: &[f32], out: &mut [f32], scratch: &mut ensemble::Scratch) {
+    let rows = out.len();
+    if filter.members() >= 2 {
+        filter.min_pair(x, rows, (0, 1), out, scratch);
     } else {
-        filter.members[0].forward(x)
+        filter.forward(&[0], x, rows, out, scratch);
     }
+}
+
+/// Row-wise concatenation of `[rows, cols_i]` row-major blocks into `[rows, sum cols_i]`.
+fn concat_rows(blocks: &[(&[f32], usize)]) -> Vec<f32> {
+    let rows = blocks.first().map_or(0, |(v, c)| v.len() / c);
+    let width: usize = blocks.iter().map(|(_, c)| c).sum();
+    let mut out = Vec::with_capacity(rows * width);
+    for r in 0..rows {
+        for &(v, c) in blocks {
+            out.extend_from_slice(&v[r * c..(r + 1) * c]);
+        }
+    }
+    out
 }

@@ -21,7 +21,7 @@ pub mod selector;
 pub mod wire;
 
 pub use nets::{ActorNets, AgentDims, InputNorm};
-pub use select::{Selection, edit_and_select, sample_pair};
+pub use select::{Scorer, Selection, edit_and_select, sample_pair};
 pub use wire::TransitionWire;
 
 #[cfg(test)]

@@ -7,13 +7,15 @@
 //!
 //! Batched over groups: `B` observations, each with its own `N` base windows, scored in one
 //! forward pass per network. The actor uses `B = 1, N = 32` on the latest observation; the
-//! learner's backup uses `B = 64, N = 1` (the survivor of the noise filter and its edit).
+//! learner's backup uses `B = 64, N = 1` (the survivor of the noise filter and its edit). The
+//! critics run on plain buffers ([`rtexpo_nets::ensemble`]): the edit policy in burn, then one
+//! `[B 2N, O + D]` pass of the pair.
 
 use burn::prelude::*;
 use rand::Rng;
 use rand_distr::StandardNormal;
-use rtexpo_nets::critic::CriticEnsemble;
 use rtexpo_nets::edit::EditPolicy;
+use rtexpo_nets::ensemble::{Ensemble, Scratch};
 use rtexpo_nets::select::best_in_groups;
 
 /// Two distinct ensemble members, uniformly.
@@ -31,15 +33,15 @@ pub fn sample_pair(ensemble: usize, rng: &mut impl Rng) -> (usize, usize) {
 pub struct Selection {
     /// Per group: the index among its 2N candidates (`< N`: base window, `>= N`: edited).
     pub best: Vec<usize>,
-    /// Per group: the chosen window, standardized (`[B, D]`).
-    pub window: Tensor<2>,
-    /// Per group: its score, min of the two critics (`[B]`).
-    pub q: Tensor<1>,
+    /// Per group: the chosen window, standardized, `B x D` values.
+    pub window: Vec<f32>,
+    /// Per group: its score, min of the two critics (`B` values).
+    pub q: Vec<f32>,
     /// Every candidate's score, `B x 2N` values, group-major (for logging).
     pub scores: Vec<f32>,
     /// The edits in edit units (`[-beta, beta]`, see [`crate::InputNorm::action_half_range`]),
-    /// `[B * N, D]`.
-    pub edits: Tensor<2>,
+    /// `B N x D` values.
+    pub edits: Vec<f32>,
 }
 
 impl Selection {
@@ -49,69 +51,116 @@ impl Selection {
     }
 }
 
+/// The critic side of a selection: the ensemble on plain buffers and its reusable buffers.
+#[derive(Debug, Clone)]
+pub struct Scorer {
+    pub critic: Ensemble,
+    scratch: Scratch,
+    input: Vec<f32>,
+    q: Vec<f32>,
+}
+
+impl Scorer {
+    pub fn new(critic: Ensemble) -> Self {
+        Self {
+            critic,
+            scratch: Scratch::default(),
+            input: Vec::new(),
+            q: Vec::new(),
+        }
+    }
+}
+
 /// Edits the `N` standardized base windows of each of the `B` observations and selects the
 /// best of the `2N` by `min(Q_pair)`. `obs: [B, O]` standardized critic observations,
-/// `windows: [B * N, D]` group-major. The edit policy's output (in `[-beta, beta]`, edit
+/// `windows: [B N, D]` group-major. The edit policy's output (in `[-beta, beta]`, edit
 /// units) enters the standardized window multiplied by `edit_gain` (`D` values, see
-/// [`crate::nets::ActorNetsHeader::edit_gain`]). Runs on whatever device the inputs live on;
-/// the caller passes inference-device networks (no gradient).
+/// [`crate::nets::ActorNetsHeader::edit_gain`]). The edit policy runs on the inference device
+/// (no gradient); the critics on plain buffers ([`Ensemble`]).
 #[allow(clippy::too_many_arguments)]
 pub fn edit_and_select(
-    critic: &CriticEnsemble,
+    scorer: &mut Scorer,
     pair: (usize, usize),
     edit: &EditPolicy,
     edit_scale: f32,
     edit_gain: &[f32],
-    obs: Tensor<2>,
-    windows: Tensor<2>,
+    obs: &[f32],
+    windows: &[f32],
     n: usize,
     rng: &mut impl Rng,
 ) -> anyhow::Result<Selection> {
-    let [b, o] = obs.dims();
-    let [rows, d] = windows.dims();
+    let d = edit_gain.len();
     anyhow::ensure!(
-        rows == b * n,
-        "edit_and_select: {rows} windows for {b} observations x {n} candidates"
+        d > 0 && windows.len().is_multiple_of(d) && n > 0,
+        "edit_and_select: {} window values are not rows of D = {d}",
+        windows.len()
     );
-    let device = obs.device();
-    let repeat = |x: Tensor<2>, k: usize| -> Tensor<2> {
-        x.reshape([b, 1, o]).repeat_dim(1, k).reshape([b * k, o])
-    };
+    let rows = windows.len() / d;
+    anyhow::ensure!(
+        rows.is_multiple_of(n) && obs.len().is_multiple_of(rows / n),
+        "edit_and_select: {rows} windows for {} observation values x {n} candidates",
+        obs.len()
+    );
+    let b = rows / n;
+    let o = obs.len() / b;
+    anyhow::ensure!(
+        scorer.critic.input_dim() == o + d,
+        "edit_and_select: the critics take {} inputs, observation + window is {}",
+        scorer.critic.input_dim(),
+        o + d
+    );
+    let device = rtexpo_nets::device::inference();
+    let obs_rows: Vec<f32> = (0..rows)
+        .flat_map(|r| obs[(r / n) * o..(r / n + 1) * o].iter().copied())
+        .collect();
     let noise: Vec<f32> = (0..rows * d).map(|_| rng.sample(StandardNormal)).collect();
-    let noise = Tensor::<2>::from_data(TensorData::new(noise, [rows, d]), &device);
-    let edits = edit
-        .sample(repeat(obs.clone(), n), windows.clone(), noise, edit_scale)
-        .edit;
-    anyhow::ensure!(
-        edit_gain.len() == d,
-        "edit_and_select: {} edit gains for windows of {d}",
-        edit_gain.len()
-    );
-    let gain = Tensor::<2>::from_data(TensorData::new(edit_gain.to_vec(), [1, d]), &device);
-    let edited = windows.clone() + edits.clone() * gain;
-    // [B, 2N, D] group-major: the group's N base windows, then their N edits.
-    let candidates = Tensor::cat(
-        vec![windows.reshape([b, n, d]), edited.reshape([b, n, d])],
-        1,
-    )
-    .reshape([b * 2 * n, d]);
-    let input = Tensor::cat(vec![repeat(obs, 2 * n), candidates.clone()], 1);
-    let q = critic.min_pair(input, pair);
-    let scores: Vec<f32> = q
-        .clone()
+    let t2 = |v: Vec<f32>, cols: usize| {
+        Tensor::<2>::from_data(TensorData::new(v, [rows, cols]), &device)
+    };
+    let edits: Vec<f32> = edit
+        .sample(t2(obs_rows, o), t2(windows.to_vec(), d), t2(noise, d), edit_scale)
+        .edit
         .try_into_vec_as::<f32>()
-        .map_err(|e| anyhow::anyhow!("reading Q scores: {e:?}"))?;
+        .map_err(|e| anyhow::anyhow!("reading the edits: {e:?}"))?;
+    // Each group's 2N candidates: its N base windows, then their N edits; every row
+    // `[obs | window]` as the critics read it.
+    let candidate = |g: usize, i: usize, out: &mut Vec<f32>| {
+        let (k, edited) = (g * n + i % n, i >= n);
+        let w = &windows[k * d..(k + 1) * d];
+        if edited {
+            let e = &edits[k * d..(k + 1) * d];
+            out.extend(w.iter().zip(e).zip(edit_gain).map(|((w, e), g)| w + e * g));
+        } else {
+            out.extend_from_slice(w);
+        }
+    };
+    let input = &mut scorer.input;
+    input.clear();
+    for g in 0..b {
+        for i in 0..2 * n {
+            input.extend_from_slice(&obs[g * o..(g + 1) * o]);
+            candidate(g, i, input);
+        }
+    }
+    scorer.q.resize(b * 2 * n, 0.0);
+    scorer
+        .critic
+        .min_pair(input, b * 2 * n, pair, &mut scorer.q, &mut scorer.scratch);
+    let scores = scorer.q.clone();
     let best = best_in_groups(&scores, 2 * n);
-    let rows_idx: Vec<i64> = best
+    let mut window = Vec::with_capacity(b * d);
+    for (g, &i) in best.iter().enumerate() {
+        candidate(g, i, &mut window);
+    }
+    let q = best
         .iter()
         .enumerate()
-        .map(|(g, &i)| (g * 2 * n + i) as i64)
+        .map(|(g, &i)| scores[g * 2 * n + i])
         .collect();
-    let idx = Tensor::<1, Int>::from_data(TensorData::new(rows_idx, [b]), &device);
     Ok(Selection {
         best,
-        window: candidates.select(0, idx.clone()),
-        q: q.select(0, idx),
+        window,
+        q,
         scores,
         edits,
     })
@@ -135,23 +184,38 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let obs: Vec<f32> = (0..b * o).map(|i| (i as f32 * 0.37).sin()).collect();
         let win: Vec<f32> = (0..b * n * d).map(|i| (i as f32 * 0.11).cos()).collect();
-        let obs = Tensor::<2>::from_data(TensorData::new(obs, [b, o]), &device);
-        let win = Tensor::<2>::from_data(TensorData::new(win, [b * n, d]), &device);
         let gain = vec![1.0; d];
-        let s = edit_and_select(&critic, (0, 2), &edit, 0.1, &gain, obs, win, n, &mut rng).unwrap();
+        let mut scorer = Scorer::new(Ensemble::from_burn(&critic));
+        let s = edit_and_select(&mut scorer, (0, 2), &edit, 0.1, &gain, &obs, &win, n, &mut rng)
+            .unwrap();
         assert_eq!(s.scores.len(), b * 2 * n);
-        let q: Vec<f32> = s.q.clone().try_into_vec_as::<f32>().unwrap();
         for g in 0..b {
             let group = &s.scores[g * 2 * n..(g + 1) * 2 * n];
             let max = group.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
             assert_eq!(group[s.best[g]], max);
-            assert!((q[g] - max).abs() < 1e-6);
+            assert!((s.q[g] - max).abs() < 1e-6);
         }
-        let e: Vec<f32> = s.edits.try_into_vec_as::<f32>().unwrap();
         assert!(
-            e.iter().all(|v| v.abs() <= 0.1 + 1e-6),
+            s.edits.iter().all(|v| v.abs() <= 0.1 + 1e-6),
             "edits bounded by beta"
         );
+        // The scores are the burn critics' min over the pair on the same candidates.
+        for g in 0..b {
+            let i = s.best[g];
+            let w = &s.window[g * d..(g + 1) * d];
+            let k = g * n + i % n;
+            let expected: Vec<f32> = if i >= n {
+                (0..d).map(|j| win[k * d + j] + s.edits[k * d + j]).collect()
+            } else {
+                win[k * d..(k + 1) * d].to_vec()
+            };
+            assert_eq!(w, &expected[..], "the chosen window of group {g}");
+            let mut x = obs[g * o..(g + 1) * o].to_vec();
+            x.extend_from_slice(w);
+            let x = Tensor::<2>::from_data(TensorData::new(x, [1, o + d]), &device);
+            let q: Vec<f32> = critic.min_pair(x, (0, 2)).try_into_vec_as::<f32>().unwrap();
+            assert!((q[0] - s.q[g]).abs() < 1e-5, "burn {} vs {}", q[0], s.q[g]);
+        }
         let (i, k) = sample_pair(10, &mut rng);
         assert!(i != k && i < 10 && k < 10);
     }

@@ -4,8 +4,9 @@
 use std::time::Instant;
 
 use crate::nets::ActorNets;
-use crate::select::{edit_and_select, sample_pair};
+use crate::select::{Scorer, edit_and_select, sample_pair};
 use anyhow::{Result, anyhow};
+use rtexpo_nets::ensemble::Ensemble;
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
@@ -29,7 +30,10 @@ pub struct Chosen {
 }
 
 pub struct Selector {
-    pub nets: ActorNets,
+    /// Set through [`Self::set_nets`] (the critics' plain copy goes with them).
+    nets: ActorNets,
+    /// The critics of `nets` on plain buffers.
+    scorer: Scorer,
     rng: ChaCha8Rng,
     device: Device,
 }
@@ -37,10 +41,21 @@ pub struct Selector {
 impl Selector {
     pub fn new(nets: ActorNets, rng: ChaCha8Rng) -> Self {
         Self {
+            scorer: Scorer::new(Ensemble::from_burn(&nets.critic)),
             nets,
             rng,
             device: rtexpo_nets::device::inference(),
         }
+    }
+
+    pub fn nets(&self) -> &ActorNets {
+        &self.nets
+    }
+
+    /// New weights (from the learner).
+    pub fn set_nets(&mut self, nets: ActorNets) {
+        self.scorer = Scorer::new(Ensemble::from_burn(&nets.critic));
+        self.nets = nets;
     }
 
     /// DSRL: the noise policy's action on `critic_obs` (`M tanh(u)`, `A` values) and the
@@ -94,41 +109,31 @@ impl Selector {
             windows.extend(norm.actions(w));
         }
         let obs = norm.critic_obs(latest_critic);
-        let o = obs.len();
-        let obs = Tensor::<2>::from_data(TensorData::new(obs, [1, o]), &self.device);
-        let win = Tensor::<2>::from_data(TensorData::new(windows, [n, dd]), &self.device);
         let pair = sample_pair(self.nets.header.critic.ensemble, &mut self.rng);
         let sel = edit_and_select(
-            &self.nets.critic,
+            &mut self.scorer,
             pair,
             &self.nets.edit,
             self.nets.header.edit.scale,
             &self.nets.header.edit_gain,
-            obs,
-            win,
+            &obs,
+            &windows,
             n,
             &mut self.rng,
         )?;
         let best = sel.best[0];
         let base = best % n;
-        let window: Vec<f32> = sel
-            .window
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow!("reading the chosen window: {e:?}"))?;
+        let window = &sel.window;
         let q = sel.scores[best];
         let edit_size = if best >= n {
-            let e: Vec<f32> = sel
-                .edits
-                .slice([base..base + 1, 0..dd])
-                .try_into_vec_as::<f32>()
-                .map_err(|e| anyhow!("reading the edit: {e:?}"))?;
+            let e = &sel.edits[base * dd..(base + 1) * dd];
             e.iter().map(|v| v.abs()).sum::<f32>() / dd as f32
         } else {
             0.0
         };
         let mut chunk = chunks[base * h * a..(base + 1) * h * a].to_vec();
         let base_window = chunk[d * a..(d + c) * a].to_vec();
-        chunk[d * a..(d + c) * a].copy_from_slice(&norm.raw_actions(&window));
+        chunk[d * a..(d + c) * a].copy_from_slice(&norm.raw_actions(window));
         Ok(Chosen {
             chunk,
             base_window,
