@@ -68,6 +68,28 @@ impl BcBatch {
     }
 }
 
+/// The random draws of one BC batch, in this order: the postfix flow time `tau` of each of the
+/// `examples` (uniform, or from the `train_flow_steps` grid), then `examples * chunk` standard
+/// normal `eps` values (`chunk = H A`). [`bc_loss`] and the plain-f32 trainer
+/// ([`crate::flow_train::FlowTrainer`]) both draw through here, so the same rng gives both the
+/// same batch. The buffers are cleared and refilled (no allocation once they are big enough).
+pub fn draw_noise(
+    examples: usize,
+    chunk: usize,
+    config: &BcConfig,
+    rng: &mut impl Rng,
+    tau: &mut Vec<f32>,
+    eps: &mut Vec<f32>,
+) {
+    tau.clear();
+    tau.extend((0..examples).map(|_| match config.train_flow_steps {
+        Some(n) => rng.random_range(0..n) as f32 / n as f32,
+        None => rng.random::<f32>(),
+    }));
+    eps.clear();
+    eps.extend((0..examples * chunk).map(|_| rng.sample::<f32, _>(StandardNormal)));
+}
+
 /// The BC loss of eq. BC on one batch (`device` decides whether it is differentiable).
 pub fn bc_loss(
     model: &FlowModel,
@@ -80,13 +102,8 @@ pub fn bc_loss(
 ) -> Tensor<1> {
     let (b, h, a) = (batch.len(), horizon, action_dim);
     let obs_dim = batch.obs.len() / b;
-    let tau: Vec<f32> = (0..b)
-        .map(|_| match config.train_flow_steps {
-            Some(n) => rng.random_range(0..n) as f32 / n as f32,
-            None => rng.random::<f32>(),
-        })
-        .collect();
-    let eps: Vec<f32> = (0..b * h * a).map(|_| rng.sample(StandardNormal)).collect();
+    let (mut tau, mut eps) = (Vec::new(), Vec::new());
+    draw_noise(b, h * a, config, rng, &mut tau, &mut eps);
     let mut prefix = vec![0f32; b * h];
     let mut loss_mask = batch.valid.clone();
     for (i, &d) in batch.prefix_len.iter().enumerate() {

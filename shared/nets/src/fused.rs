@@ -23,7 +23,7 @@ struct Dense {
     outputs: usize,
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.try_into_vec_as::<f32>().expect("f32 weights")
 }
 
@@ -73,16 +73,16 @@ impl Dense {
 }
 
 /// A strided `rows x cols` view of a buffer.
-struct Operand<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
+pub(crate) struct Operand<'a> {
+    pub(crate) data: &'a [f32],
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) row_stride: usize,
+    pub(crate) col_stride: usize,
 }
 
 impl<'a> Operand<'a> {
-    fn new(
+    pub(crate) fn new(
         data: &'a [f32],
         rows: usize,
         cols: usize,
@@ -145,7 +145,7 @@ fn matmul_add(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
 /// `erf(x)` as an odd rational function on `[-4, 4]` (`|erf(4)| = 1` in f32), within 5e-7 of
 /// libm's `erff`. Branch-free, so loops over it vectorize.
 #[inline(always)]
-fn erf(x: f32) -> f32 {
+pub(crate) fn erf(x: f32) -> f32 {
     const P: [f32; 7] = [
         -1.609_603_3e-2,
         -2.954_6e-3,

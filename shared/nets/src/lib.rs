@@ -8,6 +8,7 @@ pub mod critic;
 pub mod device;
 pub mod edit;
 pub mod flow;
+pub mod flow_train;
 pub mod fused;
 pub mod normalize;
 pub mod policy;
