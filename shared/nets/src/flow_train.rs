@@ -149,7 +149,7 @@ struct BlockSaved {
     rstd1: Vec<f32>,
     /// `[H, B C]` modulated token-branch input (token-major).
     y1: Vec<f32>,
-    /// `[T, B C]` token-MLP pre-activation and GELU output.
+    /// `[T, B C]` GELU derivative at the token-MLP pre-activation, and the GELU output.
     tu: Vec<f32>,
     tg: Vec<f32>,
     /// `[H, B C]` token-MLP output.
@@ -158,7 +158,7 @@ struct BlockSaved {
     n2: Vec<f32>,
     rstd2: Vec<f32>,
     y2: Vec<f32>,
-    /// `[R, F]` channel-MLP pre-activation and GELU output.
+    /// `[R, F]` GELU derivative at the channel-MLP pre-activation, and the GELU output.
     cu: Vec<f32>,
     cg: Vec<f32>,
     /// `[R, C]` channel-MLP output.
@@ -372,6 +372,22 @@ impl FlowTrainer {
     ///   p  <- p (1 - lr wd) - lr d                                            (decoupled decay)
     /// ```
     fn apply_adamw(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2.
+            return unsafe { self.apply_adamw_avx2() };
+        }
+        self.apply_adamw_portable()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn apply_adamw_avx2(&mut self) {
+        self.apply_adamw_portable()
+    }
+
+    #[inline(always)]
+    fn apply_adamw_portable(&mut self) {
         let lr = self.learning_rate();
         let time = (self.steps + 1) as i32;
         let clip = self.config.grad_clip;
@@ -381,11 +397,7 @@ impl FlowTrainer {
         let (f1, f2) = (1.0 - BETA_1, 1.0 - BETA_2);
         for range in &self.tensors {
             let g = &self.grads[range.clone()];
-            let norm = g
-                .iter()
-                .map(|&x| (x as f64) * (x as f64))
-                .sum::<f64>()
-                .sqrt() as f32;
+            let norm = sum_sq(g).sqrt();
             let coef = (clip / (norm + f32::MIN_POSITIVE)).min(1.0);
             let p = &mut self.params[range.clone()];
             let m = &mut self.moment_1[range.clone()];
@@ -410,17 +422,8 @@ impl FlowTrainer {
         action_dim: usize,
         rng: &mut impl Rng,
     ) -> f32 {
-        let Self {
-            config,
-            flow,
-            layers,
-            params: p,
-            grads: g,
-            work: w,
-            ..
-        } = self;
-        let (h, a, c) = (flow.horizon, flow.action_dim, flow.channel_dim);
-        let o_dim = flow.obs_dim;
+        let (h, a) = (self.flow.horizon, self.flow.action_dim);
+        let o_dim = self.flow.obs_dim;
         let b = batch.len();
         assert!(b > 0, "BC batch: no examples");
         assert_eq!(
@@ -449,6 +452,37 @@ impl FlowTrainer {
             "BC batch: valid has {} values, expected {b} x {h}",
             batch.valid.len()
         );
+        let w = &mut self.work;
+        draw_noise(b, h * a, &self.config, rng, &mut w.tau, &mut w.eps);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2.
+            return unsafe { self.compute_avx2(batch) };
+        }
+        self.compute(batch)
+    }
+
+    /// [`Self::compute`] with AVX2 enabled for its elementwise loops (the matmuls dispatch on
+    /// their own).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn compute_avx2(&mut self, batch: &BcBatch) -> f32 {
+        self.compute(batch)
+    }
+
+    /// The loss and gradients once `tau` and `eps` are drawn (sizes checked by the caller).
+    #[inline(always)]
+    fn compute(&mut self, batch: &BcBatch) -> f32 {
+        let Self {
+            flow,
+            layers,
+            params: p,
+            grads: g,
+            work: w,
+            ..
+        } = self;
+        let (h, a, c) = (flow.horizon, flow.action_dim, flow.channel_dim);
+        let b = batch.len();
         let rows = b * h;
         let bc = b * c;
         let nblocks = flow.num_blocks;
@@ -456,7 +490,6 @@ impl FlowTrainer {
         g.fill(0.0);
 
         // Inputs, as bc_loss builds them.
-        draw_noise(b, h * a, config, rng, &mut w.tau, &mut w.eps);
         for e in 0..b {
             let d = batch.prefix_len[e].min(h);
             let tau = w.tau[e];
@@ -523,7 +556,7 @@ impl FlowTrainer {
                 &mut w.row_mod,
             );
             dense_forward_left(p, blk.token_in, &s.y1, bc, &mut s.tu);
-            gelu_into(&s.tu, &mut s.tg);
+            gelu_forward(&mut s.tu, &mut s.tg);
             dense_forward_left(p, blk.token_out, &s.tg, bc, &mut s.to);
             gate_add(
                 &mut w.h,
@@ -549,7 +582,7 @@ impl FlowTrainer {
                 &mut w.row_mod,
             );
             dense_forward(p, blk.channel_in, &s.y2, &mut s.cu);
-            gelu_into(&s.cu, &mut s.cg);
+            gelu_forward(&mut s.cu, &mut s.cg);
             dense_forward(p, blk.channel_out, &s.cg, &mut s.co);
             gate_add(
                 &mut w.h,
@@ -653,7 +686,7 @@ impl FlowTrainer {
                 &w.dbranch,
                 Some((&mut w.dhidden, false)),
             );
-            gelu_backward(&s.cu, &mut w.dhidden);
+            mul_assign(&mut w.dhidden, &s.cu);
             dense_backward(
                 p,
                 g,
@@ -701,7 +734,7 @@ impl FlowTrainer {
                 &mut w.row_tmp,
             );
             dense_backward_left(p, g, blk.token_out, &s.tg, &w.dbranch, bc, &mut w.dtoken);
-            gelu_backward(&s.tu, &mut w.dtoken);
+            mul_assign(&mut w.dtoken, &s.tu);
             dense_backward_left(p, g, blk.token_in, &s.y1, &w.dtoken, bc, &mut w.dbranch);
             norm_modulate_backward(
                 &w.dbranch,
@@ -872,6 +905,7 @@ fn matmul(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand, accumu
 }
 
 /// `out = x W + b` for the rows of `x: [rows, inputs]`, `out: [rows, outputs]`.
+#[inline(always)]
 fn dense_forward(p: &[f32], l: Lin, x: &[f32], out: &mut [f32]) {
     let (k, n) = (l.inputs, l.outputs);
     let rows = x.len() / k;
@@ -904,6 +938,7 @@ fn dense_forward(p: &[f32], l: Lin, x: &[f32], out: &mut [f32]) {
 /// db += sum_r dY_r
 /// dX  = dY W^T      ([rows, outputs] x [outputs, inputs]), added to dx when the flag is set
 /// ```
+#[inline(always)]
 fn dense_backward(
     p: &[f32],
     g: &mut [f32],
@@ -947,6 +982,7 @@ fn dense_backward(
 
 /// The layer applied to the columns of `x: [inputs, cols]` (the token MLP, token-major):
 /// `out = W^T x + b 1^T`, `out: [outputs, cols]`.
+#[inline(always)]
 fn dense_forward_left(p: &[f32], l: Lin, x: &[f32], cols: usize, out: &mut [f32]) {
     let (k, m) = (l.inputs, l.outputs);
     assert_eq!(x.len(), k * cols, "token layer input: {} values", x.len());
@@ -972,6 +1008,7 @@ fn dense_forward_left(p: &[f32], l: Lin, x: &[f32], cols: usize, out: &mut [f32]
 /// db += dY 1        (row sums)
 /// dX  = W dY        ([inputs, outputs] x [outputs, cols])
 /// ```
+#[inline(always)]
 fn dense_backward_left(
     p: &[f32],
     g: &mut [f32],
@@ -998,7 +1035,7 @@ fn dense_backward_left(
     );
     let bias = l.bias().expect("token layers have a bias");
     for (d, row) in g[bias].iter_mut().zip(dy.chunks_exact(cols)) {
-        *d += row.iter().sum::<f32>();
+        *d += sum(row);
     }
     matmul(
         &mut dx[..k * cols],
@@ -1011,18 +1048,78 @@ fn dense_backward_left(
 
 /// Row `r`'s modulation from the adaLN output `mods: [B + 1, width]` (rows `e < B` the
 /// examples' postfix time, row `B` the prefix time): `post_e + m_r (pre - post_e)`, as
-/// [`FlowModel::forward`] blends them. Writes `out[..width]`.
-fn blend(mods: &[f32], width: usize, e: usize, batch: usize, m: f32, out: &mut [f32]) {
+/// [`FlowModel::forward`] blends them: `post_e` itself when `m_r = 0` (exactly the blend),
+/// otherwise written to `out[..width]`.
+#[inline(always)]
+fn blend<'a>(
+    mods: &'a [f32],
+    width: usize,
+    e: usize,
+    batch: usize,
+    m: f32,
+    out: &'a mut [f32],
+) -> &'a [f32] {
     let post = &mods[e * width..(e + 1) * width];
+    if m == 0.0 {
+        return post;
+    }
     let pre = &mods[batch * width..(batch + 1) * width];
     for ((o, &a), &b) in out[..width].iter_mut().zip(post).zip(pre) {
         *o = a + m * (b - a);
     }
+    &out[..width]
+}
+
+/// `sum_i x_i` in 8 interleaved partial sums (so the loop vectorizes).
+#[inline(always)]
+fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder().iter().sum::<f32>();
+    for chunk in chunks {
+        for (a, &v) in acc.iter_mut().zip(chunk) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum_i x_i^2`, as [`sum`].
+#[inline(always)]
+fn sum_sq(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder().iter().map(|v| v * v).sum::<f32>();
+    for chunk in chunks {
+        for (a, &v) in acc.iter_mut().zip(chunk) {
+            *a += v * v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum_i (x_i - mean)^2`, as [`sum`].
+#[inline(always)]
+fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum::<f32>();
+    for chunk in chunks {
+        for (a, &v) in acc.iter_mut().zip(chunk) {
+            *a += (v - mean) * (v - mean);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// LayerNorm with adaLN modulation of every row `r` of the residual stream `x: [R, C]`:
 /// `n_r = (x_r - mean) rstd_r`, `rstd_r = 1 / sqrt(var_r + eps)` (biased variance), and
 /// `y[to(r)] = n_r (1 + scale_r) + shift_r`. Saves `n` (row-major), `rstd`, `y` (layout `to`).
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn norm_modulate(
     x: &[f32],
@@ -1039,10 +1136,10 @@ fn norm_modulate(
     let batch = prefix.len() / h;
     let width = mods.len() / (batch + 1);
     for (r, (row, &m)) in x.chunks_exact(c).zip(prefix).enumerate() {
-        blend(mods, width, r / h, batch, m, row_mod);
-        let (scale, shift) = (&row_mod[..c], &row_mod[c..2 * c]);
-        let mean = row.iter().sum::<f32>() / c as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
+        let md = blend(mods, width, r / h, batch, m, row_mod);
+        let (scale, shift) = (&md[..c], &md[c..2 * c]);
+        let mean = sum(row) / c as f32;
+        let var = sum_sq_dev(row, mean) / c as f32;
         let inv = 1.0 / (var + LAYER_NORM_EPS).sqrt();
         rstd[r] = inv;
         let n = &mut n[r * c..(r + 1) * c];
@@ -1055,6 +1152,7 @@ fn norm_modulate(
 }
 
 /// `x_r += gate_r o[from(r)]` for every row of the residual stream.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gate_add(
     x: &mut [f32],
@@ -1069,8 +1167,8 @@ fn gate_add(
     let batch = prefix.len() / h;
     let width = mods.len() / (batch + 1);
     for (r, (row, &m)) in x.chunks_exact_mut(c).zip(prefix).enumerate() {
-        blend(mods, width, r / h, batch, m, row_mod);
-        let gate = &row_mod[2 * c..3 * c];
+        let md = blend(mods, width, r / h, batch, m, row_mod);
+        let gate = &md[2 * c..3 * c];
         let o = &o[from(r)..from(r) + c];
         for ((v, &o), &gt) in row.iter_mut().zip(o).zip(gate) {
             *v += gt * o;
@@ -1079,6 +1177,7 @@ fn gate_add(
 }
 
 /// `dst += weight src`, skipped when the weight is 0 (the prefix mask is 0 or 1).
+#[inline(always)]
 fn add_scaled(dst: &mut [f32], weight: f32, src: &[f32]) {
     if weight != 0.0 {
         dst.iter_mut().zip(src).for_each(|(d, s)| *d += weight * s);
@@ -1088,6 +1187,7 @@ fn add_scaled(dst: &mut [f32], weight: f32, src: &[f32]) {
 /// Adds a row's modulation gradient `d: [C]` (one part, at `offset` in the row) to the adaLN
 /// output gradient `dmod: [B + 1, width]`. From `M_r = post_e + m_r (pre - post_e)`:
 /// `d post_e += (1 - m_r) d`, `d pre += m_r d`.
+#[inline(always)]
 fn add_mod_grad(dmod: &mut [f32], width: usize, e: usize, m: f32, offset: usize, d: &[f32]) {
     let batch = dmod.len() / width - 1;
     let (posts, pre) = dmod.split_at_mut(batch * width);
@@ -1109,6 +1209,7 @@ fn add_mod_grad(dmod: &mut [f32], width: usize, e: usize, m: f32, offset: usize,
 ///
 /// `dx` is added to the residual gradient `dh`, `ds`, `dsh` to the adaLN gradient `dmod`
 /// (scale at offset 0, shift at `C`) through [`add_mod_grad`].
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn norm_modulate_backward(
     dy: &[f32],
@@ -1130,19 +1231,35 @@ fn norm_modulate_backward(
     assert_eq!(dmod.len(), (batch + 1) * width, "adaLN gradient size");
     for (r, (dx, &m)) in dh.chunks_exact_mut(c).zip(prefix).enumerate() {
         let e = r / h;
-        blend(mods, width, e, batch, m, row_mod);
-        let scale = &row_mod[..c];
+        let md = blend(mods, width, e, batch, m, row_mod);
+        let scale = &md[..c];
         let dy = &dy[to(r)..to(r) + c];
         let n = &n[r * c..(r + 1) * c];
         add_mod_grad(dmod, width, e, m, c, dy);
-        let (mut sum_dn, mut sum_dn_n) = (0.0f32, 0.0f32);
-        for (((t, &dy), &n), &sc) in row_tmp.iter_mut().zip(dy).zip(n).zip(scale) {
-            *t = dy * n;
-            let dn = dy * (1.0 + sc);
-            sum_dn += dn;
-            sum_dn_n += dn * n;
+        // row_tmp = dy n (the scale gradient); 8 interleaved partial sums of dn and dn n.
+        let (mut acc_dn, mut acc_dn_n) = ([0.0f32; 8], [0.0f32; 8]);
+        let tmp = &mut row_tmp[..c];
+        for (((t, dy), n), sc) in tmp
+            .chunks_exact_mut(8)
+            .zip(dy.chunks_exact(8))
+            .zip(n.chunks_exact(8))
+            .zip(scale.chunks_exact(8))
+        {
+            for i in 0..8 {
+                t[i] = dy[i] * n[i];
+                let dn = dy[i] * (1.0 + sc[i]);
+                acc_dn[i] += dn;
+                acc_dn_n[i] += dn * n[i];
+            }
         }
-        add_mod_grad(dmod, width, e, m, 0, row_tmp);
+        let (mut sum_dn, mut sum_dn_n) = (sum(&acc_dn), sum(&acc_dn_n));
+        for i in c - c % 8..c {
+            tmp[i] = dy[i] * n[i];
+            let dn = dy[i] * (1.0 + scale[i]);
+            sum_dn += dn;
+            sum_dn_n += dn * n[i];
+        }
+        add_mod_grad(dmod, width, e, m, 0, tmp);
         let (mean_dn, mean_dn_n) = (sum_dn / c as f32, sum_dn_n / c as f32);
         let inv = rstd[r];
         for (((dx, &dy), &n), &sc) in dx.iter_mut().zip(dy).zip(n).zip(scale) {
@@ -1154,6 +1271,7 @@ fn norm_modulate_backward(
 /// Backward of [`gate_add`] (`x_r += g_r o_r`): the residual gradient `dh` passes through
 /// unchanged, `do_r = dh_r g_r` (written at `to(r)` of `dout`), and `dg_r = dh_r o_r` goes to
 /// the gate part (offset `2C`) of `dmod`.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gate_backward(
     dh: &[f32],
@@ -1172,8 +1290,8 @@ fn gate_backward(
     let width = mods.len() / (batch + 1);
     for (r, (dh, &m)) in dh.chunks_exact(c).zip(prefix).enumerate() {
         let e = r / h;
-        blend(mods, width, e, batch, m, row_mod);
-        let gate = &row_mod[2 * c..3 * c];
+        let md = blend(mods, width, e, batch, m, row_mod);
+        let gate = &md[2 * c..3 * c];
         let (o, dout) = (&o[to(r)..to(r) + c], &mut dout[to(r)..to(r) + c]);
         for ((((t, d), &dh), &o), &gt) in row_tmp.iter_mut().zip(dout).zip(dh).zip(o).zip(gate) {
             *d = dh * gt;
@@ -1184,6 +1302,7 @@ fn gate_backward(
 }
 
 /// `out = silu(a) = a sigmoid(a)`.
+#[inline(always)]
 fn silu_into(a: &[f32], out: &mut [f32]) {
     for (o, &v) in out.iter_mut().zip(a) {
         *o = v / (1.0 + (-v).exp());
@@ -1191,6 +1310,7 @@ fn silu_into(a: &[f32], out: &mut [f32]) {
 }
 
 /// `d *= silu'(a)`, `silu'(a) = sigmoid(a) (1 + a (1 - sigmoid(a)))`.
+#[inline(always)]
 fn silu_backward(a: &[f32], d: &mut [f32]) {
     for (d, &v) in d.iter_mut().zip(a) {
         let s = 1.0 / (1.0 + (-v).exp());
@@ -1215,56 +1335,27 @@ fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(((k as i32 + 127) as u32) << 23)
 }
 
-/// `g = gelu(u) = u (1 + erf(u / sqrt 2)) / 2`, the arithmetic of [`crate::fused`]'s GELU.
-fn gelu_into(u: &[f32], g: &mut [f32]) {
+/// `g = gelu(u) = u (1 + erf(u / sqrt 2)) / 2` (the arithmetic of [`crate::fused`]'s GELU),
+/// and `u` overwritten with the GELU derivative the backward needs,
+/// `gelu'(u) = (1 + erf(u / sqrt 2)) / 2 + u exp(-u^2 / 2) / sqrt(2 pi)` (`Phi(u) + u phi(u)`,
+/// the exact derivative, as burn's autodiff takes it), so the erf is evaluated once.
+#[inline(always)]
+fn gelu_forward(u: &mut [f32], g: &mut [f32]) {
     assert_eq!(u.len(), g.len(), "gelu buffers");
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2.
-        return unsafe { gelu_into_avx2(u, g) };
-    }
-    gelu_into_portable(u, g)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn gelu_into_avx2(u: &[f32], g: &mut [f32]) {
-    gelu_into_portable(u, g)
-}
-
-#[inline(always)]
-fn gelu_into_portable(u: &[f32], g: &mut [f32]) {
-    for (g, &u) in g.iter_mut().zip(u) {
-        *g = u * (erf(u * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5;
-    }
-}
-
-/// `d *= gelu'(u)`, the GELU derivative
-/// `gelu'(u) = (1 + erf(u / sqrt 2)) / 2 + u exp(-u^2 / 2) / sqrt(2 pi)` (`Phi(u) + u phi(u)`).
-fn gelu_backward(u: &[f32], d: &mut [f32]) {
-    let d = &mut d[..u.len()];
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2.
-        return unsafe { gelu_backward_avx2(u, d) };
-    }
-    gelu_backward_portable(u, d)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn gelu_backward_avx2(u: &[f32], d: &mut [f32]) {
-    gelu_backward_portable(u, d)
-}
-
-#[inline(always)]
-fn gelu_backward_portable(u: &[f32], d: &mut [f32]) {
     const INV_SQRT_2PI: f32 = 0.398_942_3;
-    for (d, &u) in d.iter_mut().zip(u) {
-        let cdf = 0.5 * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2));
-        let pdf = INV_SQRT_2PI * exp_neg(-0.5 * u * u);
-        *d *= cdf + u * pdf;
+    for (g, u) in g.iter_mut().zip(u) {
+        let x = *u;
+        let cdf = 0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2));
+        *g = x * cdf;
+        *u = cdf + x * INV_SQRT_2PI * exp_neg(-0.5 * x * x);
     }
+}
+
+/// `d *= factor` elementwise (the chain rule through a saved derivative).
+#[inline(always)]
+fn mul_assign(d: &mut [f32], factor: &[f32]) {
+    let d = &mut d[..factor.len()];
+    d.iter_mut().zip(factor).for_each(|(d, f)| *d *= f);
 }
 
 #[cfg(test)]
@@ -1475,15 +1566,22 @@ mod tests {
     }
 
     #[test]
-    fn gelu_derivative_matches_burn() {
+    fn gelu_and_its_derivative_match_burn() {
         let device = Device::flex().autodiff();
         let us: Vec<f32> = (-700..=700).map(|i| i as f32 * 0.01).collect();
         let n = us.len();
         let x = Tensor::<1>::from_data(TensorData::new(us.clone(), [n]), &device).require_grad();
         let grads = burn::tensor::activation::gelu(x.clone()).sum().backward();
         let expected = values(x.grad(&grads).expect("gradient"));
-        let mut d = vec![1.0; n];
-        gelu_backward(&us, &mut d);
+        let expected_gelu = values(burn::tensor::activation::gelu(x.clone().inner()));
+        let (mut d, mut g) = (us.clone(), vec![0.0; n]);
+        gelu_forward(&mut d, &mut g);
+        let worst_gelu = g
+            .iter()
+            .zip(&expected_gelu)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst_gelu < 1e-6, "max |gelu - burn's| = {worst_gelu}");
         let worst = d
             .iter()
             .zip(&expected)
@@ -1497,8 +1595,16 @@ mod tests {
         }
     }
 
+    /// Nanoseconds this thread has been on a CPU (`/proc/thread-self/schedstat`), so the timing
+    /// below is not inflated by other processes on the shared machine.
+    fn thread_cpu_ns() -> Option<u64> {
+        let stat = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+        stat.split_whitespace().next()?.parse().ok()
+    }
+
     /// Milliseconds per BC step at the ball-balancing sizes (obs 18, action 7, horizon 16, the
-    /// default mixer), batch 64: this trainer against `BcTrainer::step`. Run with
+    /// default mixer), batch 64: this trainer against `BcTrainer::step`, wall clock and this
+    /// thread's CPU time (the latter only meaningful single-threaded). Run with
     /// `RAYON_NUM_THREADS=1 cargo test --release -p rtexpo-nets bc_step_timing -- --ignored
     /// --nocapture`.
     #[test]
@@ -1513,27 +1619,38 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let time = |n: usize, f: &mut dyn FnMut()| {
             f();
-            let start = std::time::Instant::now();
+            let (start, cpu) = (std::time::Instant::now(), thread_cpu_ns());
             for _ in 0..n {
                 f();
             }
-            start.elapsed().as_secs_f64() * 1e3 / n as f64
+            let wall = start.elapsed().as_secs_f64() * 1e3 / n as f64;
+            let cpu = cpu
+                .zip(thread_cpu_ns())
+                .map(|(a, b)| (b - a) as f64 * 1e-6 / n as f64);
+            (wall, cpu.unwrap_or(f64::NAN))
         };
-        let ours = time(20, &mut || {
+        let steps: usize = std::env::var("BC_TIMING_STEPS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(20);
+        let (ours, ours_cpu) = time(steps, &mut || {
             trainer.step(&batch, h, a, &mut rng);
         });
+        println!("flow_train: {ours:.1} ms/step wall, {ours_cpu:.1} ms/step thread CPU");
         let mut burn_trainer = BcTrainer::new(BcConfig::default());
         let mut burn_model = Some(model);
-        let theirs = time(5, &mut || {
+        let (theirs, theirs_cpu) = time(steps.div_ceil(4), &mut || {
             let m = burn_model.take().unwrap();
             let (m, _) = burn_trainer.step(m, &batch, h, a, &mut rng);
             burn_model = Some(m);
         });
+        println!("burn BcTrainer: {theirs:.1} ms/step wall, {theirs_cpu:.1} ms/step thread CPU");
         println!(
-            "BC step, batch 64, ball-balancing sizes, {} rayon threads: flow_train {ours:.1} ms, \
-             burn BcTrainer {theirs:.1} ms ({:.2}x)",
+            "BC step, batch 64, ball-balancing sizes, {} rayon threads: speedup {:.2}x wall, \
+             {:.2}x CPU",
             rayon_threads(),
-            theirs / ours
+            theirs / ours,
+            theirs_cpu / ours_cpu
         );
     }
 
