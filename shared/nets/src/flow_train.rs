@@ -1467,6 +1467,7 @@ mod tests {
             "loss: ours {ours}, burn {burn_loss}"
         );
         assert_eq!(expected.len(), trainer.tensors.len(), "parameter count");
+        let mut worst = 0.0f32;
         for (i, e) in expected.iter().enumerate() {
             let scale = e.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
             assert!(
@@ -1474,12 +1475,14 @@ mod tests {
                 "parameter {i}: a gradient of real size ({scale})"
             );
             let err = rel_err(trainer.grad(i), e);
+            worst = worst.max(err);
             assert!(
                 err < 1e-4,
                 "parameter {i} ({} values): max |ours - burn| / max |burn| = {err}",
                 e.len()
             );
         }
+        eprintln!("loss ours {ours} burn {burn_loss}; worst relative gradient error {worst:e}");
     }
 
     #[test]
@@ -1489,8 +1492,10 @@ mod tests {
         let model = busy_model(&config, &device);
         let bc = BcConfig {
             learning_rate: 1e-3,
-            // Small enough that every parameter's gradient is clipped.
-            grad_clip: 0.05,
+            // Large enough that the decay moves weights by more than the tolerance below.
+            weight_decay: 0.5,
+            // Small enough that most parameters' gradients are clipped (asserted below).
+            grad_clip: 0.01,
             warmup_steps: 4,
             ..BcConfig::default()
         };
@@ -1513,7 +1518,11 @@ mod tests {
                     g.iter().map(|v| v * v).sum::<f32>().sqrt() > trainer.config.grad_clip
                 })
                 .count();
-            assert!(clipped > 0, "step {step}: clipping active");
+            assert!(
+                2 * clipped > trainer.tensors.len(),
+                "step {step}: clipping active on {clipped} of {} parameters",
+                trainer.tensors.len()
+            );
             let (next, theirs) = burn_trainer.step(burn_model, &batch, h, a, &mut rng_burn);
             burn_model = next;
             assert!(
@@ -1529,6 +1538,7 @@ mod tests {
                     worst = worst.max((x - y).abs());
                 }
             }
+            eprintln!("step {step}: lr {lr}, max |ours - burn| over the weights {worst:e}");
             assert!(
                 worst < 1e-2 * lr as f32,
                 "step {step}: max |ours - burn| over the weights = {worst} (lr {lr})"
