@@ -15,7 +15,9 @@
 //! `B` examples, `H` tokens, `A` action size, `C` channels, `F` channel-MLP hidden width, `T`
 //! token-MLP hidden width, `R = B H` token rows. Row-major buffers `[R, C]` are example-major
 //! (row `r = e H + t`); the token-mixing MLP works in a token-major layout `[H, B C]` (row `t`,
-//! column `e C + c`), where it is two matmuls from the left over all examples at once.
+//! column `e C + c`), where it is two matmuls from the left over many examples at once (in
+//! column chunks of whole examples, so the hidden activations stay in cache). The channel MLP
+//! is one `[B H, C] x [C, F]` product; weight gradients are `X^T dY` products over all rows.
 //!
 //! # Forward (saved activations in brackets)
 //!
@@ -26,16 +28,23 @@
 //!          per row r of example e with prefix mask m_r:  M_r = M_e + m_r (M_B - M_e)
 //! input:   h = x W_a + b_a + obs_e W_o
 //! block:   n1 = LN(h), y1 = n1 (1 + s1_r) + sh1_r                                      [n1 rstd1 y1]
-//!          U = W_in^T Y1 + b, G = gelu(U), O = W_out^T G + b   (token-major)        [U G O]
+//!          U = W_in^T Y1 + b, G = gelu(U), O = W_out^T G + b   (token-major)   [gelu'(U) G O]
 //!          h += g1_r O_r
 //!          n2 = LN(h), y2 = n2 (1 + s2_r) + sh2_r                                      [n2 rstd2 y2]
-//!          u = y2 W_ci + b, q = gelu(u), o = q W_co + b                                 [u q o]
+//!          u = y2 W_ci + b, q = gelu(u), o = q W_co + b                          [gelu'(u) q o]
 //!          h += g2_r o_r
 //! final:   nf = LN(h), yf = nf (1 + sf_r) + shf_r,  v = yf W_out + b                    [nf rstdf yf]
 //! loss:    err = lm (v - (eps - A)),  L = sum err^2 / max(A sum lm, 1)
 //! ```
 //!
-//! The backward of each piece is documented at its function.
+//! The backward of each piece is documented at its function: `dense_backward`,
+//! `dense_backward_left` (token-mixing transposes), `gelu_forward` (GELU derivative),
+//! `gate_backward`, `norm_modulate_backward` (adaLN modulation and LayerNorm),
+//! `add_mod_grad` (the prefix/postfix blend), `silu_backward` (time MLP). The optimizer is
+//! at `FlowTrainer::apply_adamw`: burn clips each parameter tensor on its own norm.
+//!
+//! Scratch buffers are sized on the first step (again only if a bigger batch comes), so steps
+//! do not allocate.
 
 use std::ops::Range;
 
@@ -219,6 +228,8 @@ pub struct FlowTrainer {
     /// Optimizer steps taken.
     pub steps: usize,
     flow: FlowConfig,
+    /// The time embedding's angular frequencies.
+    freqs: Vec<f32>,
     layers: Layers,
     /// The range of every burn parameter (weight, then bias, per layer) in the flat buffers.
     tensors: Vec<Range<usize>>,
@@ -294,6 +305,7 @@ impl FlowTrainer {
         Self {
             config,
             steps: 0,
+            freqs: time_frequencies(flow.channel_dim),
             flow,
             layers,
             tensors,
@@ -477,6 +489,7 @@ impl FlowTrainer {
     fn compute(&mut self, batch: &BcBatch) -> f32 {
         let Self {
             flow,
+            freqs,
             layers,
             params: p,
             grads: g,
@@ -510,7 +523,6 @@ impl FlowTrainer {
         }
 
         // Time conditioning: rows 0..B the examples' tau, row B the prefix time 1.
-        let freqs = time_frequencies(c);
         let half = c / 2;
         for e in 0..=b {
             let tau = if e < b { w.tau[e] } else { 1.0 };
