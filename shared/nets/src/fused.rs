@@ -31,7 +31,7 @@ struct Dense {
     outputs: usize,
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.try_into_vec_as::<f32>().expect("f32 weights")
 }
 
@@ -84,16 +84,16 @@ impl Dense {
 }
 
 /// A strided `rows x cols` view of a buffer.
-struct Operand<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
+pub(crate) struct Operand<'a> {
+    pub(crate) data: &'a [f32],
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) row_stride: usize,
+    pub(crate) col_stride: usize,
 }
 
 impl<'a> Operand<'a> {
-    fn new(
+    pub(crate) fn new(
         data: &'a [f32],
         rows: usize,
         cols: usize,
@@ -151,7 +151,7 @@ fn matmul(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
 /// libm's `erff`. Branch-free, so loops over it vectorize; `FMA` evaluates the polynomials
 /// with fused multiply-adds (for code compiled with the `fma` target feature).
 #[inline(always)]
-fn erf_with<const FMA: bool>(x: f32) -> f32 {
+pub(crate) fn erf_with<const FMA: bool>(x: f32) -> f32 {
     const P: [f32; 7] = [
         -1.609_603_3e-2,
         -2.954_6e-3,
@@ -176,8 +176,8 @@ fn erf_with<const FMA: bool>(x: f32) -> f32 {
     x * p / q
 }
 
-#[cfg(test)]
-fn erf(x: f32) -> f32 {
+/// [`erf_with`] without fused multiply-adds.
+pub(crate) fn erf(x: f32) -> f32 {
     erf_with::<false>(x)
 }
 
