@@ -67,6 +67,25 @@ impl Critic {
         let b = h.dims()[0];
         self.head.forward(h).reshape([b])
     }
+
+    /// The hidden layers, their LayerNorms and the head (read by [`crate::ensemble::Ensemble`]).
+    pub fn parts(&self) -> (&[Linear], &[LayerNorm], &Linear) {
+        (&self.layers, &self.norms, &self.head)
+    }
+
+    /// A critic from its parts (one LayerNorm per hidden layer).
+    pub fn from_parts(layers: Vec<Linear>, norms: Vec<LayerNorm>, head: Linear) -> Self {
+        assert_eq!(
+            layers.len(),
+            norms.len(),
+            "Critic::from_parts: one LayerNorm per hidden layer"
+        );
+        Self {
+            layers,
+            norms,
+            head,
+        }
+    }
 }
 
 /// The ensemble (separate modules measured faster than one batched module here).

@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod critic;
 pub mod device;
 pub mod edit;
+pub mod ensemble;
 pub mod flow;
 pub mod fused;
 pub mod normalize;
