@@ -738,8 +738,13 @@ pub struct Trainer {
     /// Adam's first and second moments, laid out as [`Ensemble::params`].
     m: Vec<f32>,
     v: Vec<f32>,
-    /// The gradient of the last step's loss at the weights before the step.
+    /// The gradient of the last step's loss at the weights before the step, when recorded
+    /// (zero pages otherwise: `vec![0.0; n]` is not touched).
     grad: Vec<f32>,
+    record_gradient: bool,
+    /// One member's gradient, one per thread, when the gradient is not recorded (it stays in
+    /// cache between the backward and Adam).
+    member_grad: Vec<Vec<f32>>,
     steps: i32,
     threads: usize,
     /// One per thread.
@@ -757,6 +762,8 @@ impl Trainer {
             m: vec![0.0; n],
             v: vec![0.0; n],
             grad: vec![0.0; n],
+            record_gradient: false,
+            member_grad: vec![vec![0.0; net.layout.per_member]],
             steps: 0,
             threads: 1,
             scratch: vec![TrainScratch::default()],
@@ -774,6 +781,15 @@ impl Trainer {
         self.threads = threads.max(1);
         self.scratch
             .resize_with(self.threads, TrainScratch::default);
+        let per_member = self.member_grad[0].len();
+        self.member_grad.resize(self.threads, vec![0.0; per_member]);
+    }
+
+    /// Keeps every step's full gradient for [`Self::gradient`] (off by default: the backward
+    /// then writes one member's gradient at a time into a buffer that stays in cache).
+    pub fn with_recorded_gradient(mut self) -> Self {
+        self.record_gradient = true;
+        self
     }
 
     pub fn threads(&self) -> usize {
@@ -786,9 +802,9 @@ impl Trainer {
     }
 
     /// The last step's gradient (at the weights before that step), laid out as
-    /// [`Ensemble::params`].
-    pub fn gradient(&self) -> &[f32] {
-        &self.grad
+    /// [`Ensemble::params`], if recorded ([`Self::with_recorded_gradient`]).
+    pub fn gradient(&self) -> Option<&[f32]> {
+        (self.record_gradient && self.steps > 0).then_some(&self.grad[..])
     }
 
     /// One Adam step at learning rate `lr` on `loss = sum_j mean_b (Q_j(x_b) - y_b)^2` for
@@ -821,7 +837,7 @@ impl Trainer {
             .zip(self.m.chunks_mut(chunk))
             .zip(self.v.chunks_mut(chunk))
             .zip(self.member_stats.chunks_mut(group))
-            .zip(self.scratch.iter_mut());
+            .zip(self.scratch.iter_mut().zip(self.member_grad.iter_mut()));
         type Group<'a> = (
             (
                 (
@@ -830,9 +846,10 @@ impl Trainer {
                 ),
                 &'a mut [(f32, f32)],
             ),
-            &'a mut TrainScratch,
+            (&'a mut TrainScratch, &'a mut Vec<f32>),
         );
-        let run = move |(((((p, g), m), v), stats), s): Group| {
+        let record = self.record_gradient;
+        let run = move |(((((p, g), m), v), stats), (s, member_grad)): Group| {
             s.fit(layout, rows);
             for ((((p, g), m), v), stat) in p
                 .chunks_exact_mut(per)
@@ -841,6 +858,7 @@ impl Trainer {
                 .zip(v.chunks_exact_mut(per))
                 .zip(stats)
             {
+                let g = if record { g } else { &mut member_grad[..] };
                 *stat = train_member(layout, p, g, m, v, x, y, s, st);
             }
         };
@@ -1240,7 +1258,8 @@ mod tests {
             let mut burn = busy(&cfg, &dev, 4);
             let mut net = Ensemble::from_burn(&burn);
             let mut opt = AdamConfig::new().init();
-            let mut trainer = Trainer::new(&net);
+            let mut trainer = Trainer::new(&net).with_recorded_gradient();
+            assert!(trainer.gradient().is_none(), "a gradient before any step");
             let lr = 3e-4;
             for step in 0..5 {
                 let (x, y) = batch(&cfg, rows, 10 + step);
@@ -1267,9 +1286,10 @@ mod tests {
                         ranges.push((format!("beta{i}"), h.beta()));
                     }
                     ranges.push(("head".into(), l.head_all()));
+                    let grad = trainer.gradient().expect("recorded gradient");
                     for (name, r) in ranges {
                         let r = base + r.start..base + r.end;
-                        let err = rel_err(&trainer.gradient()[r.clone()], &grad_b[r]);
+                        let err = rel_err(&grad[r.clone()], &grad_b[r]);
                         assert!(
                             err < 1e-5,
                             "step {step}, member {j}: gradient of {name} off by {err:e}"
@@ -1366,6 +1386,25 @@ mod tests {
         assert_eq!(kept, target, "tau = 0 keeps");
     }
 
+    /// CPU time of this process so far (every thread, finished ones included), in ms, from
+    /// `/proc/self/stat` (clock ticks, usually 10 ms): timings on a shared machine then count our
+    /// work, not the time others ran. `NaN` where unavailable.
+    fn cpu_ms() -> f64 {
+        let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+            return f64::NAN;
+        };
+        // Fields after the parenthesized command: state is field 3; utime, stime are 14, 15.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+            return f64::NAN;
+        };
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let ticks = |i: usize| f.get(i - 3).and_then(|v| v.parse::<f64>().ok());
+        match (ticks(14), ticks(15)) {
+            (Some(u), Some(s)) => (u + s) * 10.0,
+            _ => f64::NAN,
+        }
+    }
+
     /// Milliseconds per critic step at the learner's sizes (B = 64, in = 120, E = 10, 3 x 256):
     /// `cargo test --release -p rtexpo-nets time_critic_step -- --ignored --nocapture`
     /// (with `RAYON_NUM_THREADS=1` for burn on one thread).
@@ -1373,58 +1412,78 @@ mod tests {
     #[ignore]
     fn time_critic_step() {
         let cfg = full_config();
-        let steps = 20;
-        let batches: Vec<_> = (0..steps + 3).map(|i| batch(&cfg, 64, 100 + i)).collect();
+        let (steps, warm, rounds) = (50usize, 3usize, 3);
+        let batches: Vec<_> = (0..steps + warm)
+            .map(|i| batch(&cfg, 64, 100 + i as u64))
+            .collect();
         let dev = device::training();
-        let mut burn = busy(&cfg, &dev, 7);
-        let mut opt = AdamConfig::new().init();
-        let mut t = Instant::now();
-        for (i, (x, y)) in batches.iter().enumerate() {
-            if i == 3 {
-                t = Instant::now();
-            }
-            let q_all = burn.forward_all(tensor2(x, 64, &dev));
-            let [e, b] = q_all.dims();
-            let _q_mean = q_all.clone().mean().into_scalar::<f32>();
-            let yt = Tensor::<1>::from_data(TensorData::new(y.clone(), [b]), &dev).reshape([1, b]);
-            let diff = q_all - yt;
-            let loss = (diff.clone() * diff).mean() * e as f32;
-            let _ = loss.clone().into_scalar::<f32>();
-            let grads = GradientsParams::from_grads(loss.backward(), &burn);
-            burn = opt.step(3e-4, burn, grads);
-        }
-        let burn_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-        println!("burn regress_ensemble: {burn_ms:.2} ms/step");
-        for threads in [1, 2] {
-            let mut net = Ensemble::from_burn(&busy(&cfg, &device::inference(), 7));
-            let mut trainer = Trainer::new(&net).with_threads(threads);
-            let mut t = Instant::now();
+        // (wall ms, CPU ms) per step of `run` over the batches after the warm-up ones.
+        let time = |run: &mut dyn FnMut(&[f32], &[f32])| {
+            let (mut wall, mut cpu) = (Instant::now(), cpu_ms());
             for (i, (x, y)) in batches.iter().enumerate() {
-                if i == 3 {
-                    t = Instant::now();
+                if i == warm {
+                    (wall, cpu) = (Instant::now(), cpu_ms());
                 }
-                trainer.step(&mut net, x, y, 3e-4);
+                run(x, y);
             }
-            let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-            let mut target = net.clone();
-            let t = Instant::now();
-            for _ in 0..steps {
-                target.polyak(&net, 0.005);
+            let per = |v: f64| v / steps as f64;
+            (per(wall.elapsed().as_secs_f64() * 1e3), per(cpu_ms() - cpu))
+        };
+        let mut best = [(f64::MAX, f64::MAX); 3];
+        for _ in 0..rounds {
+            let mut burn = busy(&cfg, &dev, 7);
+            let mut opt = AdamConfig::new().init();
+            let t = time(&mut |x, y| {
+                let q_all = burn.clone().forward_all(tensor2(x, 64, &dev));
+                let [e, b] = q_all.dims();
+                let _q_mean = q_all.clone().mean().into_scalar::<f32>();
+                let yt =
+                    Tensor::<1>::from_data(TensorData::new(y.to_vec(), [b]), &dev).reshape([1, b]);
+                let diff = q_all - yt;
+                let loss = (diff.clone() * diff).mean() * e as f32;
+                let _ = loss.clone().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &burn);
+                burn = opt.step(3e-4, burn.clone(), grads);
+            });
+            best[0] = (best[0].0.min(t.0), best[0].1.min(t.1));
+            for threads in [1, 2] {
+                let mut net = Ensemble::from_burn(&busy(&cfg, &device::inference(), 7));
+                let mut trainer = Trainer::new(&net).with_threads(threads);
+                let t = time(&mut |x, y| {
+                    trainer.step(&mut net, x, y, 3e-4);
+                });
+                best[threads] = (best[threads].0.min(t.0), best[threads].1.min(t.1));
             }
-            let polyak_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-            println!(
-                "Ensemble + Trainer, {threads} thread(s): {ms:.2} ms/step, polyak {polyak_ms:.2} ms"
-            );
         }
-        let net = Ensemble::from_burn(&busy(&cfg, &device::inference(), 7));
-        let (x, _) = batch(&cfg, 128, 9);
-        let mut scratch = net.scratch(128);
-        let mut out = vec![0.0; 128];
+        println!(
+            "best of {rounds} rounds of {steps} steps, wall ms / CPU ms (all threads) per step:"
+        );
+        println!(
+            "  burn regress_ensemble: {:.2} / {:.2}",
+            best[0].0, best[0].1
+        );
+        for threads in [1, 2] {
+            let (w, c) = best[threads];
+            println!("  Ensemble + Trainer, {threads} thread(s): {w:.2} / {c:.2}");
+        }
+        let online = Ensemble::from_burn(&busy(&cfg, &device::inference(), 7));
+        let mut target = online.clone();
         let t = Instant::now();
         for _ in 0..steps {
-            net.min_pair(&x, 128, (3, 7), &mut out, &mut scratch);
+            target.polyak(&online, 0.005);
         }
         let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-        println!("min_pair, 128 rows: {ms:.3} ms");
+        println!("  polyak: {ms:.2} ms");
+        for rows in [64, 128] {
+            let (x, _) = batch(&cfg, rows, 9);
+            let mut scratch = online.scratch(rows);
+            let mut out = vec![0.0; rows];
+            let t = Instant::now();
+            for _ in 0..steps {
+                online.min_pair(&x, rows, (3, 7), &mut out, &mut scratch);
+            }
+            let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+            println!("  min_pair, {rows} rows: {ms:.3} ms");
+        }
     }
 }
