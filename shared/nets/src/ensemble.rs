@@ -47,8 +47,11 @@
 //!
 //! Members are independent, so a step runs member after member: forward, backward, and each
 //! layer's Adam update as soon as its gradient is complete and its weights are no longer needed
-//! (the weights and moments are touched while they are in cache). With `threads > 1` the members
-//! are split over scoped threads. The matmuls go to `gemm` single-threaded.
+//! (the layer's weights and gradient are still in cache; the gradient lives in one member-sized
+//! buffer unless [`Trainer::with_recorded_gradient`] keeps all of it). With `threads > 1` the
+//! members are split over scoped threads, each with its own scratch; the result does not depend
+//! on the thread count. The matmuls go to `gemm` on the calling thread
+//! (`gemm::Parallelism::None`).
 
 use burn::module::Param;
 use burn::nn::{LayerNormConfig, Linear};
@@ -414,9 +417,8 @@ impl<'a> View<'a> {
     }
 }
 
-/// `dst = lhs rhs` (or `dst += lhs rhs` with `accumulate`), `dst` row-major `[m, n]`, on the
-/// calling thread.
-fn matmul(dst: &mut [f32], lhs: View, rhs: View, accumulate: bool) {
+/// `dst = lhs rhs`, `dst` row-major `[m, n]`, on the calling thread.
+fn matmul(dst: &mut [f32], lhs: View, rhs: View) {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     assert_eq!(rhs.rows, k, "matmul inner dimensions");
     assert!(m * n <= dst.len(), "matmul output out of bounds");
@@ -430,7 +432,7 @@ fn matmul(dst: &mut [f32], lhs: View, rhs: View, accumulate: bool) {
             dst.as_mut_ptr(),
             1,
             n as isize,
-            accumulate,
+            false,
             lhs.data.as_ptr(),
             lhs.col_stride as isize,
             lhs.row_stride as isize,
@@ -628,7 +630,6 @@ fn infer_member_portable(
             u,
             View::rows(input, rows, layer.inputs),
             View::rows(&p[layer.w()], layer.inputs, n),
-            false,
         );
         for row in u.chunks_exact_mut(n) {
             norm_relu_inplace(row, p, layer);
@@ -949,7 +950,6 @@ fn train_member_portable(
             xh,
             View::rows(input, rows, layer.inputs),
             View::rows(&p[layer.w()], layer.inputs, n),
-            false,
         );
         for ((u, hr), sr) in xh
             .chunks_exact_mut(n)
@@ -1028,7 +1028,6 @@ fn train_member_portable(
             &mut g[layer.w()],
             View::transposed(input, layer.inputs, rows),
             View::rows(du, rows, n),
-            false,
         );
         if l > 0 {
             // dh_{l-1} = du_l W_l^T
@@ -1036,7 +1035,6 @@ fn train_member_portable(
                 &mut next[..rows * layer.inputs],
                 View::rows(du, rows, n),
                 View::transposed(&p[layer.w()], n, layer.inputs),
-                false,
             );
         }
         let all = layer.all();
