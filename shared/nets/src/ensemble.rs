@@ -1308,18 +1308,30 @@ mod tests {
     }
 
     #[test]
-    fn two_threads_give_the_one_thread_step() {
-        let cfg = full_config();
-        let start = Ensemble::from_burn(&busy(&cfg, &device::inference(), 5));
-        let (mut one, mut two) = (start.clone(), start);
-        let mut t1 = Trainer::new(&one);
-        let mut t2 = Trainer::new(&two).with_threads(2);
-        for step in 0..3 {
-            let (x, y) = batch(&cfg, 64, 20 + step);
-            let a = t1.step(&mut one, &x, &y, 3e-4);
-            let b = t2.step(&mut two, &x, &y, 3e-4);
-            assert_eq!(a, b, "loss and mean Q differ between 1 and 2 threads");
-            assert!(one == two, "weights differ between 1 and 2 threads");
+    fn more_threads_give_the_one_thread_step() {
+        // 10 members on 2 threads (5 + 5); 3 members on 2 (2 + 1) and on 4 (one thread idle).
+        for (cfg, threads, rows) in [
+            (full_config(), 2, 64),
+            (odd_config(), 2, 9),
+            (odd_config(), 4, 9),
+        ] {
+            let start = Ensemble::from_burn(&busy(&cfg, &device::inference(), 5));
+            let (mut one, mut many) = (start.clone(), start);
+            let mut t1 = Trainer::new(&one);
+            let mut tn = Trainer::new(&many).with_threads(threads);
+            for step in 0..3 {
+                let (x, y) = batch(&cfg, rows, 20 + step);
+                let a = t1.step(&mut one, &x, &y, 3e-4);
+                let b = tn.step(&mut many, &x, &y, 3e-4);
+                assert_eq!(
+                    a, b,
+                    "loss and mean Q differ between 1 and {threads} threads"
+                );
+                assert!(
+                    one == many,
+                    "weights differ between 1 and {threads} threads"
+                );
+            }
         }
     }
 
