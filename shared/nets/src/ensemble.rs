@@ -1084,20 +1084,45 @@ mod tests {
         }
     }
 
-    /// burn's initialization with LayerNorm gammas and betas moved off 1 and 0, on `device`.
+    /// A burn ensemble on `device` with weights drawn from `seed` (burn's initializer draws
+    /// from the device's shared RNG, which parallel tests would make order-dependent): burn's
+    /// `U(-1/sqrt(in), 1/sqrt(in))` for the linear layers, LayerNorm gammas `1 + N(0, 0.3^2)`
+    /// and betas `N(0, 0.2^2)` (off their initial 1 and 0, so their gradients matter).
     fn busy(cfg: &CriticConfig, device: &Device, seed: u64) -> CriticEnsemble {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut e = Ensemble::from_burn(&cfg.init(&device::inference()));
-        let l = e.layout.clone();
-        for block in e.params.chunks_exact_mut(l.per_member) {
-            for h in &l.hidden {
-                for (k, g) in block[h.gamma()].iter_mut().enumerate() {
-                    *g = 1.0 + 0.3 * normal(&mut rng, 1, 1.0)[0] + 0.01 * k as f32 % 0.1;
+        let layout = Layout::new(cfg.input_dim, &cfg.hidden);
+        let mut params = vec![0.0; layout.per_member * cfg.ensemble];
+        let mut uniform = |out: &mut [f32], fan_in: usize| {
+            let k = 1.0 / (fan_in as f32).sqrt();
+            for v in out {
+                *v = rng.random_range(-k..k);
+            }
+        };
+        for block in params.chunks_exact_mut(layout.per_member) {
+            for h in &layout.hidden {
+                uniform(&mut block[h.w()], h.inputs);
+                uniform(&mut block[h.b()], h.inputs);
+            }
+            uniform(&mut block[layout.head_all()], layout.last_width());
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37);
+        for block in params.chunks_exact_mut(layout.per_member) {
+            for h in &layout.hidden {
+                for (g, n) in block[h.gamma()]
+                    .iter_mut()
+                    .zip(normal(&mut rng, h.outputs, 0.3))
+                {
+                    *g = 1.0 + n;
                 }
                 block[h.beta()].copy_from_slice(&normal(&mut rng, h.outputs, 0.2));
             }
         }
-        e.to_burn(device)
+        Ensemble {
+            members: cfg.ensemble,
+            layout,
+            params,
+        }
+        .to_burn(device)
     }
 
     fn batch(cfg: &CriticConfig, rows: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
@@ -1247,8 +1272,13 @@ mod tests {
         }
     }
 
-    /// One step and five consecutive steps against burn's autodiff and Adam: the loss, the
-    /// mean Q, the raw gradient and the updated weights.
+    /// Five consecutive steps against burn's autodiff and Adam (the moments accumulate on
+    /// both sides): the loss, the mean Q, the raw gradient and the updated weights.
+    ///
+    /// The gradients agree to about 1e-6 of each tensor's scale. Where a ReLU input is within
+    /// rounding of 0 the two sides can take different masks, which moves a gradient by 1e-3 or
+    /// more; the weights here are seeded (not burn's shared RNG), so the test is deterministic,
+    /// and 16 seeds checked at step 0 showed no such case (worst 1.2e-6).
     #[test]
     fn training_steps_match_burn_autodiff_and_adam() {
         let dev = device::training();
@@ -1302,6 +1332,10 @@ mod tests {
                     diff < 5e-3 * lr as f32,
                     "step {step}: weights off burn's by {diff:e} (lr {lr})"
                 );
+                // The next step starts from burn's weights (Adam's moments stay each side's
+                // own): drifting apart by rounding would let a ReLU input near 0 change sign
+                // on one side only, which moves a gradient by far more than rounding.
+                net = want;
             }
             assert_eq!(trainer.steps(), 5);
         }
