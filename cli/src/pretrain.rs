@@ -5,12 +5,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Result, ensure};
-use burn::module::Module;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use rtexpo_config::ObsNoise;
-use rtexpo_nets::bc::{BcBatch, BcTrainer};
+use rtexpo_nets::bc::BcBatch;
+use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::{BasePolicy, Normalizer, Stats, checkpoint, device};
 use rtexpo_rollout::episodes::{Episode, read_episodes};
 
@@ -178,10 +178,10 @@ pub fn run(args: Args) -> Result<()> {
         data.len(),
         config.pretrain.batch_size
     );
-    let train_device = device::training();
-    train_device.seed(config.pretrain.seed);
-    let mut model = flow.init(&train_device);
-    let mut trainer = BcTrainer::new(config.pretrain.optimizer.clone());
+    let infer = device::inference();
+    infer.seed(config.pretrain.seed);
+    // BC with the hand-written backward (`rtexpo_nets::flow_train`, pinned to burn's gradients).
+    let mut trainer = FlowTrainer::new(&flow.init(&infer), config.pretrain.optimizer.clone());
     let mut rng = ChaCha8Rng::seed_from_u64(config.pretrain.seed);
     let mut bar = progress(steps as u64, "pretrain");
     let start = Instant::now();
@@ -193,8 +193,7 @@ pub fn run(args: Args) -> Result<()> {
             &config.pretrain.obs_noise,
             &mut rng,
         );
-        let loss;
-        (model, loss) = trainer.step(model, &batch, flow.horizon, flow.action_dim, &mut rng);
+        let loss = trainer.step(&batch, flow.horizon, flow.action_dim, &mut rng);
         ensure!(
             loss.is_finite(),
             "pretrain: loss became {loss} at step {step}"
@@ -211,7 +210,8 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     bar.finish();
-    let policy = BasePolicy::new(flow, norm, model.valid(), config.chunk.flow_steps);
+    let model = trainer.to_model(&infer);
+    let policy = BasePolicy::new(flow, norm, model, config.chunk.flow_steps);
     let meta = serde_json::json!({
         "demos": args.demos.display().to_string(),
         "episodes": episodes.len(),

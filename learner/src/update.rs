@@ -35,7 +35,7 @@
 
 use std::time::Instant;
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -46,12 +46,12 @@ use rtexpo_agent::nets::ActorNetsHeader;
 use rtexpo_agent::select::Scorer;
 use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair};
 use rtexpo_config::{Method, ObsNoise, RlConfig};
-use rtexpo_nets::bc::BcTrainer;
+use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
 use rtexpo_nets::ensemble::{self, Ensemble};
 use rtexpo_nets::edit::{EditPolicy, std_at_log_prob};
 use rtexpo_nets::select::best_in_groups;
-use rtexpo_nets::{BasePolicy, ChunkRequest, FlowModel, Forward, device};
+use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, device};
 
 use crate::polyak::soft_update;
 use crate::replay::Replay;
@@ -139,8 +139,8 @@ pub struct Learner {
     /// paper's appendix: the Polyak copy "is not used by the current Bellman backup, which
     /// samples next actions from the live base policy".
     live: BasePolicy,
-    base_train: FlowModel,
-    base_trainer: BcTrainer,
+    /// The trained base policy's weights and AdamW state (BC with the hand-written backward).
+    base_trainer: FlowTrainer,
     obs_noise: Vec<ObsNoise>,
     /// The critic ensemble, the noise filter and the target critics on plain buffers, trained
     /// with the hand-written backward and burn's Adam ([`rtexpo_nets::ensemble`]).
@@ -214,22 +214,16 @@ impl Learner {
         let threads = device::compute_threads();
         let critic_opt = ensemble::Trainer::new(&critic).with_threads(threads);
         let filter_opt = ensemble::Trainer::new(&filter).with_threads(threads);
-        let base_train = base
-            .config
-            .init(&train)
-            .try_load_record(base.model().clone().into_record())
-            .map_err(|e| anyhow!("base policy onto the training device: {e:?}"))?;
         let adam = || AdamConfig::new().init();
         Ok(Self {
             log_alpha: cfg.initial_temperature.ln(),
-            base_trainer: BcTrainer::new(cfg.base_optimizer.clone()),
+            base_trainer: FlowTrainer::new(base.model(), cfg.base_optimizer.clone()),
             cfg,
             variant: Variant::default(),
             dims,
             norm,
             live: base.clone(),
             base,
-            base_train,
             obs_noise,
             critic,
             target,
@@ -273,11 +267,6 @@ impl Learner {
     fn t2(&self, v: Vec<f32>, cols: usize, dev: &Device) -> Tensor<2> {
         let rows = v.len() / cols;
         Tensor::from_data(TensorData::new(v, [rows, cols]), dev)
-    }
-
-    fn t1(&self, v: Vec<f32>, dev: &Device) -> Tensor<1> {
-        let n = v.len();
-        Tensor::from_data(TensorData::new(v, [n]), dev)
     }
 
     /// Standardized window of `C x A` (a shorter terminal window is padded with the mean action).
@@ -326,8 +315,6 @@ impl Learner {
             self.dims.window_dim(),
         );
         let noise_len = self.dims.horizon * self.dims.action_dim;
-        let infer = self.infer.clone();
-
         let eps: Vec<f32> = (0..b * seeds * noise_len)
             .map(|_| self.rng.sample(StandardNormal))
             .collect();
@@ -510,16 +497,14 @@ impl Learner {
                 }
             }
         }
-        let (model, loss) =
-            self.base_trainer
-                .step(self.base_train.clone(), &batch, h, a, &mut self.rng);
-        self.base_train = model;
-        self.live.set_model(self.base_train.valid());
+        let loss = self.base_trainer.step(&batch, h, a, &mut self.rng);
+        let live = self.base_trainer.to_model(&self.infer);
         self.base.set_model(soft_update(
             self.base.model().clone(),
-            &self.base_train.valid(),
+            &live,
             self.cfg.base_polyak,
         ));
+        self.live.set_model(live);
         Some(loss)
     }
 
