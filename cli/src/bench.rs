@@ -13,6 +13,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rtexpo_nets::bc::{BcBatch, BcConfig, BcTrainer};
 use rtexpo_nets::critic::CriticConfig;
+use rtexpo_nets::ensemble::{self, Ensemble};
+use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::{BasePolicy, ChunkRequest, FlowConfig, Forward, Normalizer, Stats, device};
 use serde::Serialize;
 
@@ -36,8 +38,8 @@ pub struct NetsArgs {
     /// left empty when the file is missing.
     #[arg(long, default_value = "target/bench-torch.json")]
     torch: PathBuf,
-    /// Only these operations (keys: critic_step, sample32, sample32_burn, sample1, decode64,
-    /// bc_step), e.g. to profile one.
+    /// Only these operations (keys: critic_step, critic_step_burn, select_q, sample32,
+    /// sample32_burn, sample1, decode64, bc_step, bc_step_burn), e.g. to profile one.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     #[arg(long)]
@@ -181,9 +183,37 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
     let y: Vec<f32> = (0..BATCH).map(|_| rng.random_range(-1.0..1.0)).collect();
+    // What the learner runs: the plain ensemble with the hand-written backward.
+    let threads = device::compute_threads();
+    let mut plain = Ensemble::from_burn(&critics);
+    for t in if threads > 1 {
+        vec![1, threads]
+    } else {
+        vec![1]
+    } {
+        let mut trainer = ensemble::Trainer::new(&plain).with_threads(t);
+        let ms = if !want("critic_step") {
+            f64::NAN
+        } else {
+            median_ms(iters, || {
+                trainer.step(&mut plain, &x, &y, 3e-4);
+            })
+        };
+        ops.push(op(
+            "critic_step",
+            if t == 1 {
+                "REDQ-10 critic step, B=64, in 120, 3x256 LN, Adam (hand-written backward)"
+            } else {
+                "the same, members split over the threads"
+            },
+            t,
+            ms,
+            Some(critic_gflop),
+        ));
+    }
     let xt = Tensor::<2>::from_data(TensorData::new(x, [BATCH, CRITIC_IN]), &train);
     let yt = Tensor::<1>::from_data(TensorData::new(y, [BATCH]), &train);
-    let ms = if !want("critic_step") {
+    let ms = if !want("critic_step_burn") {
         f64::NAN
     } else {
         median_ms(iters, || {
@@ -196,11 +226,32 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         })
     };
     ops.push(op(
-        "critic_step",
-        "REDQ-10 critic step, B=64, in 120, 3x256 LN, Adam (burn autodiff)",
+        "critic_step_burn",
+        "the same through burn's autodiff and Adam",
         1,
         ms,
         Some(critic_gflop),
+    ));
+    // The actor's selection critics: min of a pair on 2 x 32 candidates.
+    let rows = 64;
+    let sel_x: Vec<f32> = (0..rows * CRITIC_IN)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let mut q = vec![0.0; rows];
+    let mut scratch = plain.scratch(rows);
+    let ms = if !want("select_q") {
+        f64::NAN
+    } else {
+        median_ms(iters, || {
+            plain.min_pair(&sel_x, rows, (0, 1), &mut q, &mut scratch);
+        })
+    };
+    ops.push(op(
+        "select_q",
+        "selection's Q: min of 2 critics on 64 candidates (plain forward)",
+        1,
+        ms,
+        Some(critic_gflop / 3.0 / 10.0 * 2.0),
     ));
 
     // Flow policy sampling and the learner's backup decode.
@@ -236,7 +287,6 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         })
     };
     let g32 = steps * flow_forward_gflop(&config, 32, 1);
-    let threads = device::compute_threads();
     let s32 = time_sample("sample32", Forward::Fused, &[one(32)], 1);
     ops.push(op(
         "sample32",
@@ -300,9 +350,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         ));
     }
 
-    // BC step.
-    let mut model = config.init(&train);
-    let mut trainer = BcTrainer::new(BcConfig::default());
+    // BC step: what pretraining and the learner run (hand-written backward), and burn's.
     let bc_batch = BcBatch {
         obs: (0..BATCH * OBS)
             .map(|_| rng.random_range(-1.0..1.0))
@@ -313,8 +361,26 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         valid: vec![1.0; BATCH * H],
         prefix_len: (0..BATCH).map(|_| rng.random_range(0..=PREFIX)).collect(),
     };
+    let bc_gflop = Some(3.0 * flow_forward_gflop(&config, BATCH, BATCH));
     let mut step_rng = ChaCha8Rng::seed_from_u64(1);
+    let mut fast = FlowTrainer::new(&config.init(&device), BcConfig::default());
     let ms = if !want("bc_step") {
+        f64::NAN
+    } else {
+        median_ms(iters, || {
+            fast.step(&bc_batch, H, ACT, &mut step_rng);
+        })
+    };
+    ops.push(op(
+        "bc_step",
+        "BC step, B=64, AdamW + clip (hand-written backward)",
+        1,
+        ms,
+        bc_gflop,
+    ));
+    let mut model = config.init(&train);
+    let mut trainer = BcTrainer::new(BcConfig::default());
+    let ms = if !want("bc_step_burn") {
         f64::NAN
     } else {
         median_ms(iters, || {
@@ -323,11 +389,11 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         })
     };
     ops.push(op(
-        "bc_step",
-        "BC step, B=64, AdamW + clip (burn autodiff)",
+        "bc_step_burn",
+        "the same through burn's autodiff and AdamW",
         1,
         ms,
-        Some(3.0 * flow_forward_gflop(&config, BATCH, BATCH)),
+        bc_gflop,
     ));
     Ok(ops)
 }
@@ -384,11 +450,14 @@ pub fn run(cmd: Command) -> Result<()> {
                 .map_or("–".into(), |t| format!("{:.2}x", op.ms / t)),
             op.gflop.map_or("–".into(), |g| format!("{g:.2}")),
             rate.map_or("–".into(), |r| format!("{r:.0}")),
-            rate.map_or("–".into(), |r| format!("{:.0}%", 100.0 * r / sgemm)),
+            rate.map_or("–".into(), |r| format!(
+                "{:.0}%",
+                100.0 * r / (sgemm * op.threads as f64)
+            )),
         );
     }
     println!(
-        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), same run: {sgemm:.1} GFLOP/s; GFLOP counts matmuls only (2mnk); threads > 1 split the batch",
+        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), same run: {sgemm:.1} GFLOP/s; GFLOP counts matmuls only (2mnk); threads > 1 split the batch, and their SGEMM fraction is of threads x the one-thread rate",
         args.iters, SGEMM.0, SGEMM.1, SGEMM.2
     );
     Ok(())

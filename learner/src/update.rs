@@ -46,10 +46,10 @@ use rtexpo_agent::nets::ActorNetsHeader;
 use rtexpo_agent::select::Scorer;
 use rtexpo_agent::{ActorNets, AgentDims, InputNorm, edit_and_select, sample_pair};
 use rtexpo_config::{Method, ObsNoise, RlConfig};
-use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::critic::{CriticConfig, CriticEnsemble};
-use rtexpo_nets::ensemble::{self, Ensemble};
 use rtexpo_nets::edit::{EditPolicy, std_at_log_prob};
+use rtexpo_nets::ensemble::{self, Ensemble};
+use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::select::best_in_groups;
 use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, device};
 
@@ -326,11 +326,7 @@ impl Learner {
                     .flat_map(|row| std::iter::repeat_n(row, seeds).flatten().copied())
                     .collect()
             };
-            let fin = concat_rows(&[
-                (&rep(&m.s2, o), o),
-                (&rep(&m.p2, p), p),
-                (&eps, noise_len),
-            ]);
+            let fin = concat_rows(&[(&rep(&m.s2, o), o), (&rep(&m.p2, p), p), (&eps, noise_len)]);
             let mut fscore = vec![0.0; b * seeds];
             filter_score(&self.filter, &fin, &mut fscore, &mut self.filter_scratch);
             let best = best_in_groups(&fscore, seeds);

@@ -118,7 +118,12 @@ pub fn edit_and_select(
         Tensor::<2>::from_data(TensorData::new(v, [rows, cols]), &device)
     };
     let edits: Vec<f32> = edit
-        .sample(t2(obs_rows, o), t2(windows.to_vec(), d), t2(noise, d), edit_scale)
+        .sample(
+            t2(obs_rows, o),
+            t2(windows.to_vec(), d),
+            t2(noise, d),
+            edit_scale,
+        )
         .edit
         .try_into_vec_as::<f32>()
         .map_err(|e| anyhow::anyhow!("reading the edits: {e:?}"))?;
@@ -186,8 +191,18 @@ mod tests {
         let win: Vec<f32> = (0..b * n * d).map(|i| (i as f32 * 0.11).cos()).collect();
         let gain = vec![1.0; d];
         let mut scorer = Scorer::new(Ensemble::from_burn(&critic));
-        let s = edit_and_select(&mut scorer, (0, 2), &edit, 0.1, &gain, &obs, &win, n, &mut rng)
-            .unwrap();
+        let s = edit_and_select(
+            &mut scorer,
+            (0, 2),
+            &edit,
+            0.1,
+            &gain,
+            &obs,
+            &win,
+            n,
+            &mut rng,
+        )
+        .unwrap();
         assert_eq!(s.scores.len(), b * 2 * n);
         for g in 0..b {
             let group = &s.scores[g * 2 * n..(g + 1) * 2 * n];
@@ -205,7 +220,9 @@ mod tests {
             let w = &s.window[g * d..(g + 1) * d];
             let k = g * n + i % n;
             let expected: Vec<f32> = if i >= n {
-                (0..d).map(|j| win[k * d + j] + s.edits[k * d + j]).collect()
+                (0..d)
+                    .map(|j| win[k * d + j] + s.edits[k * d + j])
+                    .collect()
             } else {
                 win[k * d..(k + 1) * d].to_vec()
             };

@@ -6,9 +6,9 @@ use std::time::Instant;
 use crate::nets::ActorNets;
 use crate::select::{Scorer, edit_and_select, sample_pair};
 use anyhow::{Result, anyhow};
-use rtexpo_nets::ensemble::Ensemble;
 use burn::prelude::*;
 use rand_chacha::ChaCha8Rng;
+use rtexpo_nets::ensemble::Ensemble;
 
 /// The chunk to execute and how it was chosen.
 #[derive(Debug, Clone)]
