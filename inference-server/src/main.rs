@@ -38,6 +38,11 @@ struct Args {
     /// Seed of the sampling noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// After a batch, poll for the next request this long (microseconds) before blocking on
+    /// the request event: a chunk-delay actor asks again within a few control steps, and a
+    /// blocked server takes tens of microseconds to wake. 0: block at once.
+    #[arg(long, default_value_t = 2000)]
+    spin_us: u64,
 }
 
 fn main() -> std::process::ExitCode {
@@ -65,6 +70,7 @@ fn run(args: Args) -> Result<()> {
     let mut log = args.run.open_log("server", String::new())?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut batch: Vec<IncomingChunkRequest> = Vec::new();
+    let mut spin_us = 0;
     let (mut batches, mut served, mut swaps) = (0u64, 0u64, 0u64);
     eprintln!(
         "rtexpo-inference-server: serving {} (obs {}, H {}, A {})",
@@ -77,7 +83,11 @@ fn run(args: Args) -> Result<()> {
         if stop.load(Ordering::SeqCst) {
             break;
         }
-        wait_any(&[&server, &weights, &control], Duration::from_millis(100))?;
+        if !poll_requests(&server, Duration::from_micros(spin_us)) {
+            wait_any(&[&server, &weights, &control], Duration::from_millis(100))?;
+        }
+        // Spin only right after a batch (not in an idle server's every wait).
+        spin_us = 0;
         let mut shutdown = false;
         while let Some(m) = control.try_recv().unwrap_or(None) {
             shutdown |= m.command() == Some(ControlCommand::Shutdown);
@@ -115,6 +125,7 @@ fn run(args: Args) -> Result<()> {
         if batch.is_empty() {
             continue;
         }
+        spin_us = args.spin_us;
         let n_req = batch.len();
         let waited: Vec<f64> = batch.iter().map(request_age_ms).collect();
         let start = Instant::now();
@@ -164,6 +175,23 @@ fn run(args: Args) -> Result<()> {
         log.finish()?;
     }
     Ok(())
+}
+
+/// Polls for a waiting request for up to `spin`; true if one came. Each poll yields the CPU,
+/// so a process woken onto this CPU (the actor a response just woke) runs at once instead of
+/// waiting for the spin to end.
+fn poll_requests(server: &rtexpo_ipc::ChunkServer, spin: Duration) -> bool {
+    let start = Instant::now();
+    if !spin.is_zero() {
+        std::thread::yield_now();
+    }
+    while start.elapsed() < spin {
+        if server.has_requests() {
+            return true;
+        }
+        std::hint::spin_loop();
+    }
+    false
 }
 
 /// Milliseconds between the request's send and now (how long it waited for this batch).

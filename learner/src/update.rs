@@ -494,7 +494,9 @@ impl Learner {
             }
         }
         let loss = self.base_trainer.step(&batch, h, a, &mut self.rng);
-        let live = self.base_trainer.to_model(&self.infer);
+        // Written into the live model, whose parameter ids the deployed copy shares (the
+        // Polyak average pairs parameters by id).
+        let live = self.base_trainer.write_to(self.live.model().clone());
         self.base.set_model(soft_update(
             self.base.model().clone(),
             &live,
