@@ -10,6 +10,9 @@
 #                                           episodes on the clock (F6-WALLCLOCK)
 #   scripts/results-f6.sh run               make run from an empty runs directory, each phase
 #                                           timed (F6-RUN)
+#   scripts/results-f6.sh variant [SEED]    the config that reaches 90% on ball balancing (UTD 80,
+#                                           20 edit-policy steps per update call), one seed
+#                                           (default 0) of rtexpo train, timed (F6-VARIANT)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release
@@ -115,6 +118,33 @@ case "${1:-}" in
     python3 scripts/replace-section.py "$RESULTS" F6-RUN "$OUT"
     rm -rf "$runs"
     ;;
-  *) echo "usage: $0 nets | bench | wallclock [STEPS] | run" >&2; exit 2 ;;
+  variant)
+    seed=${2:-0}
+    make pretrain >/dev/null
+    out=runs/f6-utd80-edits20
+    mkdir -p $out
+    sed -e 's/^utd = 20 /utd = 80 /' -e 's/^edit_steps = 1 /edit_steps = 20 /' \
+      deploy/config/ball_balance.toml > $out/config.toml
+    grep -q '^utd = 80 ' $out/config.toml && grep -q '^edit_steps = 20 ' $out/config.toml \
+      || { echo "variant: no 'utd = 20 ' or 'edit_steps = 1 ' line in the config" >&2; exit 1; }
+    rm -rf $out/seed"$seed"
+    t0=$(date +%s)
+    $BIN/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$seed" \
+      --config $out/config.toml --out $out/seed"$seed" > $out/seed"$seed".table 2>/dev/null
+    t1=$(date +%s)
+    {
+      echo "### The 90% config (UTD 80, 20 edit-policy steps per update call), timed"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh variant $seed\` (nothing else running):"
+      echo "the main table's \`rtexpo train\` with \`--config $out/config.toml\`"
+      echo "(\`deploy/config/ball_balance.toml\` with \`utd = 80\`, \`edit_steps = 20\`), seed $seed,"
+      echo "the checkpoint and demos of \`make pretrain\`."
+      echo
+      echo "Wall time of \`rtexpo train\`: $(((t1 - t0) / 60)) min $(((t1 - t0) % 60)) s."
+      cat $out/seed"$seed".table
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-VARIANT "$OUT"
+    ;;
+  *) echo "usage: $0 nets | bench | wallclock [STEPS] | run | variant [SEED]" >&2; exit 2 ;;
 esac
 rm -f "$OUT"
