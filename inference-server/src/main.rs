@@ -54,6 +54,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(args: Args) -> Result<()> {
     let stop = shutdown_flag()?;
+    rtexpo_agent::realtime::precise_sleeps();
     let dev = device::inference();
     let (_, mut policy) = checkpoint::load(&args.checkpoint, &dev)?;
     policy.fused();
@@ -177,22 +178,24 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Polls for a waiting request for up to `spin`; true if one came. Each poll yields the CPU,
-/// so a process woken onto this CPU (the actor a response just woke) runs at once instead of
-/// waiting for the spin to end.
+/// Polls for a waiting request for up to `spin`, every [`POLL`]; true if one came. Between
+/// polls the thread sleeps (with the timer slack set to 1 ns by
+/// `rtexpo_agent::realtime::precise_sleeps`), so a process woken onto this CPU, such as the actor
+/// a response just woke, runs at once, and the learner (SCHED_IDLE) gives the CPU back the moment
+/// the poll timer fires.
 fn poll_requests(server: &rtexpo_ipc::ChunkServer, spin: Duration) -> bool {
     let start = Instant::now();
-    if !spin.is_zero() {
-        std::thread::yield_now();
-    }
     while start.elapsed() < spin {
         if server.has_requests() {
             return true;
         }
-        std::hint::spin_loop();
+        std::thread::sleep(POLL);
     }
     false
 }
+
+/// How often [`poll_requests`] looks.
+const POLL: Duration = Duration::from_micros(10);
 
 /// Milliseconds between the request's send and now (how long it waited for this batch).
 fn request_age_ms(req: &IncomingChunkRequest) -> f64 {

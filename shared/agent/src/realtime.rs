@@ -34,6 +34,13 @@ pub fn background_priority() -> Result<(), String> {
     }
 }
 
+/// Sleeps of the calling thread end when asked, not up to 50 us later (the default timer
+/// slack): a short sleep used as a poll interval stays short.
+pub fn precise_sleeps() {
+    // SAFETY: plain prctl on the calling thread.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+}
+
 /// The scheduling policy of the calling thread, by name (for logs and tests).
 pub fn scheduling_policy() -> &'static str {
     // SAFETY: plain syscall on the calling thread.
