@@ -1,7 +1,8 @@
 //! The wall-clock condition: the 30 Hz control loop on the monotonic clock. Nothing in the
 //! loop waits for the network: a chunk request is sent when `d` steps of the current window
-//! remain, with `d = max(--delay, floor(latency x f) + 1)` from the latency measured so far
-//! (capped at C); a response is used at the first tick at or after its boundary and no earlier
+//! remain, with `d = max(--delay, floor(latency x f) + 1)` from the time chunks took to become
+//! usable so far (their arrival, or the injected latency if later; an average), capped at C;
+//! a response is used at the first tick at or after its boundary and no earlier
 //! than `--inject-latency-ms` after its request. A chunk that is late lets the loop continue
 //! the current chunk's tail, then a hold action (zero velocity); both are counted.
 //! A tick whose work ends after the next tick's deadline is a missed control deadline; the
@@ -20,7 +21,8 @@ struct Pending {
     sent: Instant,
     t_req: usize,
     d: usize,
-    ready: Option<ChunkResponse>,
+    /// The response and when it arrived.
+    ready: Option<(ChunkResponse, Instant)>,
 }
 
 /// Loop statistics of a wall-clock run.
@@ -289,7 +291,7 @@ fn episode(
             && actor.client.has_response()
         {
             match actor.client.try_take() {
-                Ok(Some(r)) => p.ready = Some(r),
+                Ok(Some(r)) => p.ready = Some((r, Instant::now())),
                 Ok(None) => {}
                 Err(e) => {
                     eprintln!("rtexpo-actor: chunk request failed: {e}");
@@ -305,10 +307,14 @@ fn episode(
             && t >= p.t_req + p.d
         {
             let p = pending.take().expect("checked");
+            // What the chunk took to become usable (arrival, or the injected latency if
+            // later) drives d; the time to its use also includes the wait for its boundary,
+            // which d itself sets, so it must not (d would only ever grow).
+            let (resp, arrived) = p.ready.expect("checked");
+            let usable = (arrived - p.sent).max(inject).as_secs_f64();
             let lat = p.sent.elapsed().as_secs_f64();
             st.latency_ms.push(lat * 1e3);
-            *latency_est = 0.8 * *latency_est + 0.2 * lat;
-            let resp = p.ready.expect("checked");
+            *latency_est = 0.8 * *latency_est + 0.2 * usable;
             actor.note_response(&resp);
             let late = t - (p.t_req + p.d);
             if late > 0 {

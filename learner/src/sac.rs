@@ -38,7 +38,7 @@ use rtexpo_nets::critic::CriticEnsemble;
 use rtexpo_nets::edit::EditPolicy;
 use rtexpo_nets::{BasePolicy, device};
 
-use crate::polyak::soft_update;
+use rtexpo_nets::polyak::soft_update;
 use crate::replay::Replay;
 use crate::update::{ScalarAdam, Update, UpdateStats, regress_ensemble};
 

@@ -53,7 +53,7 @@ use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::select::best_in_groups;
 use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, device};
 
-use crate::polyak::soft_update;
+use rtexpo_nets::polyak::soft_update;
 use crate::replay::Replay;
 
 /// What one update call measured (logged by the learner).

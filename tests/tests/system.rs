@@ -203,11 +203,9 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
     assert!(left.is_empty(), "left behind: {left:?}");
 }
 
-/// `rtexpo train` (what `make run` calls): launches the three processes, stops them when the
-/// actor has used its budget, prints the summary, leaves logs and final weights.
-#[test]
-fn train_launcher_runs_a_budget_and_reports() {
-    let dir = Scratch::new("train");
+/// A tiny config with 2 final-evaluation episodes, its demos and pretrained checkpoint in `dir`:
+/// `(config, demos, checkpoint, run folder)` paths for `rtexpo train`.
+fn launcher_inputs(dir: &Scratch) -> (String, String, String, String) {
     let cfg = dir.path("tiny.toml");
     let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
     std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
@@ -221,6 +219,27 @@ fn train_launcher_runs_a_budget_and_reports() {
     ok(rtexpo(&[
         "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
     ]));
+    (cfg, demos, ckpt, out)
+}
+
+/// Every process of the run in summary `s` exited 0.
+fn assert_clean_exits(s: &serde_json::Value) {
+    for (name, code) in s["exit_codes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c[0].clone(), c[1].clone()))
+    {
+        assert_eq!(code, 0, "{name} exit code");
+    }
+}
+
+/// `rtexpo train` (what `make run` calls): launches the three processes, stops them when the
+/// actor has used its budget, prints the summary, leaves logs and final weights.
+#[test]
+fn train_launcher_runs_a_budget_and_reports() {
+    let dir = Scratch::new("train");
+    let (cfg, demos, ckpt, out) = launcher_inputs(&dir);
     let stdout = ok(rtexpo(&[
         "train",
         "--config",
@@ -242,14 +261,7 @@ fn train_launcher_runs_a_budget_and_reports() {
     assert!(s["update_calls"].as_u64().unwrap() >= 1, "{s}");
     assert_eq!(s["baseline"]["episodes"], 2);
     assert_eq!(s["final_eval"][0]["episodes"], 2, "{s}");
-    for (name, code) in s["exit_codes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| (c[0].clone(), c[1].clone()))
-    {
-        assert_eq!(code, 0, "{name} exit code");
-    }
+    assert_clean_exits(&s);
     for f in [
         "learner.mcap",
         "server.mcap",
@@ -268,19 +280,7 @@ fn train_launcher_runs_a_budget_and_reports() {
 #[test]
 fn train_launcher_runs_wall_clock_mode() {
     let dir = Scratch::new("trainwall");
-    let cfg = dir.path("tiny.toml");
-    let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
-    std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
-    let (cfg, demos, ckpt, out) = (
-        cfg.to_str().unwrap().to_string(),
-        dir.path("demos.mcap").to_str().unwrap().to_string(),
-        dir.path("p.ckpt").to_str().unwrap().to_string(),
-        dir.path("run").to_str().unwrap().to_string(),
-    );
-    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
-    ok(rtexpo(&[
-        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
-    ]));
+    let (cfg, demos, ckpt, out) = launcher_inputs(&dir);
     let stdout = ok(rtexpo(&[
         "train",
         "--config",
@@ -343,12 +343,5 @@ fn train_launcher_runs_wall_clock_mode() {
     ] {
         assert!(counters.contains(&c), "{c} in the log: {l}");
     }
-    for (name, code) in s["exit_codes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| (c[0].clone(), c[1].clone()))
-    {
-        assert_eq!(code, 0, "{name} exit code");
-    }
+    assert_clean_exits(&s);
 }

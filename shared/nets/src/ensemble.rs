@@ -58,6 +58,7 @@ use burn::nn::{LayerNormConfig, Linear};
 use burn::prelude::*;
 
 use crate::critic::{Critic, CriticEnsemble};
+use crate::matmul::{Operand, matmul};
 
 /// LayerNorm's epsilon: [`LayerNormConfig`]'s default, which [`crate::critic::CriticConfig`]
 /// uses (burn keeps the field private).
@@ -342,7 +343,7 @@ impl Ensemble {
     }
 
     /// Polyak averaging, `self <- (1 - tau) self + tau online`, parameter by parameter with the
-    /// same `f32` operations as the learner's `soft_update`.
+    /// same `f32` operations as [`crate::polyak::soft_update`].
     pub fn polyak(&mut self, online: &Ensemble, tau: f32) {
         assert!(
             self.members == online.members && self.layout == online.layout,
@@ -377,77 +378,6 @@ impl Scratch {
 // Kernels. The elementwise ones are `#[inline(always)]` and reached through one AVX2 entry per
 // member, so they are compiled 8 lanes wide where the CPU has AVX2 (no FMA contraction: the
 // arithmetic is the portable one).
-
-/// A strided `rows x cols` view: element `(i, k)` at `i * row_stride + k * col_stride`.
-#[derive(Clone, Copy)]
-struct View<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
-}
-
-impl<'a> View<'a> {
-    /// Row-major `[rows, cols]`.
-    fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self::new(data, rows, cols, cols, 1)
-    }
-    /// The transpose of row-major `[cols, rows]`.
-    fn transposed(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self::new(data, rows, cols, 1, rows)
-    }
-    fn new(
-        data: &'a [f32],
-        rows: usize,
-        cols: usize,
-        row_stride: usize,
-        col_stride: usize,
-    ) -> Self {
-        assert!(rows > 0 && cols > 0, "empty matmul operand");
-        let last = (rows - 1) * row_stride + (cols - 1) * col_stride;
-        assert!(last < data.len(), "matmul operand out of bounds");
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride,
-            col_stride,
-        }
-    }
-}
-
-/// `dst = lhs rhs`, `dst` row-major `[m, n]`, on the calling thread.
-fn matmul(dst: &mut [f32], lhs: View, rhs: View) {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    assert_eq!(rhs.rows, k, "matmul inner dimensions");
-    assert!(m * n <= dst.len(), "matmul output out of bounds");
-    // SAFETY: the asserts above and in `View::new` keep every index of the three views inside
-    // its slice, and `dst` is borrowed mutably, so it aliases neither operand.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
 
 /// `sum_k a[k]`, 8 partial sums (vectorizes).
 #[inline(always)]
@@ -628,8 +558,10 @@ fn infer_member_portable(
         };
         matmul(
             u,
-            View::rows(input, rows, layer.inputs),
-            View::rows(&p[layer.w()], layer.inputs, n),
+            n,
+            Operand::rows(input, rows, layer.inputs),
+            Operand::rows(&p[layer.w()], layer.inputs, n),
+            false,
         );
         for row in u.chunks_exact_mut(n) {
             norm_relu_inplace(row, p, layer);
@@ -948,8 +880,10 @@ fn train_member_portable(
         let (xh, h, sl) = (&mut s.xh[l], &mut after[0], &mut s.s[l]);
         matmul(
             xh,
-            View::rows(input, rows, layer.inputs),
-            View::rows(&p[layer.w()], layer.inputs, n),
+            n,
+            Operand::rows(input, rows, layer.inputs),
+            Operand::rows(&p[layer.w()], layer.inputs, n),
+            false,
         );
         for ((u, hr), sr) in xh
             .chunks_exact_mut(n)
@@ -1026,15 +960,19 @@ fn train_member_portable(
         // dW_l = h_{l-1}^T du_l
         matmul(
             &mut g[layer.w()],
-            View::transposed(input, layer.inputs, rows),
-            View::rows(du, rows, n),
+            n,
+            Operand::transposed(input, layer.inputs, rows),
+            Operand::rows(du, rows, n),
+            false,
         );
         if l > 0 {
             // dh_{l-1} = du_l W_l^T
             matmul(
                 &mut next[..rows * layer.inputs],
-                View::rows(du, rows, n),
-                View::transposed(&p[layer.w()], n, layer.inputs),
+                layer.inputs,
+                Operand::rows(du, rows, n),
+                Operand::transposed(&p[layer.w()], n, layer.inputs),
+                false,
             );
         }
         let all = layer.all();
@@ -1369,36 +1307,9 @@ mod tests {
         }
     }
 
-    /// The learner's `soft_update` (learner/src/polyak.rs) on burn modules.
-    fn soft_update(target: CriticEnsemble, online: &CriticEnsemble, tau: f32) -> CriticEnsemble {
-        use burn::module::{ModuleMapper, ModuleVisitor, ParamId};
-        use std::collections::HashMap;
-        struct Collect(HashMap<ParamId, Tensor<1>>);
-        impl ModuleVisitor for Collect {
-            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                let t = param.val();
-                let n = t.shape().num_elements();
-                self.0.insert(param.id, t.reshape([n]));
-            }
-        }
-        struct Blend(HashMap<ParamId, Tensor<1>>, f32);
-        impl ModuleMapper for Blend {
-            fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
-                let src = self.0.get(&p.id).expect("shared parameter ids").clone();
-                let tau = self.1;
-                p.map(|t| {
-                    let dims = t.dims();
-                    t.mul_scalar(1.0 - tau) + src.reshape(dims).mul_scalar(tau)
-                })
-            }
-        }
-        let mut collect = Collect(HashMap::new());
-        online.visit(&mut collect);
-        target.map(&mut Blend(collect.0, tau))
-    }
-
     #[test]
     fn polyak_matches_soft_update() {
+        use crate::polyak::soft_update;
         let dev = device::inference();
         let cfg = full_config();
         let online_burn = busy(&cfg, &dev, 6);

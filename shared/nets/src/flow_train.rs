@@ -55,7 +55,8 @@ use rand::Rng;
 
 use crate::bc::{BcBatch, BcConfig, draw_noise};
 use crate::flow::{FlowConfig, FlowModel, LAYER_NORM_EPS, time_frequencies};
-use crate::fused::{Operand, erf, values};
+use crate::fused::{erf, values};
+use crate::matmul::{Operand, matmul};
 
 /// burn's `AdamWConfig` defaults (beta_1, beta_2, epsilon), which [`BcTrainer`] keeps.
 ///
@@ -906,48 +907,6 @@ fn replace<const D: usize>(param: &mut Param<Tensor<D>>, data: &[f32]) {
         Tensor::<D>::from_data(TensorData::new(data.to_vec(), shape), &old.device())
             .set_require_grad(grad)
     });
-}
-
-/// `dst (+)= lhs rhs` (`accumulate` reads `dst`), `dst` row-major with `dst_stride` between
-/// rows. The threading rule of [`crate::fused`]'s matmuls (burn's CPU backend's: all threads
-/// from 192^3 multiply-adds).
-fn matmul(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand, accumulate: bool) {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    assert_eq!(rhs.rows, k, "matmul inner dimensions");
-    assert!(
-        (m - 1) * dst_stride + n <= dst.len(),
-        "matmul output out of bounds"
-    );
-    let parallelism = if m * n * k >= 192 * 192 * 192 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: `Operand::new` and the assert above keep every index of the three views inside
-    // its slice, and `dst` is borrowed mutably, so it aliases neither operand.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_stride as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-    }
 }
 
 /// `out = x W + b` for the rows of `x: [rows, inputs]`, `out: [rows, outputs]`.

@@ -22,6 +22,7 @@ use burn::nn::Linear;
 use burn::prelude::*;
 
 use crate::flow::{FlowModel, LAYER_NORM_EPS, MixerBlock, time_frequencies};
+use crate::matmul::{Operand, matmul};
 
 /// A dense layer's weights: `y = x W + b`, `W` row-major `[inputs, outputs]` as burn stores it.
 struct Dense {
@@ -67,6 +68,7 @@ impl Dense {
             n,
             Operand::new(x, rows, k, k, 1),
             Operand::new(&self.w, k, n, n, 1),
+            false,
         );
     }
 
@@ -79,70 +81,7 @@ impl Dense {
             cols,
             Operand::new(&self.w, m, k, 1, m),
             Operand::new(x, k, cols, cols, 1),
-        );
-    }
-}
-
-/// A strided `rows x cols` view of a buffer.
-pub(crate) struct Operand<'a> {
-    pub(crate) data: &'a [f32],
-    pub(crate) rows: usize,
-    pub(crate) cols: usize,
-    pub(crate) row_stride: usize,
-    pub(crate) col_stride: usize,
-}
-
-impl<'a> Operand<'a> {
-    pub(crate) fn new(
-        data: &'a [f32],
-        rows: usize,
-        cols: usize,
-        row_stride: usize,
-        col_stride: usize,
-    ) -> Self {
-        let last = (rows - 1) * row_stride + (cols - 1) * col_stride;
-        assert!(last < data.len(), "matmul operand out of bounds");
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride,
-            col_stride,
-        }
-    }
-}
-
-/// `dst = lhs rhs`, `dst` row-major with `dst_stride` between rows, on the calling thread.
-fn matmul(dst: &mut [f32], dst_stride: usize, lhs: Operand, rhs: Operand) {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    assert_eq!(rhs.rows, k, "matmul inner dimensions");
-    assert!(
-        (m - 1) * dst_stride + n <= dst.len(),
-        "matmul output out of bounds"
-    );
-    // SAFETY: the asserts above keep every index of the three views inside its slice, and `dst`
-    // is borrowed mutably, so it aliases neither operand.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_stride as isize,
             false,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
         );
     }
 }

@@ -11,7 +11,9 @@ pub mod ensemble;
 pub mod flow;
 pub mod flow_train;
 pub mod fused;
+mod matmul;
 pub mod normalize;
+pub mod polyak;
 pub mod policy;
 pub mod select;
 
