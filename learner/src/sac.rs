@@ -38,9 +38,9 @@ use rtexpo_nets::critic::CriticEnsemble;
 use rtexpo_nets::edit::EditPolicy;
 use rtexpo_nets::{BasePolicy, device};
 
-use rtexpo_nets::polyak::soft_update;
 use crate::replay::Replay;
 use crate::update::{ScalarAdam, Update, UpdateStats, regress_ensemble};
+use rtexpo_nets::polyak::soft_update;
 
 /// What distinguishes the two SAC baselines.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -53,8 +53,8 @@ use rtexpo_nets::flow_train::FlowTrainer;
 use rtexpo_nets::select::best_in_groups;
 use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, device};
 
-use rtexpo_nets::polyak::soft_update;
 use crate::replay::Replay;
+use rtexpo_nets::polyak::soft_update;
 
 /// What one update call measured (logged by the learner).
 #[derive(Debug, Clone, Default)]

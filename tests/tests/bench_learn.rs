@@ -20,7 +20,9 @@ fn a_tiny_grid_runs_end_to_end_and_its_outputs_agree() {
 tasks = ["ball_balance"]
 methods = ["bc", "rt-expo-ft", "expo-ft", "rt-expo-ft+no-noise-filter", "dsrl-rtc", "rlpd"]
 seeds = [0]
-env_steps = 120
+# Several episodes: the learner runs at the lowest CPU priority and only gets the cores while
+# an actor waits for it at an episode end, so a one-episode run may end before any update call.
+env_steps = 400
 eval_episodes = 2
 curve_every = 60
 curve_episodes = 1
@@ -56,7 +58,7 @@ data = "data"
         };
         assert_eq!(r["final_episodes"], 2, "{r}");
         if label != "bc" {
-            assert!(r["env_steps"].as_u64().unwrap() >= 120, "{r}");
+            assert!(r["env_steps"].as_u64().unwrap() >= 400, "{r}");
             assert!(r["update_calls"].as_u64().unwrap() >= 1, "{r}");
             assert!(!r["curve"].as_array().unwrap().is_empty(), "{r}");
         }

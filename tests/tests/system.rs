@@ -248,8 +248,10 @@ fn train_launcher_runs_a_budget_and_reports() {
         &ckpt,
         "--demos",
         &demos,
+        // Several episodes: the learner (SCHED_IDLE) runs while the actor waits for it at an
+        // episode end; a one-episode run may end before its first update call.
         "--env-steps",
-        "150",
+        "400",
         "--baseline-episodes",
         "2",
         "--out",
@@ -257,7 +259,7 @@ fn train_launcher_runs_a_budget_and_reports() {
         "--json",
     ]));
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
-    assert!(s["env_steps"].as_u64().unwrap() >= 150, "{s}");
+    assert!(s["env_steps"].as_u64().unwrap() >= 400, "{s}");
     assert!(s["update_calls"].as_u64().unwrap() >= 1, "{s}");
     assert_eq!(s["baseline"]["episodes"], 2);
     assert_eq!(s["final_eval"][0]["episodes"], 2, "{s}");

@@ -13,8 +13,8 @@ pub mod flow_train;
 pub mod fused;
 mod matmul;
 pub mod normalize;
-pub mod polyak;
 pub mod policy;
+pub mod polyak;
 pub mod select;
 
 pub use flow::{FlowConfig, FlowModel};

@@ -62,11 +62,11 @@ pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rtexpo_nets::critic::CriticConfig;
+    use crate::critic::CriticConfig;
 
     #[test]
     fn blends_every_parameter() {
-        let device = rtexpo_nets::device::inference();
+        let device = crate::device::inference();
         let mut cfg = CriticConfig::new(4);
         cfg.ensemble = 2;
         let online = cfg.init(&device);
