@@ -10,6 +10,9 @@
 #                                           episodes on the clock (F6-WALLCLOCK)
 #   scripts/results-f6.sh run               make run from an empty runs directory, each phase
 #                                           timed (F6-RUN)
+#   scripts/results-f6.sh learn [SEEDS]     the main ball-balancing table's runs on this code
+#                                           (default seeds 0 1 2, run in parallel), rendered
+#                                           like F2-LEARN (F6-LEARN)
 #   scripts/results-f6.sh variant [SEED]    the config that reaches 90% on ball balancing (UTD 80,
 #                                           20 edit-policy steps per update call), one seed
 #                                           (default 0) of rtexpo train, timed (F6-VARIANT)
@@ -118,6 +121,30 @@ case "${1:-}" in
     python3 scripts/replace-section.py "$RESULTS" F6-RUN "$OUT"
     rm -rf "$runs"
     ;;
+  learn)
+    shift
+    seeds=${*:-0 1 2}
+    make pretrain >/dev/null
+    runs=runs/f6-learn
+    mkdir -p $runs
+    for s in $seeds; do
+      rm -rf $runs/seed"$s"
+      $BIN/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$s" \
+        --out $runs/seed"$s" --json > $runs/seed"$s".json 2> $runs/seed"$s".log &
+    done
+    wait
+    for s in $seeds; do echo "$commit$dirty" > $runs/seed"$s"/commit; done
+    {
+      echo "### The main table on this code (\`$runs\`)"
+      echo
+      echo "$stamp Regenerate with \`scripts/results-f6.sh learn $seeds\` (the seeds run in"
+      echo "parallel, so their wall times are not the quiet machine's: F6-RUN has that), i.e. per"
+      echo "seed the command of F2-LEARN, on a checkpoint pretrained by this code's \`make pretrain\`."
+      echo
+      python3 scripts/render-f2.py $runs | tail -n +5
+    } > "$OUT"
+    python3 scripts/replace-section.py "$RESULTS" F6-LEARN "$OUT"
+    ;;
   variant)
     seed=${2:-0}
     make pretrain >/dev/null
@@ -145,6 +172,6 @@ case "${1:-}" in
     } > "$OUT"
     python3 scripts/replace-section.py "$RESULTS" F6-VARIANT "$OUT"
     ;;
-  *) echo "usage: $0 nets | bench | wallclock [STEPS] | run | variant [SEED]" >&2; exit 2 ;;
+  *) echo "usage: $0 nets | bench | wallclock [STEPS] | run | learn [SEEDS] | variant [SEED]" >&2; exit 2 ;;
 esac
 rm -f "$OUT"
