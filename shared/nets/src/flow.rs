@@ -287,3 +287,17 @@ impl MixerBlock {
         x + gate2 * y.reshape([b, h, c])
     }
 }
+
+/// A model whose adaLN layers are not zero, so every block and modulation is exercised (the
+/// tests of the plain-buffer forward and backward).
+#[cfg(test)]
+pub(crate) fn busy_model(config: &FlowConfig, device: &Device) -> FlowModel {
+    let mut model = config.init(device);
+    let c = config.channel_dim;
+    for block in &mut model.blocks {
+        block.adaln_token = LinearConfig::new(c, 3 * c).init(device);
+        block.adaln_channel = LinearConfig::new(c, 3 * c).init(device);
+    }
+    model.final_adaln = LinearConfig::new(c, 2 * c).init(device);
+    model
+}

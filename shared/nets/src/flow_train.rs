@@ -1392,23 +1392,11 @@ fn mul_assign(d: &mut [f32], factor: &[f32]) {
 mod tests {
     use super::*;
     use crate::bc::{BcTrainer, bc_loss};
-    use burn::nn::LinearConfig;
     use burn::tensor::Distribution;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    /// A model whose adaLN layers are not zero, so every block and modulation is exercised
-    /// (as in `fused`'s tests).
-    fn busy_model(config: &FlowConfig, device: &Device) -> FlowModel {
-        let mut model = config.init(device);
-        let c = config.channel_dim;
-        for block in &mut model.blocks {
-            block.adaln_token = LinearConfig::new(c, 3 * c).init(device);
-            block.adaln_channel = LinearConfig::new(c, 3 * c).init(device);
-        }
-        model.final_adaln = LinearConfig::new(c, 2 * c).init(device);
-        model
-    }
+    use crate::flow::busy_model;
 
     fn small_config() -> FlowConfig {
         let mut config = FlowConfig::new(5, 3, 8);

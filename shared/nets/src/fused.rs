@@ -525,7 +525,6 @@ impl Blend<'_> {
 mod tests {
     use super::*;
     use crate::flow::FlowConfig;
-    use burn::nn::LinearConfig;
     use burn::tensor::Distribution;
 
     #[test]
@@ -582,17 +581,7 @@ mod tests {
         }
     }
 
-    /// A model whose adaLN layers are not zero, so every block and modulation is exercised.
-    fn busy_model(config: &FlowConfig, device: &Device) -> FlowModel {
-        let mut model = config.init(device);
-        let c = config.channel_dim;
-        for block in &mut model.blocks {
-            block.adaln_token = LinearConfig::new(c, 3 * c).init(device);
-            block.adaln_channel = LinearConfig::new(c, 3 * c).init(device);
-        }
-        model.final_adaln = LinearConfig::new(c, 2 * c).init(device);
-        model
-    }
+    use crate::flow::busy_model;
 
     #[test]
     fn fused_velocity_matches_the_burn_forward() {
