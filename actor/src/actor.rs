@@ -16,9 +16,26 @@ use rtexpo_nets::device;
 use rtexpo_rollout::{ChunkTransition, TransitionWire};
 use rtexpo_select::{ActorNets, AgentDims, Chooser};
 use rtexpo_tasks::{Observation, Step};
-use tracing::warn;
+use tracing::{info, warn};
 
 use crate::builder::Builder;
+use crate::outbox::{Outbox, Pending};
+
+/// What went wrong and was lived through, counted (in the summary and the MCAP log).
+#[derive(Debug, Default, Clone, serde::Serialize)]
+pub(crate) struct Degraded {
+    /// Episode-end waits for the learner that ran out (`--learner-timeout-s`); the actor went
+    /// on with its last weights.
+    pub learner_timeouts: u64,
+    /// Weights blobs refused (corrupt, or of other sizes).
+    pub weights_refused: u64,
+    /// Observations with a non-finite value, replaced by the last finite one.
+    pub bad_observations: u64,
+    /// Chunk requests sent again (the server lost, refused or never answered one).
+    pub chunk_resends: u64,
+    /// Chunk responses dropped on purpose (fault injection).
+    pub responses_dropped: u64,
+}
 
 /// Why acting stopped early.
 #[derive(Debug)]
@@ -40,6 +57,24 @@ pub struct Actor {
     pub(crate) control: ControlSubscriber,
     pub(crate) announce: ControlPublisher,
     pub(crate) transitions: RecordPublisher,
+    /// The learner's acknowledgements of stored transitions.
+    pub(crate) acks: ControlSubscriber,
+    /// Sent, not yet acknowledged.
+    pub(crate) outbox: Outbox,
+    /// Resend the outbox at the next chance (a new learner incarnation appeared).
+    pub(crate) resend_now: bool,
+    /// How long an episode end waits for the learner before going on without it.
+    pub(crate) learner_timeout: Duration,
+    pub(crate) degraded: Degraded,
+    /// This actor's index (its sender id).
+    pub(crate) index: u32,
+    /// Fault injection: the fraction of chunk responses dropped, the log-normal sigma of the
+    /// injected latency, and their RNG.
+    pub(crate) drop_responses: f64,
+    pub(crate) inject_jitter: f64,
+    pub(crate) fault_rng: rand_chacha::ChaCha8Rng,
+    /// Non-finite sensor readings replaced (by the [`crate::sensor::Sensor`]).
+    pub(crate) bad_observations: Arc<std::sync::atomic::AtomicU64>,
     pub(crate) wire: TransitionWire,
     pub(crate) chooser: Chooser,
     pub(crate) builder: Builder,
@@ -74,12 +109,70 @@ impl Actor {
             match m.command() {
                 Some(ControlCommand::Shutdown) => self.shutdown = true,
                 Some(ControlCommand::Progress) => {
+                    if self.outbox.learner_seen(m.arg) {
+                        // A restarted learner starts its count from what it resumed.
+                        self.learner_accounted = m.count;
+                        self.resend_now = true;
+                    }
                     self.learner_accounted = self.learner_accounted.max(m.count)
                 }
                 _ => {}
             }
         }
+        self.pump_outbox();
         self.shutdown || self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Takes the learner's acknowledgements and sends again what is due (see [`Outbox`]).
+    pub(crate) fn pump_outbox(&mut self) {
+        let (me, incarnation) = (self.index, self.transitions.incarnation());
+        while let Ok(Some(m)) = self.acks.try_recv() {
+            if m.command() == Some(ControlCommand::Ack)
+                && m.flags == me
+                && m.arg == incarnation as u64
+            {
+                self.resend_now |= self.outbox.ack(m.count, m.value as u64);
+            }
+        }
+        let now = std::mem::take(&mut self.resend_now);
+        let (wire, publisher) = (&self.wire, &mut self.transitions);
+        let mut resent = 0;
+        for p in self.outbox.due(now) {
+            match wire.republish(publisher, &p.t, p.index, p.seq) {
+                Ok(_) => resent += 1,
+                Err(e) => {
+                    warn!(error = %e, seq = p.seq, "transition not sent again");
+                    break;
+                }
+            }
+        }
+        if resent > 0 {
+            info!(
+                resent,
+                unacked = self.outbox.len(),
+                acked = self.outbox.acked(),
+                "transitions sent again (not acknowledged by the learner)"
+            );
+            if let Some(log) = &mut self.log {
+                let _ = log.scalar("transitions_resent", resent as f64, self.env_steps);
+            }
+        }
+    }
+
+    /// Waits until the learner has acknowledged every transition sent, at most `limit`
+    /// (the end of training: nothing is left only in this process).
+    pub(crate) fn flush_outbox(&mut self, limit: Duration) {
+        let start = std::time::Instant::now();
+        while self.outbox.len() > 0 && start.elapsed() < limit && !self.stopping() {
+            let _ = self.acks.wait(Duration::from_millis(100));
+        }
+        if self.outbox.len() > 0 {
+            warn!(
+                unacked = self.outbox.len(),
+                waited_s = start.elapsed().as_secs(),
+                "transitions still unacknowledged"
+            );
+        }
     }
 
     /// Takes new critic/edit weights if the learner published some (between chunks).
@@ -97,17 +190,52 @@ impl Actor {
                         log.scalar("weights_version", v as f64, self.env_steps)?;
                     }
                 } else {
+                    self.degraded.weights_refused += 1;
                     warn!(
                         version = nets.version(),
                         "refused actor weights: sizes differ from the task's"
                     );
                 }
             }
-            Ok(Some((v, Err(e)))) => warn!(version = v, error = %e, "refused actor weights"),
+            Ok(Some((v, Err(e)))) => {
+                self.degraded.weights_refused += 1;
+                warn!(
+                    version = v,
+                    error = format!("{e:#}"),
+                    "refused actor weights; keeping the last ones"
+                );
+            }
             Ok(None) => {}
             Err(e) => warn!(error = %e, "actor weights not received"),
         }
         Ok(())
+    }
+
+    /// Fault injection: whether to drop the response just received.
+    pub(crate) fn drop_response(&mut self) -> bool {
+        use rand::Rng;
+        let drop =
+            self.drop_responses > 0.0 && self.fault_rng.random::<f64>() < self.drop_responses;
+        self.degraded.responses_dropped += drop as u64;
+        drop
+    }
+
+    /// The latency to inject into the next chunk: `base`, times a log-normal factor with
+    /// median 1 when jittered.
+    pub(crate) fn injected(&mut self, base: Duration) -> Duration {
+        use rand::Rng;
+        if self.inject_jitter <= 0.0 {
+            return base;
+        }
+        let z: f64 = self.fault_rng.sample(rand_distr::StandardNormal);
+        base.mul_f64((self.inject_jitter * z).exp())
+    }
+
+    /// The counters of what went wrong, as they stand.
+    pub(crate) fn degraded(&self) -> Degraded {
+        let mut d = self.degraded.clone();
+        d.bad_observations = self.bad_observations.load(Ordering::Relaxed);
+        d
     }
 
     pub fn version(&self) -> u64 {
@@ -122,10 +250,15 @@ impl Actor {
         t.policy_version = self.version();
         let index = self.builder.chunk_index;
         match self.wire.publish(&mut self.transitions, &t, index) {
-            // Terminal reward windows are not counted: the learner's K counts executed chunks.
-            Ok(_) => self.sent += !t.critic_only as u64,
+            Ok(seq) => {
+                // Terminal reward windows are not counted: the learner's K counts executed
+                // chunks.
+                self.sent += !t.critic_only as u64;
+                self.outbox.push(Pending { seq, index, t })?;
+            }
             Err(e) => warn!(error = %e, "transition not sent"),
         }
+        self.pump_outbox();
         Ok(())
     }
 
@@ -228,12 +361,28 @@ impl Actor {
     }
 
     /// Waits until the learner's finished update calls account for `sent` transitions (the
-    /// chunk-delay sync at episode ends).
+    /// chunk-delay sync at episode ends), at most `learner_timeout`: then it goes on with its
+    /// last weights (counted; the transitions wait in the outbox for a learner to store them).
     pub(crate) fn wait_for_learner(&mut self, sent: u64) -> Result<()> {
-        let mut patience = Patience::new(Duration::from_secs(60));
+        let start = std::time::Instant::now();
+        let mut patience = Patience::new(Duration::from_secs(15));
         while self.learner_accounted < sent {
             if self.stopping() {
                 return Err(Stopped.into());
+            }
+            if start.elapsed() >= self.learner_timeout {
+                self.degraded.learner_timeouts += 1;
+                warn!(
+                    waited_s = start.elapsed().as_secs(),
+                    accounted = self.learner_accounted,
+                    sent,
+                    unacked = self.outbox.len(),
+                    "no word from the learner; going on with the last weights"
+                );
+                if let Some(log) = &mut self.log {
+                    log.scalar("learner_timeout", 1.0, self.env_steps)?;
+                }
+                return Ok(());
             }
             if let Some(waited) = patience.due() {
                 warn!(

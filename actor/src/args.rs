@@ -64,4 +64,26 @@ pub struct Args {
     /// Do not log the robot scene at every control step (`/actor<i>/scene`).
     #[arg(long)]
     pub no_scene: bool,
+    /// Most transitions kept unacknowledged by the learner; one more is an error (the actor
+    /// stops with a line naming this limit).
+    #[arg(long, default_value_t = 50_000)]
+    pub max_unacked: usize,
+    /// Send unacknowledged transitions again when the learner has acknowledged nothing for
+    /// this long (a new learner incarnation gets them at once).
+    #[arg(long, default_value_t = 30.0)]
+    pub resend_after_s: f64,
+    /// Chunk-delay mode: how long an episode end waits for the learner's update calls before
+    /// going on with the last weights (counted as a learner timeout).
+    #[arg(long, default_value_t = 60.0)]
+    pub learner_timeout_s: f64,
+    /// Wall-clock mode: the injected latency of each chunk is --inject-latency-ms times a
+    /// log-normal factor with median 1 and this sigma (0: constant; 0.5: p99 = 3.2 x median).
+    #[arg(long, default_value_t = 0.0)]
+    pub inject_jitter: f64,
+    /// Fault injection: drop this fraction of chunk responses as if the server had lost them.
+    #[arg(long, default_value_t = 0.0)]
+    pub fault_drop_responses: f64,
+    /// Fault injection: the sensor reads NaN at this env step (counted over the run).
+    #[arg(long, value_name = "STEP")]
+    pub fault_nan_obs_at: Option<u64>,
 }

@@ -123,6 +123,8 @@ pub(crate) fn train_chunk_delay(
         "training done"
     );
     evaluate(actor, task, timing, config, final_eval)?;
+    // Done only once the learner has stored every transition (nothing left only here).
+    actor.flush_outbox(actor.learner_timeout);
     let v = actor.version();
     actor
         .announce

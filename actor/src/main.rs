@@ -13,7 +13,9 @@ mod actor;
 mod args;
 mod builder;
 mod chunk_delay;
+mod outbox;
 mod requests;
+mod sensor;
 mod summary;
 mod wallclock;
 
@@ -30,15 +32,19 @@ use rtexpo_nets::device;
 use rtexpo_process::{realtime, shutdown_flag};
 use rtexpo_rollout::TransitionWire;
 use rtexpo_select::{ActorNets, Chooser};
+use rtexpo_tasks::Task;
 use tracing::warn;
 
 use crate::actor::{Actor, Patience, Stopped};
 use crate::args::Args;
 use crate::builder::Builder;
+use crate::outbox::Outbox;
+use crate::sensor::Sensor;
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     rtexpo_process::process_main("rtexpo-actor", args.output, || {
+        rtexpo_process::start_heartbeat(&args.run.ipc, SenderId::actor(args.index));
         // Held for the whole run: the kernel drops the request when it is dropped.
         let mut _wake = None;
         if args.latency == Latency::WallClock && !args.no_realtime {
@@ -66,7 +72,8 @@ fn run(args: Args) -> Result<()> {
         method.learns(),
         "method {method} fine-tunes nothing: `rtexpo train --method {method}` evaluates it in-process"
     );
-    let mut task = args.run.task.make_task()?;
+    let mut task = Sensor::new(args.run.task.make_task()?, args.fault_nan_obs_at);
+    let bad_observations = task.bad.clone();
     let spec = task.spec().clone();
     let delay = args.delay.unwrap_or(config.chunk.delay);
     anyhow::ensure!(
@@ -126,7 +133,23 @@ fn run(args: Args) -> Result<()> {
         weights,
         control,
         announce,
-        transitions: ipc.record_publisher(names::TRANSITIONS)?,
+        // This process's incarnation: with the index it names the transitions' sequence.
+        transitions: ipc
+            .record_publisher(names::TRANSITIONS)?
+            .with_incarnation((rtexpo_ipc::now_ns() as u32 ^ std::process::id()) | 1),
+        acks: ipc.control_subscriber_on(names::ACKS)?,
+        outbox: Outbox::new(
+            args.max_unacked,
+            Duration::from_secs_f64(args.resend_after_s.max(0.1)),
+        ),
+        resend_now: false,
+        learner_timeout: Duration::from_secs_f64(args.learner_timeout_s.max(0.0)),
+        degraded: Default::default(),
+        index: args.index,
+        drop_responses: args.fault_drop_responses.clamp(0.0, 1.0),
+        inject_jitter: args.inject_jitter.max(0.0),
+        fault_rng: ChaCha8Rng::seed_from_u64(0xFA17 + args.index as u64),
+        bad_observations,
         wire,
         chooser: Chooser::new(nets, ChaCha8Rng::seed_from_u64(0xAC70 + args.index as u64)),
         builder: Builder::new(
@@ -159,9 +182,9 @@ fn run(args: Args) -> Result<()> {
     };
     let result = match args.latency {
         Latency::ChunkDelay => {
-            chunk_delay::train_chunk_delay(&mut actor, task.as_mut(), timing, &args, &config)
+            chunk_delay::train_chunk_delay(&mut actor, &mut task, timing, &args, &config)
         }
-        Latency::WallClock => wallclock::run(&mut actor, task.as_mut(), &args, &config, delay),
+        Latency::WallClock => wallclock::run(&mut actor, &mut task, &args, &config, delay),
     };
     match result {
         Ok(()) => {}

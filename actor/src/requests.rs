@@ -55,6 +55,7 @@ impl Actor {
             .last_request
             .clone()
             .ok_or_else(|| anyhow!("take() before request()"))?;
+        self.degraded.chunk_resends += 1;
         match self.send_request(&o, &p) {
             Ok(_) => *failures = 0,
             Err(e) => {
@@ -110,6 +111,8 @@ impl ChunkSource for Actor {
         let mut failures = 0u32;
         let resp = loop {
             match self.client.wait(Duration::from_millis(100)) {
+                // Fault injection: as if the server had lost it (asked again below).
+                Ok(Some(_)) if self.drop_response() => self.resend(&mut failures)?,
                 Ok(Some(r)) => break r,
                 Ok(None) => {
                     if self.stopping() {

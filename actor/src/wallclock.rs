@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use rtexpo_config::TaskConfig;
 use rtexpo_ipc::ChunkResponse;
+use rtexpo_rollout::{ChunkSource, NextChunk};
 use rtexpo_tasks::Task;
 
 use rtexpo_log::stats::percentile;
@@ -22,8 +23,13 @@ use crate::actor::{Actor, Stopped};
 use crate::args::Args;
 use crate::summary::write_summary;
 
+/// The shortest wait for a chunk response before it is given up and asked for again.
+const RESPONSE_DEADLINE: Duration = Duration::from_millis(500);
+
 struct Pending {
     sent: Instant,
+    /// The latency injected into this chunk (the same for every chunk unless jittered).
+    inject: Duration,
     t_req: usize,
     d: usize,
     /// The response and when it arrived.
@@ -199,6 +205,8 @@ pub fn run(
         "tail_steps": st.tail_steps,
         "hold_steps": st.hold_steps,
     });
+    // Done only once the learner has stored every transition (nothing left only here).
+    actor.flush_outbox(Duration::from_secs(30));
     write_summary(actor, args, Some(extra))?;
     let v = actor.version();
     actor.announce.send(
@@ -239,23 +247,22 @@ fn episode(
     let mut obs = task.reset(seed);
     actor.builder.reset(id, &obs);
     // Episode start (the robot is at rest): the first chunk, d = 0, waited for before the
-    // clock starts.
-    actor.prepare_request(&obs, &[])?;
-    actor.send_request(&obs.policy, &[])?;
-    let first = loop {
-        if actor.stopping() {
-            return Err(Stopped.into());
-        }
-        if let Some(r) = actor.client.wait(Duration::from_millis(100))? {
-            break r;
-        }
+    // clock starts (asking again, with backoff, while no server answers).
+    actor.client.cancel_all();
+    let first = NextChunk {
+        obs: &obs,
+        prefix: &[],
+        previous: &[],
+        d: 0,
+        index: 0,
     };
-    actor.note_response(&first);
-    let mut active = actor.choose(&obs, &first, 0)?;
+    ChunkSource::request(actor, &first)?;
+    let mut active = ChunkSource::take(actor, &obs)?;
     let mut active_start = 0usize;
     let mut window_end = c;
     let mut requested_for = usize::MAX; // window_end a request was made for
     let mut pending: Option<Pending> = None;
+    let (mut failures, mut retry_at) = (0u32, Instant::now());
     let mut next_tick = Instant::now();
     let mut ret = 0f32;
     let mut outcome = None;
@@ -276,19 +283,47 @@ fn episode(
                     &hold
                 });
             }
-            actor.prepare_request(&obs, &prefix)?;
-            match actor.send_request(&obs.policy, &prefix) {
-                Ok(_) => {
-                    pending = Some(Pending {
-                        sent: Instant::now(),
-                        t_req: t,
-                        d: d_now,
-                        ready: None,
-                    });
-                    requested_for = window_end;
+            if Instant::now() >= retry_at {
+                actor.prepare_request(&obs, &prefix)?;
+                match actor.send_request(&obs.policy, &prefix) {
+                    Ok(_) => {
+                        failures = 0;
+                        pending = Some(Pending {
+                            sent: Instant::now(),
+                            inject: actor.injected(inject),
+                            t_req: t,
+                            d: d_now,
+                            ready: None,
+                        });
+                        requested_for = window_end;
+                    }
+                    Err(e) => {
+                        // No server (restarting): hold, and ask again after a backoff.
+                        failures += 1;
+                        if failures.is_power_of_two() {
+                            warn!(error = %e, attempts = failures, "chunk request not sent; holding");
+                        }
+                        retry_at =
+                            Instant::now() + Duration::from_millis(100 << (failures - 1).min(4));
+                    }
                 }
-                Err(e) => warn!(error = %e, "chunk request not sent"),
             }
+        }
+        // A response that has not come within its deadline is given up and asked for again
+        // (a server that died, stalled or lost it).
+        if let Some(p) = &pending
+            && p.ready.is_none()
+            && p.sent.elapsed()
+                > (p.inject + Duration::from_secs_f64(3.0 * *latency_est)).max(RESPONSE_DEADLINE)
+        {
+            actor.client.cancel_all();
+            actor.degraded.chunk_resends += 1;
+            warn!(
+                waited_ms = p.sent.elapsed().as_millis() as u64,
+                "no chunk response in time; asking again"
+            );
+            pending = None;
+            requested_for = usize::MAX;
         }
         // Collect a response without waiting.
         if let Some(p) = &mut pending
@@ -296,6 +331,7 @@ fn episode(
             && actor.client.has_response()
         {
             match actor.client.try_take() {
+                Ok(Some(_)) if actor.drop_response() => {}
                 Ok(Some(r)) => p.ready = Some((r, Instant::now())),
                 Ok(None) => {}
                 Err(e) => {
@@ -308,7 +344,7 @@ fn episode(
         // Switch at (or after) the boundary once the injected latency has passed.
         if let Some(p) = &pending
             && p.ready.is_some()
-            && p.sent.elapsed() >= inject
+            && p.sent.elapsed() >= p.inject
             && t >= p.t_req + p.d
         {
             let p = pending.take().expect("checked");
@@ -316,7 +352,7 @@ fn episode(
             // later) drives d; the time to its use also includes the wait for its boundary,
             // which d itself sets, so it must not (d would only ever grow).
             let (resp, arrived) = p.ready.expect("checked");
-            let usable = (arrived - p.sent).max(inject).as_secs_f64();
+            let usable = (arrived - p.sent).max(p.inject).as_secs_f64();
             let lat = p.sent.elapsed().as_secs_f64();
             st.latency_ms.push(lat * 1e3);
             *latency_est = 0.8 * *latency_est + 0.2 * usable;

@@ -5,12 +5,14 @@ mod bench_learn;
 mod bench_system;
 mod demos;
 mod eval;
+mod fault;
 mod inspect;
 mod oracle;
 mod pretrain;
 mod render;
 mod report;
 mod rollout;
+mod supervise;
 mod train;
 
 use std::process::ExitCode;
@@ -50,6 +52,10 @@ enum Command {
     /// Fine-tune online with Real-Time EXPO-FT: launches the learner, the inference server and
     /// the actors, shows progress, prints the evaluation table.
     Train(train::Args),
+    /// The fault-injection latency tests: short supervised training runs, one fault each
+    /// (latency, jitter, a stalled server, dropped responses, killed processes, corrupt
+    /// weights, a NaN observation), with the recovery, deadline and transition counts.
+    Fault(fault::Args),
     /// Remove what is left of a run's iceoryx2 domain once its processes have exited (the
     /// launcher and the tests do this themselves; for runs started by hand).
     RemoveDomain {
@@ -74,6 +80,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Train(args) => train::run(args),
+        Command::Fault(args) => fault::run(args),
         Command::Oracle(args) => oracle::run(args),
         Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd),

@@ -8,23 +8,21 @@
 //! checkpoint evaluated in-process under the same delay (the same summary either way).
 
 use std::path::{Path, PathBuf};
-use std::process::Child;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rtexpo_config::{Latency, Method};
-use rtexpo_ipc::{ControlCommand, Ipc, Role, SenderId, remove_domain};
+use rtexpo_ipc::{ControlCommand, Ipc, Role, SenderId, names, remove_domain};
 use rtexpo_nets::{checkpoint, device};
-use rtexpo_process::{TaskArgs, method_help, spawn_binary};
+use rtexpo_process::{TaskArgs, method_help};
 use rtexpo_rollout::{ChunkDelay, ExecMode, PolicySource, run_episode};
 use serde::Serialize;
 
 use crate::report::{progress, wilson95};
+use crate::supervise::{Exit, Happening, Policy, Restart, Supervisor};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -77,6 +75,36 @@ pub struct Args {
     /// Print the summary as one JSON line on stdout instead of the table.
     #[arg(long)]
     json: bool,
+    /// Continue the stopped run in --out (or this folder): the learner resumes from its state
+    /// (replay log and checkpoint), each actor trains on for what is left of its budget.
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Write summary.json but print nothing (`rtexpo fault` prints its own table).
+    #[arg(long, hide = true)]
+    no_report: bool,
+    #[command(flatten)]
+    supervise: Policy,
+    #[command(flatten)]
+    faults: FaultArgs,
+}
+
+/// Faults injected into the processes on purpose (`rtexpo fault` sets these).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct FaultArgs {
+    /// Wall-clock mode: jitter of the injected latency (log-normal sigma; 0.5: p99 = 3.2 x
+    /// the median).
+    #[arg(long, default_value_t = 0.0)]
+    pub inject_jitter: f64,
+    /// Fault injection: the actors drop this fraction of chunk responses.
+    #[arg(long, default_value_t = 0.0)]
+    pub fault_drop_responses: f64,
+    /// Fault injection: actor 0's sensor reads NaN at this env step.
+    #[arg(long, value_name = "STEP")]
+    pub fault_nan_obs_at: Option<u64>,
+    /// Fault injection: the learner publishes actor weights damaged from version V to the end
+    /// of that burst of update calls.
+    #[arg(long, value_name = "V")]
+    pub fault_corrupt_weights_at: Option<u64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -112,7 +140,12 @@ struct Summary {
     evals: Vec<EvalRow>,
     final_eval: Vec<EvalRow>,
     eval_seed: u64,
-    exit_codes: Vec<(String, Option<i32>)>,
+    /// Every exit of every incarnation of every process.
+    exits: Vec<Exit>,
+    /// What the supervisor saw and did: starts, exits, silences, restarts, faults injected.
+    supervisor: Vec<Happening>,
+    /// The learner's counts at its exit (transitions stored, duplicates dropped, ...).
+    learner: Option<serde_json::Value>,
     /// Each actor's own summary (selection and round-trip times; in wall-clock mode the
     /// deadline counters: missed deadlines, jitter, chunk latency, late chunks, tail and hold
     /// steps).
@@ -124,21 +157,15 @@ fn actor_summary(out: &Path, i: u32) -> PathBuf {
     out.join(format!("actor{i}-summary.json"))
 }
 
-struct Proc {
-    name: String,
-    child: Child,
-}
-
-fn spawn(name: &str, bin: &str, args: &[String], out: &Path) -> Result<Proc> {
-    let stderr = std::fs::File::create(out.join(format!("{name}.stderr")))?;
-    let child = spawn_binary(bin, args, stderr.into())?;
-    Ok(Proc {
-        name: name.to_string(),
-        child,
-    })
-}
-
 pub fn run(args: Args) -> Result<()> {
+    run_with(args, &mut NoFaults)
+}
+
+/// [`run`] with `injector` acting on the processes while they run.
+pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
+    if let Some(dir) = &args.resume {
+        args.out = Some(dir.clone());
+    }
     let config = args.task.load_config()?;
     ensure!(args.actors >= 1, "--actors must be >= 1");
     let total = args.env_steps.unwrap_or(config.rl.env_steps);
@@ -203,74 +230,36 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(c) = &args.task.config {
         common.extend(["--config".into(), c.display().to_string()]);
     }
-    let path = |p: &Path| p.display().to_string();
-    let log = |name: &str| vec!["--log".to_string(), path(&out.join(format!("{name}.mcap")))];
-
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        ctrlc::set_handler(move || s.store(true, Ordering::SeqCst))
-            .context("installing the Ctrl-C handler")?;
+    let resuming = args.resume.is_some();
+    let state = out.join("state");
+    if !resuming {
+        // A fresh run: no state of an earlier run in this folder is continued.
+        let _ = std::fs::remove_dir_all(&state);
+    }
+    let mut launch = Launch {
+        args: &args,
+        out: out.clone(),
+        state,
+        meet,
+        common,
+        per_actor,
+        steps: vec![0; args.actors as usize],
+        offset: vec![0; args.actors as usize],
+        resuming,
+    };
+    if resuming {
+        launch.steps_from_logs()?;
     }
     let ipc = Ipc::new(&namespace, Some(&domain))?.with_sender(SenderId::tool(0));
     let mut control = ipc.control_subscriber()?;
+    let mut heartbeats = ipc.control_subscriber_on(names::HEARTBEAT)?;
     let mut shutdown = ipc.control_publisher()?;
 
-    let mut procs = Vec::new();
-    let mut a = common.clone();
-    a.extend(log("learner"));
-    a.extend([
-        "--checkpoint".into(),
-        path(&args.checkpoint),
-        "--demos".into(),
-        path(&args.demos),
-        "--seed".into(),
-        args.seed.to_string(),
-        "--out".into(),
-        path(&out.join("final")),
-    ]);
-    if args.no_noise_filter {
-        a.push("--no-noise-filter".into());
-    }
-    procs.push(spawn("learner", "rtexpo-learner", &a, &out)?);
-    let mut a = meet.clone();
-    a.extend(log("server"));
-    a.extend([
-        "--checkpoint".into(),
-        path(&args.checkpoint),
-        "--seed".into(),
-        args.seed.to_string(),
-    ]);
-    procs.push(spawn("server", "rtexpo-inference-server", &a, &out)?);
-    for i in 0..args.actors {
-        let mut a = common.clone();
-        a.extend(log(&format!("actor{i}")));
-        a.extend([
-            "--index".into(),
-            i.to_string(),
-            "--env-steps".into(),
-            per_actor.to_string(),
-            "--latency".into(),
-            args.latency.to_string(),
-            "--inject-latency-ms".into(),
-            args.inject_latency_ms.to_string(),
-            "--summary".into(),
-            path(&actor_summary(&out, i)),
-        ]);
-        for (flag, v) in [
-            ("--eval-every", args.eval_every.map(|v| v.to_string())),
-            ("--eval-episodes", args.eval_episodes.map(|v| v.to_string())),
-            (
-                "--final-eval-episodes",
-                args.final_eval_episodes.map(|v| v.to_string()),
-            ),
-        ] {
-            if let Some(v) = v {
-                a.extend([flag.to_string(), v]);
-            }
-        }
-        procs.push(spawn(&format!("actor{i}"), "rtexpo-actor", &a, &out)?);
-    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the supervisor's runtime")?;
+    let mut sup = Supervisor::new(args.supervise.clone(), &out);
     info!(
         "{} {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
         args.task.name,
@@ -281,105 +270,115 @@ pub fn run(args: Args) -> Result<()> {
         args.seed,
         out.display()
     );
-
     let started = Instant::now();
-    let mut bar = progress(per_actor * args.actors as u64, "train");
-    let mut steps = vec![0u64; args.actors as usize];
+    let total_budget = per_actor * args.actors as u64;
+    let mut bar = progress(total_budget, "train");
+    bar.inc(launch.steps.iter().sum::<u64>());
     let (mut episodes, mut successes, mut calls, mut recent) = (0u64, 0u64, 0u64, Vec::new());
     let mut evals: Vec<EvalRow> = Vec::new();
-    let mut done = vec![false; args.actors as usize];
-    let mut failed = None;
-    while !stop.load(Ordering::SeqCst) && !done.iter().all(|&d| d) {
-        let _ = control.wait(Duration::from_millis(200));
-        while let Ok(Some(m)) = control.try_recv() {
-            let sender = m.sender();
-            let actor = sender.index() as usize;
-            match m.command() {
-                Some(ControlCommand::EpisodeEnd) if sender.role() == Role::Actor => {
-                    episodes += 1;
-                    successes += (m.flags & 1) as u64;
-                    recent.push(m.flags & 1);
-                    if actor < steps.len() && m.count > steps[actor] {
-                        let before: u64 = steps.iter().sum();
-                        steps[actor] = m.count.min(per_actor);
-                        bar.inc(steps.iter().sum::<u64>() - before);
+    let mut done: Vec<bool> = launch.steps.iter().map(|&s| s >= per_actor).collect();
+    let mut interrupted = false;
+    let outcome: Result<()> = runtime.block_on(async {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut sigint = signal(SignalKind::interrupt())?;
+        let mut sigterm = signal(SignalKind::terminate())?;
+        sup.start("learner", "rtexpo-learner", &mut launch)?;
+        sup.start("server", "rtexpo-inference-server", &mut launch)?;
+        for i in 0..args.actors {
+            if done[i as usize] {
+                continue;
+            }
+            sup.start(&format!("actor{i}"), "rtexpo-actor", &mut launch)?;
+        }
+        let mut tick = tokio::time::interval(Duration::from_millis(100));
+        while !done.iter().all(|&d| d) {
+            tokio::select! {
+                _ = sigint.recv() => interrupted = true,
+                _ = sigterm.recv() => interrupted = true,
+                _ = tick.tick() => {}
+            }
+            if interrupted {
+                break;
+            }
+            while let Ok(Some(m)) = heartbeats.try_recv() {
+                sup.heartbeat(m.arg);
+            }
+            while let Ok(Some(m)) = control.try_recv() {
+                let sender = m.sender();
+                let actor = sender.index() as usize;
+                match m.command() {
+                    Some(ControlCommand::EpisodeEnd) if sender.role() == Role::Actor => {
+                        episodes += 1;
+                        successes += (m.flags & 1) as u64;
+                        recent.push(m.flags & 1);
+                        if actor < launch.steps.len() {
+                            let now = (launch.offset[actor] + m.count).min(per_actor);
+                            if now > launch.steps[actor] {
+                                bar.inc(now - launch.steps[actor]);
+                                launch.steps[actor] = now;
+                            }
+                        }
                     }
+                    Some(ControlCommand::Progress) => calls = calls.max(m.value as u64),
+                    Some(ControlCommand::Eval) => {
+                        let (k, n) = (m.value as usize, m.flags as usize);
+                        let ci = wilson95(k, n);
+                        let row = EvalRow {
+                            env_steps: launch.offset.get(actor).copied().unwrap_or(0) + m.count,
+                            learner_seconds: 0.0,
+                            actor: sender.index(),
+                            weights_version: m.msg.policy_version,
+                            episodes: n,
+                            successes: k,
+                            success_rate: k as f64 / n.max(1) as f64,
+                            ci95: [ci.0, ci.1],
+                        };
+                        bar.println(&format!(
+                            "eval at {} env steps (actor {}, weights {}): {k}/{n} = {:.0}%",
+                            row.env_steps,
+                            row.actor,
+                            row.weights_version,
+                            100.0 * row.success_rate
+                        ));
+                        evals.push(row);
+                    }
+                    Some(ControlCommand::ActorDone) if actor < done.len() => {
+                        done[actor] = true;
+                        sup.mark_done(&format!("actor{actor}"));
+                    }
+                    _ => {}
                 }
-                Some(ControlCommand::Progress) => calls = calls.max(m.value as u64),
-                Some(ControlCommand::Eval) => {
-                    let (k, n) = (m.value as usize, m.flags as usize);
-                    let ci = wilson95(k, n);
-                    let row = EvalRow {
-                        env_steps: m.count,
-                        learner_seconds: 0.0,
-                        actor: sender.index(),
-                        weights_version: m.msg.policy_version,
-                        episodes: n,
-                        successes: k,
-                        success_rate: k as f64 / n.max(1) as f64,
-                        ci95: [ci.0, ci.1],
-                    };
-                    bar.println(&format!(
-                        "eval at {} env steps (actor {}, weights {}): {k}/{n} = {:.0}%",
-                        row.env_steps,
-                        row.actor,
-                        row.weights_version,
-                        100.0 * row.success_rate
-                    ));
-                    evals.push(row);
-                }
-                Some(ControlCommand::ActorDone) if actor < done.len() => {
-                    done[actor] = true;
-                    steps[actor] = steps[actor].max(m.count);
-                }
-                _ => {}
             }
+            let last: Vec<u32> = recent.iter().rev().take(20).copied().collect();
+            bar.set_message(format!(
+                "{episodes} episodes, last 20: {:.0}% success, {calls} update calls",
+                100.0 * last.iter().sum::<u32>() as f64 / last.len().max(1) as f64
+            ));
+            let t = RunProgress {
+                episodes,
+                calls,
+                elapsed: started.elapsed(),
+            };
+            injector.tick(&t, &mut sup)?;
+            sup.tick(&mut launch)?;
         }
-        let last: Vec<u32> = recent.iter().rev().take(20).copied().collect();
-        bar.set_message(format!(
-            "{episodes} episodes, last 20: {:.0}% success, {calls} update calls",
-            100.0 * last.iter().sum::<u32>() as f64 / last.len().max(1) as f64
-        ));
-        for p in &mut procs {
-            if let Ok(Some(status)) = p.child.try_wait() {
-                failed = Some(format!(
-                    "{} exited early with {status} (see {})",
-                    p.name,
-                    out.join(format!("{}.stderr", p.name)).display()
-                ));
-            }
-        }
-        if failed.is_some() {
-            break;
-        }
-    }
+        Ok(())
+    });
     bar.finish();
     // Stop everyone and wait (children also see a terminal's Ctrl-C themselves).
     let _ = shutdown.shutdown();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let mut codes = Vec::new();
-    for p in &mut procs {
-        let status = loop {
-            // The learner's last Progress message carries the final update-call count.
-            while let Ok(Some(m)) = control.try_recv() {
-                if m.command() == Some(ControlCommand::Progress) {
-                    calls = calls.max(m.value as u64);
-                }
-            }
-            match p.child.try_wait()? {
-                Some(s) => break Some(s),
-                None if Instant::now() > deadline => {
-                    let _ = p.child.kill();
-                    break p.child.wait().ok();
-                }
-                None => std::thread::sleep(Duration::from_millis(50)),
-            }
-        };
-        codes.push((p.name.clone(), status.and_then(|s| s.code())));
+    runtime.block_on(sup.stop(Duration::from_secs(60)))?;
+    while let Ok(Some(m)) = control.try_recv() {
+        // The learner's last Progress message carries the final update-call count.
+        if m.command() == Some(ControlCommand::Progress) {
+            calls = calls.max(m.value as u64);
+        }
     }
-    drop((shutdown, control, ipc));
+    drop((shutdown, control, heartbeats, ipc));
     let _ = remove_domain(&domain);
-    match update_seconds(&out.join("learner.mcap")) {
+    recover_killed_logs(&out, args.actors);
+    let steps = launch.steps.clone();
+    match update_seconds(&out) {
         Ok(secs) => {
             for e in &mut evals {
                 // Weights version v is the result of update calls 1..v-1.
@@ -415,7 +414,11 @@ pub fn run(args: Args) -> Result<()> {
         evals,
         final_eval,
         eval_seed: config.eval.seed,
-        exit_codes: codes.clone(),
+        exits: sup.exits.clone(),
+        supervisor: sup.happenings.clone(),
+        learner: std::fs::read_to_string(out.join("final").join("learner-counts.json"))
+            .ok()
+            .and_then(|s| serde_json::from_str(&s).ok()),
         latency: args.latency,
         injected_latency_ms: args.inject_latency_ms,
         actor_summaries: (0..args.actors)
@@ -423,16 +426,41 @@ pub fn run(args: Args) -> Result<()> {
             .filter_map(|line| serde_json::from_str(&line).ok())
             .collect(),
     };
-    report(args.json, &summary, &out)?;
-    if let Some(f) = failed {
-        bail!(f);
+    if args.no_report {
+        std::fs::write(
+            out.join("summary.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )?;
+    } else {
+        report(args.json, &summary, &out)?;
     }
-    if stop.load(Ordering::SeqCst) {
-        warn!("interrupted; logs and summary in {}", out.display());
+    outcome?;
+    if interrupted {
+        warn!(
+            "interrupted; logs and summary in {} (`rtexpo train --resume {}` goes on)",
+            out.display(),
+            out.display()
+        );
         return Ok(());
     }
-    let bad: Vec<_> = codes.iter().filter(|(_, c)| *c != Some(0)).collect();
-    ensure!(bad.is_empty(), "processes did not exit cleanly: {bad:?}");
+    // A process killed on purpose (a fault, or silence) was restarted; any other non-zero
+    // exit is a failure of the run.
+    let bad: Vec<String> = summary
+        .exits
+        .iter()
+        .filter(|e| e.code != Some(0) && !e.killed)
+        .map(|e| {
+            format!(
+                "{} (incarnation {}): {:?}",
+                e.process, e.incarnation, e.code
+            )
+        })
+        .collect();
+    ensure!(
+        bad.is_empty(),
+        "processes did not exit cleanly: {}",
+        bad.join(", ")
+    );
     Ok(())
 }
 
@@ -450,15 +478,241 @@ fn report(json: bool, summary: &Summary, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Seconds of every update call in a learner log, in call order.
-fn update_seconds(log: &Path) -> Result<Vec<f64>> {
-    let mut v: Vec<(u64, f64)> =
-        rtexpo_log::read_messages::<rtexpo_log::Scalar>(log, "/learner/update_seconds")?
-            .into_iter()
-            .map(|(_, s)| (s.step, s.value))
-            .collect();
-    v.sort_by_key(|(step, _)| *step);
-    Ok(v.into_iter().map(|(_, s)| s).collect())
+/// Seconds of every update call in the learner logs of `out` (every incarnation's; a call
+/// redone after a restart counts once, as its last run), in call order.
+fn update_seconds(out: &Path) -> Result<Vec<f64>> {
+    let mut by_call = std::collections::BTreeMap::new();
+    for log in learner_logs(out) {
+        // A killed incarnation may have logged no call.
+        let calls =
+            rtexpo_log::read_messages::<rtexpo_log::Scalar>(&log, "/learner/update_seconds")
+                .unwrap_or_default();
+        for (_, s) in calls {
+            by_call.insert(s.step, s.value);
+        }
+    }
+    anyhow::ensure!(
+        !by_call.is_empty(),
+        "no update calls logged in {}",
+        out.display()
+    );
+    Ok(by_call.into_values().collect())
+}
+
+/// Finishes the MCAP logs of killed incarnations (`<name>.mcap.part`: everything up to their
+/// last flush) into `<name>.mcap`, so that every log of the run reads as a whole file.
+fn recover_killed_logs(out: &Path, actors: u32) {
+    let names = ["learner".to_string(), "server".to_string()]
+        .into_iter()
+        .chain((0..actors).map(|i| format!("actor{i}")));
+    for name in names {
+        for log in incarnation_logs(out, &name) {
+            let Some(finished) = log.to_str().and_then(|s| s.strip_suffix(".part")) else {
+                continue;
+            };
+            // Into another name first: the recovered file's own `.part` is the input's name.
+            let tmp = PathBuf::from(format!("{finished}.recovered"));
+            let recovered = rtexpo_log::recover(&log, &tmp)
+                .and_then(|r| Ok((r, std::fs::rename(&tmp, finished)?)));
+            match recovered {
+                Ok((r, ())) => {
+                    info!(
+                        log = finished,
+                        messages = r.messages,
+                        "recovered the log of a killed process"
+                    );
+                    let _ = std::fs::remove_file(&log);
+                }
+                Err(e) => {
+                    warn!(log = %log.display(), error = format!("{e:#}"), "log not recovered")
+                }
+            }
+        }
+    }
+}
+
+/// The learner's MCAP logs in `out`, one per incarnation, in start order.
+pub fn learner_logs(out: &Path) -> Vec<PathBuf> {
+    incarnation_logs(out, "learner")
+}
+
+/// `<name>.mcap`, then `<name>-r1.mcap`, `<name>-r2.mcap`, ... while they exist.
+pub fn incarnation_logs(out: &Path, name: &str) -> Vec<PathBuf> {
+    (0..)
+        .map(|n| out.join(log_name(name, n)))
+        .take_while(|p| p.exists() || rtexpo_log::part_path(p).exists())
+        .map(|p| {
+            if p.exists() {
+                p
+            } else {
+                rtexpo_log::part_path(&p)
+            }
+        })
+        .collect()
+}
+
+/// The MCAP log file of incarnation `n` of process `name`.
+fn log_name(name: &str, n: u32) -> String {
+    if n == 0 {
+        format!("{name}.mcap")
+    } else {
+        format!("{name}-r{n}.mcap")
+    }
+}
+
+/// How far a run has come, for a fault injector.
+pub struct RunProgress {
+    pub episodes: u64,
+    pub calls: u64,
+    pub elapsed: Duration,
+}
+
+/// Something that acts on the running processes (`rtexpo fault`).
+pub trait Injector {
+    fn tick(&mut self, progress: &RunProgress, sup: &mut Supervisor) -> Result<()>;
+}
+
+/// No faults.
+pub struct NoFaults;
+impl Injector for NoFaults {
+    fn tick(&mut self, _: &RunProgress, _: &mut Supervisor) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// The command lines of a run's processes, for their first start and every restart.
+struct Launch<'a> {
+    args: &'a Args,
+    out: PathBuf,
+    state: PathBuf,
+    meet: Vec<String>,
+    common: Vec<String>,
+    per_actor: u64,
+    /// Env steps of each actor index so far (its episodes' ends).
+    steps: Vec<u64>,
+    /// Env steps of each actor index before its running incarnation started.
+    offset: Vec<u64>,
+    resuming: bool,
+}
+
+impl Launch<'_> {
+    /// A resumed run: each actor's env steps from its logs' episode ends.
+    fn steps_from_logs(&mut self) -> Result<()> {
+        for i in 0..self.steps.len() {
+            let mut total = 0u64;
+            for log in incarnation_logs(&self.out, &format!("actor{i}")) {
+                let ends = rtexpo_log::read_messages::<rtexpo_log::EpisodeEnd>(
+                    &log,
+                    &format!("/actor{i}/episode"),
+                )
+                .unwrap_or_default();
+                total += ends
+                    .iter()
+                    .filter(|(_, e)| e.episode < u64::MAX / 2)
+                    .map(|(_, e)| e.length as u64)
+                    .sum::<u64>();
+            }
+            self.steps[i] = total.min(self.per_actor);
+        }
+        Ok(())
+    }
+
+    fn log(&self, name: &str, n: u32) -> Vec<String> {
+        // A resumed run's first incarnations write new logs after the old ones.
+        let n = n + if self.resuming {
+            incarnation_logs(&self.out, name).len() as u32
+        } else {
+            0
+        };
+        let path = self.out.join(log_name(name, n));
+        vec!["--log".into(), path.display().to_string()]
+    }
+}
+
+impl Restart for Launch<'_> {
+    fn args(&mut self, process: &str, n: u32) -> Vec<String> {
+        let path = |p: &Path| p.display().to_string();
+        let args = self.args;
+        match process {
+            "learner" => {
+                let mut a = self.common.clone();
+                a.extend(self.log("learner", n));
+                a.extend([
+                    "--checkpoint".into(),
+                    path(&args.checkpoint),
+                    "--demos".into(),
+                    path(&args.demos),
+                    "--seed".into(),
+                    args.seed.to_string(),
+                    "--out".into(),
+                    path(&self.out.join("final")),
+                    "--state-dir".into(),
+                    path(&self.state),
+                ]);
+                if n > 0 || self.resuming {
+                    a.push("--resume".into());
+                }
+                if args.no_noise_filter {
+                    a.push("--no-noise-filter".into());
+                }
+                if let Some(v) = args.faults.fault_corrupt_weights_at {
+                    a.extend(["--fault-corrupt-weights-at".into(), v.to_string()]);
+                }
+                a
+            }
+            "server" => {
+                let mut a = self.meet.clone();
+                a.extend(self.log("server", n));
+                a.extend([
+                    "--checkpoint".into(),
+                    path(&args.checkpoint),
+                    "--seed".into(),
+                    args.seed.to_string(),
+                ]);
+                a
+            }
+            actor => {
+                let i: usize = actor.trim_start_matches("actor").parse().expect("actor<i>");
+                // A restarted actor trains for what is left of its index's budget.
+                self.offset[i] = self.steps[i];
+                let left = self.per_actor.saturating_sub(self.steps[i]).max(1);
+                let mut a = self.common.clone();
+                a.extend(self.log(actor, n));
+                a.extend([
+                    "--index".into(),
+                    i.to_string(),
+                    "--env-steps".into(),
+                    left.to_string(),
+                    "--latency".into(),
+                    args.latency.to_string(),
+                    "--inject-latency-ms".into(),
+                    args.inject_latency_ms.to_string(),
+                    "--inject-jitter".into(),
+                    args.faults.inject_jitter.to_string(),
+                    "--fault-drop-responses".into(),
+                    args.faults.fault_drop_responses.to_string(),
+                    "--summary".into(),
+                    path(&actor_summary(&self.out, i as u32)),
+                ]);
+                if let (Some(step), 0) = (args.faults.fault_nan_obs_at, i) {
+                    a.extend(["--fault-nan-obs-at".into(), step.to_string()]);
+                }
+                for (flag, v) in [
+                    ("--eval-every", args.eval_every.map(|v| v.to_string())),
+                    ("--eval-episodes", args.eval_episodes.map(|v| v.to_string())),
+                    (
+                        "--final-eval-episodes",
+                        args.final_eval_episodes.map(|v| v.to_string()),
+                    ),
+                ] {
+                    if let Some(v) = v {
+                        a.extend([flag.to_string(), v]);
+                    }
+                }
+                a
+            }
+        }
+    }
 }
 
 /// A method that fine-tunes nothing: the pretrained checkpoint in its execution mode under the
@@ -500,7 +754,9 @@ fn run_pretrained(
         evals: vec![row.clone()],
         final_eval: vec![row],
         eval_seed: config.eval.seed,
-        exit_codes: Vec::new(),
+        exits: Vec::new(),
+        supervisor: Vec::new(),
+        learner: None,
         latency: Latency::ChunkDelay,
         injected_latency_ms: 0.0,
         actor_summaries: Vec::new(),

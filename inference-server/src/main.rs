@@ -57,6 +57,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    rtexpo_process::start_heartbeat(&args.ipc, SenderId::server(0));
     let stop = shutdown_flag()?;
     rtexpo_process::realtime::precise_sleeps();
     let dev = device::inference();

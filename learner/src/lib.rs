@@ -4,8 +4,11 @@
 //! The process (`src/main.rs`) feeds it transitions from
 //! the actors and publishes versioned weights.
 
+pub mod ledger;
 pub mod replay;
+pub mod replay_log;
 pub mod sac;
+pub mod store;
 pub mod td;
 pub mod temperature;
 pub mod update;

@@ -9,6 +9,12 @@
 //! actors in chunk-delay mode wait for it at their next episode end (less `rl.sync_slack`
 //! transitions, one update call by default), so the learner stays within about one episode and
 //! one call of the actors and the update-to-data ratio is the configured one.
+//!
+//! Nothing lost, nothing duplicated (ARCHITECTURE.md, "Faults"): every transition carries its
+//! actor incarnation's sequence number; the learner stores each once ([`Store`]), appends it to
+//! the replay log in `--state-dir`, syncs the log and only then acknowledges it
+//! ([`ControlCommand::Ack`]); after every update call it checkpoints its whole training state
+//! atomically. `--resume` continues from both: the same replay, the next weights version.
 
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -17,14 +23,17 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use rtexpo_config::{Trains, Variant};
-use rtexpo_ipc::{ControlCommand, RecordSubscriber, SenderId, names, wait_any};
+use rtexpo_ipc::{ControlCommand, ControlPublisher, RecordSubscriber, SenderId, names, wait_any};
 use rtexpo_learner::replay::Replay;
+use rtexpo_learner::replay_log::ReplayLog;
 use rtexpo_learner::sac::{Sac, SacSettings};
+use rtexpo_learner::store::{Store, Stored};
 use rtexpo_learner::update::{Learner, Update, UpdateStats};
 use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
 use rtexpo_nets::device;
 use rtexpo_nets::normalize::Stats;
+use rtexpo_nets::state::{StateReader, StateWriter, write_atomic};
 use rtexpo_process::{LogArgs, RunArgs, shutdown_flag};
 use rtexpo_rollout::TransitionWire;
 use rtexpo_rollout::episodes::read_episodes;
@@ -62,7 +71,30 @@ struct Args {
     /// Ablation: decode every backup noise seed instead of filtering them with Q_f.
     #[arg(long)]
     no_noise_filter: bool,
+    /// Folder of the durable state: the replay log (synced before a transition is
+    /// acknowledged) and the checkpoint of the whole training state (written after every
+    /// update call). Without it the replay lives in memory and an acknowledgement means
+    /// "received".
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
+    /// Continue from the state in --state-dir (a learner that stopped or was killed): the same
+    /// replay, the same networks and optimizers, the next weights version.
+    #[arg(long, requires = "state_dir")]
+    resume: bool,
+    /// Write the checkpoint at most every this many seconds (0: after every update call).
+    #[arg(long, default_value_t = 0.0)]
+    checkpoint_every_s: f64,
+    /// Fault injection (`rtexpo fault`): publish actor weights damaged from version V to the
+    /// end of that burst of update calls (the actors refuse them and keep their last good
+    /// weights; a burst, because an actor takes only the newest version of one).
+    #[arg(long, value_name = "V")]
+    fault_corrupt_weights_at: Option<u64>,
 }
+
+/// The checkpoint in the state folder, and what the loop adds to the learner's own state.
+const CHECKPOINT: &str = "learner.state";
+const REPLAY_LOG: &str = "replay.log";
+const CHECKPOINT_KIND: &str = "rtexpo learner checkpoint";
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
@@ -70,6 +102,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    rtexpo_process::start_heartbeat(&args.run.ipc, SenderId::learner());
     // Batch work: the actors' control loops and the server's sampling come first; the learner's
     // threads (both cores when free) take what they leave idle.
     if let Err(e) = rtexpo_process::realtime::background_priority() {
@@ -205,6 +238,46 @@ fn run(args: Args) -> Result<()> {
         Trains::Nothing { .. } => unreachable!("checked above: {method} learns"),
     };
 
+    // The durable state: a fresh replay log, or the log and checkpoint of a stopped run.
+    let descriptor = format!("{} {method} {dims:?}", spec.name);
+    let mut skipped = 0u64; // calls due before training started
+    let log = match &args.state_dir {
+        None => None,
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let path = dir.join(REPLAY_LOG);
+            if args.resume && path.exists() {
+                let (log, entries) = ReplayLog::resume(&path, &descriptor)?;
+                Some((log, entries))
+            } else {
+                if args.resume {
+                    warn!(dir = %dir.display(), "nothing to resume in the state folder; starting afresh");
+                }
+                Some((ReplayLog::create(&path, &descriptor)?, Vec::new()))
+            }
+        }
+    };
+    let (log, entries) = match log {
+        Some((l, e)) => (Some(l), e),
+        None => (None, Vec::new()),
+    };
+    let mut store = Store::new(replay, a, log);
+    store.restore(entries);
+    if let (true, Some(dir)) = (args.resume, &args.state_dir) {
+        let path = dir.join(CHECKPOINT);
+        if path.exists() || previous(&path).exists() {
+            skipped = restore_latest(&path, learner.as_mut())?;
+            // burn's device RNG is not in the state: reseeded from the seed and the call count.
+            device::training().seed(args.seed.wrapping_add(learner.calls()));
+            info!(
+                update_calls = learner.calls(),
+                critic_steps = learner.critic_steps(),
+                next_weights_version = learner.calls() + 1,
+                "resumed from the checkpoint"
+            );
+        }
+    }
+
     let ipc = args.run.ipc(SenderId::learner())?;
     let wire = TransitionWire::new(&dims);
     let mut inbox = Inbox {
@@ -215,6 +288,13 @@ fn run(args: Args) -> Result<()> {
     inbox.transitions.expect(inbox.wire.layout.clone());
     let mut control = ipc.control_subscriber()?;
     let mut announce = ipc.control_publisher()?;
+    // This process's incarnation: actors resend what is unacknowledged when it changes.
+    let incarnation = (rtexpo_ipc::now_ns() as u32) | 1;
+    let mut acks = Acks {
+        publisher: ipc.control_publisher_on(names::ACKS)?,
+        incarnation,
+        repeated: Instant::now(),
+    };
     let base_bytes = |l: &dyn Update| -> Result<Vec<u8>> {
         let mut h: CheckpointHeader = header.clone();
         h.version = l.calls() + 1;
@@ -224,17 +304,23 @@ fn run(args: Args) -> Result<()> {
     let first_actor = learner.actor_nets().encode()?;
     let mut base_pub = ipc.weights_publisher(names::BASE_POLICY, first_base.len() * 5 / 4)?;
     let mut actor_pub = ipc.weights_publisher(names::ACTOR_NETS, first_actor.len() * 5 / 4)?;
-    base_pub.publish(1, BASE_FORMAT, &first_base)?;
-    actor_pub.publish(1, WEIGHTS_FORMAT, &first_actor)?;
+    let first_version = learner.calls() + 1;
+    base_pub.publish(first_version, BASE_FORMAT, &first_base)?;
+    actor_pub.publish(first_version, WEIGHTS_FORMAT, &first_actor)?;
+    // What the log holds is acknowledged at once (the actors forget it).
+    acks.send(store.sync()?)?;
 
     let mut log = args
         .run
         .open_log("learner", serde_json::to_string(&config)?)?;
 
     let k = rl.update_every as u64;
-    let mut at_episode_end = 0u64; // online transitions when the last episode ended
-    let mut skipped = 0u64; // calls due before training started
+    // A resumed learner runs the calls its restored episode ends made due, and tells the
+    // actors, before anything new arrives (an actor may be waiting at an episode end).
+    let mut restored_end = store.at_episode_end > 0;
+    let (mut corrupting, mut corrupted) = (false, false);
     let started = Instant::now();
+    let mut last_checkpoint: Option<Instant> = None;
     let mut shutdown = false;
     while !shutdown && !stop.load(Ordering::SeqCst) {
         wait_any(&[&inbox.transitions, &control], Duration::from_millis(100))?;
@@ -246,32 +332,56 @@ fn run(args: Args) -> Result<()> {
             }
         }
         // An episode end makes update calls due (K transitions each).
-        match inbox.drain(&mut replay, &mut log, learner.calls())? {
-            Some(n) => at_episode_end = n,
-            None => continue,
+        let ended = inbox.drain(&mut store, &mut log, learner.calls())?;
+        acks.send(store.sync()?)?;
+        acks.repeat(&store)?;
+        if !(ended || std::mem::take(&mut restored_end)) {
+            continue;
         }
-        let mut due = at_episode_end / k;
-        if replay.online_episodes < rl.start_after_episodes {
+        let mut due = store.at_episode_end / k;
+        if store.replay.online_episodes < rl.start_after_episodes {
             skipped = due;
         }
         while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
-            let stats = learner.update_call(&replay)?;
+            let stats = learner.update_call(&store.replay)?;
+            // Checkpoint before publishing: a version once published is never redone.
+            if let Some(dir) = &args.state_dir {
+                let every = Duration::from_secs_f64(args.checkpoint_every_s);
+                if last_checkpoint.is_none_or(|t| t.elapsed() >= every) {
+                    save_checkpoint(&dir.join(CHECKPOINT), learner.as_ref(), skipped)?;
+                    last_checkpoint = Some(Instant::now());
+                }
+            }
             // Keep the stream's buffer from overflowing while the calls run (an actor may be
             // one episode ahead); an episode that ended meanwhile makes its calls due too.
-            if let Some(n) = inbox.drain(&mut replay, &mut log, learner.calls())? {
-                at_episode_end = n;
-                due = at_episode_end / k;
+            if inbox.drain(&mut store, &mut log, learner.calls())? {
+                due = store.at_episode_end / k;
             }
+            acks.send(store.sync()?)?;
             let version = learner.calls() + 1;
             base_pub.publish(version, BASE_FORMAT, &base_bytes(learner.as_ref())?)?;
-            actor_pub.publish(version, WEIGHTS_FORMAT, &learner.actor_nets().encode()?)?;
+            let mut nets = learner.actor_nets().encode()?;
+            if !corrupted && args.fault_corrupt_weights_at.is_some_and(|v| version >= v) {
+                corrupting = true;
+            }
+            if corrupting {
+                // This version reaches the actors damaged (they keep the last good one).
+                let mid = nets.len() / 2;
+                nets[mid..mid + 64].iter_mut().for_each(|b| *b ^= 0x5A);
+                warn!(
+                    version,
+                    "fault injection: publishing corrupted actor weights"
+                );
+            }
+            actor_pub.publish(version, WEIGHTS_FORMAT, &nets)?;
             if let Some(log) = &mut log {
-                log_update(log, &stats, learner.calls(), &replay)?;
+                log_update(log, &stats, learner.calls(), &store.replay)?;
                 log.flush()?;
             }
             while let Some(m) = control.try_recv().unwrap_or(None) {
                 shutdown |= m.command() == Some(ControlCommand::Shutdown);
             }
+            let replay = &store.replay;
             info!(
                 call = learner.calls(),
                 critic_steps = learner.critic_steps(),
@@ -291,33 +401,43 @@ fn run(args: Args) -> Result<()> {
                 "update call done"
             );
         }
+        // The fault lasts to the end of the burst of calls it started in (an actor takes the
+        // newest version of a burst).
+        corrupted |= std::mem::take(&mut corrupting);
         let accounted = if learner.calls() + skipped >= due {
-            at_episode_end
+            store.at_episode_end
         } else {
             (learner.calls() + skipped) * k
         };
-        announce.send(
+        announce.send_with_arg(
             ControlCommand::Progress,
             accounted,
             learner.calls() as f64,
             0,
             learner.calls() + 1,
+            incarnation as u64,
         )?;
     }
     // The final count, for whoever launched the run.
-    let _ = announce.send(
+    let _ = announce.send_with_arg(
         ControlCommand::Progress,
-        at_episode_end,
+        store.at_episode_end,
         learner.calls() as f64,
         0,
         learner.calls() + 1,
+        incarnation as u64,
     );
+    let replay = &store.replay;
     info!(
         update_calls = learner.calls(),
         online_transitions = replay.online_len(),
         reward_windows = replay.online_windows(),
+        transitions_stored = store.ledger.stored(),
+        duplicates_dropped = store.ledger.duplicates(),
+        missing_in_gaps = store.ledger.gaps(),
+        departed_episodes = store.departed,
         malformed_dropped = inbox.bad,
-        lost_to_full_buffer = inbox.transitions.lost(),
+        overwritten_in_stream = inbox.transitions.lost(),
         seconds = format!("{:.0}", started.elapsed().as_secs_f64()),
         "stopping"
     );
@@ -325,13 +445,100 @@ fn run(args: Args) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         std::fs::write(dir.join("base.ckpt"), base_bytes(learner.as_ref())?)?;
         std::fs::write(dir.join("actor.nets"), learner.actor_nets().encode()?)?;
+        let counts = serde_json::json!({
+            "update_calls": learner.calls(),
+            "online_transitions": replay.online_len(),
+            "transitions_stored": store.ledger.stored(),
+            "duplicates_dropped": store.ledger.duplicates(),
+            "missing_in_gaps": store.ledger.gaps(),
+            "departed_episodes": store.departed,
+            "malformed_dropped": inbox.bad,
+            "episodes": replay.online_episodes,
+        });
+        std::fs::write(dir.join("learner-counts.json"), counts.to_string())?;
     }
     if let Some(log) = log {
         log.finish()?;
     }
     // Keep the publishers until here: a sample whose publisher is gone may be lost.
-    drop((announce, base_pub, actor_pub));
+    drop((announce, acks, base_pub, actor_pub));
     Ok(())
+}
+
+/// Writes the whole training state and the loop's counters to `path` atomically; the one
+/// before stays as `<path>.prev` (the fallback should this one be unreadable).
+fn save_checkpoint(path: &std::path::Path, learner: &dyn Update, skipped: u64) -> Result<()> {
+    let mut w = StateWriter::new(CHECKPOINT_KIND);
+    w.bytes("learner", learner.save_state()?);
+    w.u64s("loop", &[skipped]);
+    if path.exists() {
+        std::fs::rename(path, previous(path))?;
+    }
+    write_atomic(path, &w.finish())
+}
+
+fn previous(path: &std::path::Path) -> PathBuf {
+    path.with_extension("state.prev")
+}
+
+/// [`restore_checkpoint`] of `path`, else of the one before it (a damaged checkpoint is said
+/// in one line; the learner resumes one update call further back).
+fn restore_latest(path: &std::path::Path, learner: &mut dyn Update) -> Result<u64> {
+    match restore_checkpoint(path, learner) {
+        Ok(skipped) => Ok(skipped),
+        Err(e) if previous(path).exists() => {
+            warn!(
+                checkpoint = %path.display(),
+                error = format!("{e:#}"),
+                "checkpoint unreadable; resuming from the one before it"
+            );
+            restore_checkpoint(&previous(path), learner)
+                .with_context(|| format!("checkpoint {}", previous(path).display()))
+        }
+        Err(e) => Err(e.context(format!("checkpoint {}", path.display()))),
+    }
+}
+
+/// Restores what [`save_checkpoint`] wrote; returns the skipped calls.
+fn restore_checkpoint(path: &std::path::Path, learner: &mut dyn Update) -> Result<u64> {
+    let bytes = std::fs::read(path)?;
+    let r = StateReader::parse(&bytes, CHECKPOINT_KIND)?;
+    learner.restore_state(r.bytes("learner")?)?;
+    let [skipped] = r.u64s("loop")?;
+    Ok(skipped)
+}
+
+/// Acknowledgements of durably stored transitions, to the actors.
+struct Acks {
+    publisher: ControlPublisher,
+    incarnation: u32,
+    repeated: Instant,
+}
+
+impl Acks {
+    fn send(&mut self, due: Vec<((u32, u32), u64)>) -> Result<()> {
+        for ((actor, actor_incarnation), upto) in due {
+            self.publisher.send_with_arg(
+                ControlCommand::Ack,
+                upto,
+                self.incarnation as f64,
+                actor,
+                0,
+                actor_incarnation as u64,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Every second, every acknowledgement again (an actor that missed one, or a learner
+    /// that resumed, tells the actors where they stand).
+    fn repeat(&mut self, store: &Store) -> Result<()> {
+        if self.repeated.elapsed() >= Duration::from_secs(1) {
+            self.repeated = Instant::now();
+            self.send(store.ledger.acks())?;
+        }
+        Ok(())
+    }
 }
 
 /// The transition stream as the learner reads it.
@@ -343,29 +550,36 @@ struct Inbox {
 }
 
 impl Inbox {
-    /// Moves every waiting transition into the replay (a malformed one is counted and
-    /// dropped); returns the online transition count at the last episode end among them, if
-    /// any. `calls`: update calls done (for the policy lag).
+    /// Stores every waiting transition (a malformed one is counted and dropped, a resend of
+    /// one held already too); true if one of them ended an episode. `calls`: update calls
+    /// done (for the policy lag).
     fn drain(
         &mut self,
-        replay: &mut Replay,
+        store: &mut Store,
         log: &mut Option<ScalarLog>,
         calls: u64,
-    ) -> Result<Option<u64>> {
+    ) -> Result<bool> {
         let a = self.wire.action_dim;
-        let mut ended = None;
+        let mut ended = false;
         loop {
             // Decoded in place, straight from the sample into the replay's transition.
             let wire = &self.wire;
-            match self.transitions.try_recv_with(|r| wire.decode(r, a)) {
-                Ok(Some(decoded)) => match decoded {
+            match self
+                .transitions
+                .try_recv_with(|r| (r.header.msg.seq, wire.decode(r, a)))
+            {
+                Ok(Some((seq, decoded))) => match decoded {
                     Ok(t) => {
                         let lag = calls + 1 - t.policy_version.min(calls + 1);
-                        if let Some(log) = log {
-                            log.scalar("policy_lag", lag as f64, replay.online_len() as u64)?;
+                        match store.admit(seq, t)? {
+                            // A resend of one held already (the ledger counts it).
+                            Stored::Duplicate => continue,
+                            Stored::EndedEpisode => ended = true,
+                            Stored::Kept => {}
                         }
-                        if replay.add_online(t, a).is_some() {
-                            ended = Some(replay.online_len() as u64);
+                        if let Some(log) = log {
+                            let n = store.replay.online_len() as u64;
+                            log.scalar("policy_lag", lag as f64, n)?;
                         }
                     }
                     Err(e) => {

@@ -21,8 +21,8 @@ pub struct Replay {
     online_pool: Vec<usize>,
     /// Finished episodes BC learns from: transition indices in chunk order.
     bc_episodes: Vec<Vec<usize>>,
-    /// Online episodes still running, by (actor, episode).
-    open: HashMap<(u32, u64), Vec<usize>>,
+    /// Online episodes still running, by (actor, incarnation, episode).
+    open: HashMap<(u32, u32, u64), Vec<usize>>,
     exec_horizon: usize,
     success_only: bool,
     /// Reward windows among the online pool (not counted as online transitions).
@@ -105,7 +105,7 @@ impl Replay {
             self.all.push(t);
             return None;
         }
-        let key = (t.actor, t.episode);
+        let key = (t.actor, t.incarnation, t.episode);
         let end = t.terminated || t.truncated;
         let success = t.success;
         if self.trainable(&t, action_dim) {
@@ -123,6 +123,32 @@ impl Replay {
             self.bc_episodes.push(episode);
         }
         Some(success)
+    }
+
+    /// Closes every open episode of actor `actor` from an incarnation other than `current`
+    /// (a process that died mid-episode and was replaced) as truncated: it counts as an
+    /// unsuccessful episode and, like any truncated window, its last transition bootstraps.
+    /// Returns how many were closed.
+    pub fn close_departed(&mut self, actor: u32, current: u32) -> usize {
+        let gone: Vec<_> = self
+            .open
+            .keys()
+            .filter(|(a, inc, _)| *a == actor && *inc != current)
+            .copied()
+            .collect();
+        for key in &gone {
+            let episode = self.open.remove(key).unwrap_or_default();
+            self.online_episodes += 1;
+            if !self.success_only {
+                self.bc_episodes.push(episode);
+            }
+        }
+        gone.len()
+    }
+
+    /// Episodes still open (their last window not received yet).
+    pub fn open_episodes(&self) -> usize {
+        self.open.len()
     }
 
     /// `count` disjoint minibatches of `batch` indices for the critic steps of one update

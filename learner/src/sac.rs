@@ -34,6 +34,7 @@ use rand_distr::StandardNormal;
 use rtexpo_config::RlConfig;
 use rtexpo_nets::critic::CriticEnsemble;
 use rtexpo_nets::edit::EditPolicy;
+use rtexpo_nets::state::{StateReader, StateWriter};
 use rtexpo_nets::{BasePolicy, device};
 use rtexpo_select::actor_nets::ActorNetsHeader;
 use rtexpo_select::{ActorNets, AgentDims, InputNorm, sample_pair};
@@ -271,6 +272,9 @@ impl Sac {
     }
 }
 
+/// What [`Sac`]'s training state is called in its bytes.
+const STATE_KIND: &str = "sac learner";
+
 impl Update for Sac {
     fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
         let start = Instant::now();
@@ -328,5 +332,29 @@ impl Update for Sac {
 
     fn critic_steps(&self) -> u64 {
         self.critic_steps
+    }
+    fn save_state(&self) -> Result<Vec<u8>> {
+        let mut w = StateWriter::new(STATE_KIND);
+        w.module("critic", &self.critic)?;
+        w.module("target", &self.target)?;
+        w.module("policy", &self.policy)?;
+        w.optimizer("critic_opt", &self.critic_opt)?;
+        w.optimizer("policy_opt", &self.policy_opt)?;
+        self.temperature.save(&mut w, "temperature");
+        w.rng("rng", &self.rng);
+        w.u64s("counters", &[self.calls, self.critic_steps]);
+        Ok(w.finish())
+    }
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let r = StateReader::parse(bytes, STATE_KIND)?;
+        self.critic = r.module("critic", self.critic.clone())?;
+        self.target = r.module("target", self.target.clone())?;
+        self.policy = r.module("policy", self.policy.clone())?;
+        self.critic_opt = r.optimizer("critic_opt", self.critic_opt.clone())?;
+        self.policy_opt = r.optimizer("policy_opt", self.policy_opt.clone())?;
+        self.temperature.restore(&r, "temperature")?;
+        self.rng = r.rng("rng")?;
+        [self.calls, self.critic_steps] = r.u64s("counters")?;
+        Ok(())
     }
 }

@@ -9,6 +9,8 @@
 //! log-density of the policy's `[-1, 1]^D` output ([`unit_log_prob`]), before the scale beta
 //! (paper appendix, "Detailed Training Settings").
 
+use rtexpo_nets::state::{StateReader, StateWriter};
+
 /// Adam on one scalar (the log temperature).
 #[derive(Debug, Default, Clone)]
 pub struct ScalarAdam {
@@ -76,6 +78,30 @@ impl Temperature {
 
     /// One Adam step of `log alpha` at learning rate `lr` on the batch mean `log_pi_unit`
     /// ([`unit_log_prob`]).
+    /// Saves log alpha and its Adam state as section `name`.
+    pub fn save(&self, w: &mut StateWriter, name: &str) {
+        w.floats(name, &[self.log_alpha]);
+        let o = &self.opt;
+        w.u64s(
+            &format!("{name}.adam"),
+            &[o.m.to_bits(), o.v.to_bits(), o.t as u64],
+        );
+    }
+
+    /// Restores what [`Self::save`] wrote.
+    pub fn restore(&mut self, r: &StateReader, name: &str) -> anyhow::Result<()> {
+        let mut la = [0.0];
+        r.floats_into(name, &mut la)?;
+        let [m, v, t] = r.u64s(&format!("{name}.adam"))?;
+        self.log_alpha = la[0];
+        self.opt = ScalarAdam {
+            m: f64::from_bits(m),
+            v: f64::from_bits(v),
+            t: t as i32,
+        };
+        Ok(())
+    }
+
     pub fn step(&mut self, log_pi_unit: f32, target_entropy: f32, lr: f64) {
         let grad = Self::gradient(log_pi_unit, target_entropy);
         self.log_alpha = self.opt.step(self.log_alpha, grad, lr);

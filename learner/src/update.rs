@@ -53,6 +53,7 @@ use rtexpo_nets::edit::{EditPolicy, std_at_log_prob};
 use rtexpo_nets::edit_fused::FusedEdit;
 use rtexpo_nets::ensemble::{self, Ensemble};
 use rtexpo_nets::flow_train::FlowTrainer;
+use rtexpo_nets::state::{StateReader, StateWriter};
 use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, device};
 use rtexpo_select::actor_nets::ActorNetsHeader;
 use rtexpo_select::edit_select::Scorer;
@@ -98,6 +99,13 @@ pub trait Update {
     fn base(&self) -> &BasePolicy;
     fn calls(&self) -> u64;
     fn critic_steps(&self) -> u64;
+    /// The whole training state as bytes: every network and target, every optimizer's
+    /// moments, the temperature, the minibatch RNG and the counters.
+    fn save_state(&self) -> Result<Vec<u8>>;
+    /// Restores what [`Update::save_state`] wrote (into a learner made with the same
+    /// settings and sizes). burn's device RNG (the edit policy's sampling noise) is not part of
+    /// it: the caller reseeds it.
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<()>;
 }
 
 /// Learner state: every network, optimizer and the update counters.
@@ -615,7 +623,48 @@ impl Update for Learner {
     fn critic_steps(&self) -> u64 {
         self.critic_steps
     }
+    fn save_state(&self) -> Result<Vec<u8>> {
+        let mut w = StateWriter::new(STATE_KIND);
+        w.module("base", self.base.model())?;
+        self.base_trainer.save(&mut w, "base_trainer");
+        self.critic.save(&mut w, "critic");
+        self.target.critic.save(&mut w, "target");
+        self.filter.save(&mut w, "filter");
+        self.critic_opt.save(&mut w, "critic_opt");
+        self.filter_opt.save(&mut w, "filter_opt");
+        w.module("edit", &self.edit)?;
+        w.optimizer("edit_opt", &self.edit_opt)?;
+        self.temperature.save(&mut w, "temperature");
+        w.rng("rng", &self.rng);
+        w.u64s("counters", &[self.calls, self.critic_steps]);
+        Ok(w.finish())
+    }
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let r = StateReader::parse(bytes, STATE_KIND)?;
+        self.base
+            .set_model(r.module("base", self.base.model().clone())?);
+        self.base_trainer.restore(&r, "base_trainer")?;
+        // The live copy shares the deployed copy's parameter ids (Polyak pairs by id).
+        self.live = self.base.clone();
+        let live = self.base_trainer.write_to(self.live.model().clone());
+        self.live.set_model(live);
+        self.critic.restore(&r, "critic")?;
+        self.target.critic.restore(&r, "target")?;
+        self.filter.restore(&r, "filter")?;
+        self.critic_opt.restore(&r, "critic_opt")?;
+        self.filter_opt.restore(&r, "filter_opt")?;
+        self.edit = r.module("edit", self.edit.clone())?;
+        self.fused_edit = FusedEdit::from_burn(&self.edit.valid());
+        self.edit_opt = r.optimizer("edit_opt", self.edit_opt.clone())?;
+        self.temperature.restore(&r, "temperature")?;
+        self.rng = r.rng("rng")?;
+        [self.calls, self.critic_steps] = r.u64s("counters")?;
+        Ok(())
+    }
 }
+
+/// What [`Learner`]'s training state is called in its bytes.
+const STATE_KIND: &str = "rt-expo-ft learner";
 
 /// One Adam step of every ensemble member onto the same targets `y` (`L = sum_j mean (Q_j(x) -
 /// y)^2`); returns the stepped ensemble, the loss and the mean Q before the step.
@@ -705,6 +754,10 @@ mod tests {
 
     /// A learner with a tiny freshly initialized base policy and identity normalizations.
     fn learner(cfg: RlConfig, variant: Variant) -> Learner {
+        seeded_learner(cfg, variant, 7)
+    }
+
+    fn seeded_learner(cfg: RlConfig, variant: Variant, seed: u64) -> Learner {
         let d = dims();
         let mut flow = FlowConfig::new(d.policy_obs_dim, d.action_dim, d.horizon);
         (flow.channel_dim, flow.channel_hidden_dim) = (8, 8);
@@ -719,7 +772,7 @@ mod tests {
             action: Stats::identity(d.action_dim),
             action_half_range: None,
         };
-        Learner::new(cfg, d, input, base, &[1.0], vec![], 7)
+        Learner::new(cfg, d, input, base, &[1.0], vec![], seed)
             .expect("a tiny learner")
             .with_variant(variant)
     }
@@ -874,6 +927,61 @@ mod tests {
         let a = l.t2(m.a_base, w, &l.train);
         let (mu, _) = l.edit.distribution(s, a);
         mu.tanh().mean().into_scalar::<f32>()
+    }
+
+    #[test]
+    fn a_restored_learner_goes_on_exactly_as_the_one_it_saved() {
+        let r = replay();
+        let cfg = config();
+        let mut a = seeded_learner(cfg.clone(), Variant::default(), 7);
+        a.update_call(&r).unwrap();
+        let state = a.save_state().unwrap();
+        let mut b = seeded_learner(cfg, Variant::default(), 8);
+        assert_ne!(b.critic.params(), a.critic.params(), "another start");
+        b.restore_state(&state).unwrap();
+        assert_eq!(b.calls, 1);
+        for l in [&mut a, &mut b] {
+            l.update_call(&r).unwrap();
+        }
+        assert_eq!(a.critic.params(), b.critic.params(), "critic");
+        assert_eq!(a.target.critic.params(), b.target.critic.params(), "target");
+        assert_eq!(a.filter.params(), b.filter.params(), "filter");
+        assert_eq!(a.alpha(), b.alpha(), "temperature");
+        assert_eq!(mean_edit(&a, &r), mean_edit(&b, &r), "edit policy");
+        let (sa, sb) = (a.save_state().unwrap(), b.save_state().unwrap());
+        let (ra, rb) = (
+            StateReader::parse(&sa, STATE_KIND).unwrap(),
+            StateReader::parse(&sb, STATE_KIND).unwrap(),
+        );
+        // burn writes an optimizer's moments in hash-map order, so those bytes may differ in
+        // order; the moments are keyed by parameter id, and the restored edit policy has the
+        // saved ids, so the restored moments are the ones its steps use (the edit policies
+        // stay equal below, step after step; fresh moments would take another first step).
+        assert_eq!(
+            ra.differing(&rb)
+                .into_iter()
+                .filter(|s| s != "edit_opt")
+                .collect::<Vec<_>>(),
+            Vec::<String>::new(),
+            "every other section of the state, Adam moments and RNG included"
+        );
+        assert_eq!(
+            burn::module::list_param_ids(&a.edit),
+            burn::module::list_param_ids(&b.edit)
+        );
+        for l in [&mut a, &mut b] {
+            for _ in 0..3 {
+                l.update_call(&r).unwrap();
+            }
+        }
+        assert_eq!(
+            mean_edit(&a, &r),
+            mean_edit(&b, &r),
+            "edit policy, 3 calls on"
+        );
+        let garbage = b"RTXSTATE and then nothing";
+        let err = b.restore_state(garbage).unwrap_err().to_string();
+        assert!(err.contains("checksum"), "{err}");
     }
 
     #[test]

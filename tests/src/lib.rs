@@ -202,3 +202,22 @@ pub fn assert_logs_agree(files: &[&Path]) {
         );
     }
 }
+
+/// A tiny config with 2 final-evaluation episodes, its demos and pretrained checkpoint in `dir`:
+/// `(config, demos, checkpoint, run folder)` paths for `rtexpo train`.
+pub fn launcher_inputs(dir: &Scratch) -> (String, String, String, String) {
+    let cfg = dir.path("tiny.toml");
+    let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
+    std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
+    let (cfg, demos, ckpt, out) = (
+        cfg.to_str().unwrap().to_string(),
+        dir.path("demos.mcap").to_str().unwrap().to_string(),
+        dir.path("p.ckpt").to_str().unwrap().to_string(),
+        dir.path("run").to_str().unwrap().to_string(),
+    );
+    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
+    ok(rtexpo(&[
+        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
+    ]));
+    (cfg, demos, ckpt, out)
+}

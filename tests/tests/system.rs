@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 use rtexpo_log::Scalar;
-use rtexpo_tests::{FAST_RL, SMALL, Scratch, bin, ok, rtexpo};
+use rtexpo_tests::{FAST_RL, SMALL, Scratch, bin, launcher_inputs, ok, rtexpo};
 
 fn spawn(name: &str, args: &[String], dir: &Scratch) -> Child {
     let err = std::fs::File::create(dir.path(&format!("{name}.stderr"))).unwrap();
@@ -244,34 +244,12 @@ fn three_processes_train_and_exit_cleanly_on_sigint() {
     assert!(left.is_empty(), "left behind: {left:?}");
 }
 
-/// A tiny config with 2 final-evaluation episodes, its demos and pretrained checkpoint in `dir`:
-/// `(config, demos, checkpoint, run folder)` paths for `rtexpo train`.
-fn launcher_inputs(dir: &Scratch) -> (String, String, String, String) {
-    let cfg = dir.path("tiny.toml");
-    let rl = FAST_RL.replace("final_eval_episodes = 0", "final_eval_episodes = 2");
-    std::fs::write(&cfg, format!("{SMALL}{rl}")).unwrap();
-    let (cfg, demos, ckpt, out) = (
-        cfg.to_str().unwrap().to_string(),
-        dir.path("demos.mcap").to_str().unwrap().to_string(),
-        dir.path("p.ckpt").to_str().unwrap().to_string(),
-        dir.path("run").to_str().unwrap().to_string(),
-    );
-    ok(rtexpo(&["demos", "--out", &demos, "--config", &cfg]));
-    ok(rtexpo(&[
-        "pretrain", "--demos", &demos, "--out", &ckpt, "--config", &cfg,
-    ]));
-    (cfg, demos, ckpt, out)
-}
-
-/// Every process of the run in summary `s` exited 0.
+/// Every process of the run in summary `s` exited 0, once.
 fn assert_clean_exits(s: &serde_json::Value) {
-    for (name, code) in s["exit_codes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| (c[0].clone(), c[1].clone()))
-    {
-        assert_eq!(code, 0, "{name} exit code");
+    let exits = s["exits"].as_array().unwrap();
+    assert_eq!(exits.len(), 3, "learner, server, actor: {s}");
+    for e in exits {
+        assert_eq!(e["code"], 0, "{e}");
     }
 }
 

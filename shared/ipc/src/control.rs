@@ -3,6 +3,11 @@
 //! Service `rtexpo/<ns>/control`: pub-sub of the fixed-size [`ControlMsg`], every process may
 //! publish and subscribe, subscribers buffer `Limits::control_buffer` messages. No history: a
 //! process that starts later does not see an old shutdown.
+//!
+//! The same message travels on two more topics, so that their traffic never pushes a shutdown
+//! out of a control buffer: [`names::ACKS`] (the learner's acknowledgements of stored
+//! transitions, read by actors) and [`names::HEARTBEAT`] (every process's heartbeat, read by the
+//! supervisor).
 
 use std::time::Duration;
 
@@ -38,6 +43,15 @@ pub enum ControlCommand {
     /// An actor has used its env-step budget and finished its final evaluation: `count` = its
     /// env steps.
     ActorDone = 7,
+    /// The learner has stored transitions durably (on disk, synced): `flags` = the actor
+    /// index, `arg` = the actor's incarnation, `count` = the highest sequence number up to
+    /// which every transition of that incarnation is stored; `value` = the learner's own
+    /// incarnation (an actor resends what is unacknowledged when it changes). Topic
+    /// [`names::ACKS`].
+    Ack = 8,
+    /// A process is alive: `count` = beats so far, `arg` = its process id. Topic
+    /// [`names::HEARTBEAT`].
+    Heartbeat = 9,
 }
 
 impl ControlCommand {
@@ -49,12 +63,14 @@ impl ControlCommand {
             5 => Self::Progress,
             6 => Self::Eval,
             7 => Self::ActorDone,
+            8 => Self::Ack,
+            9 => Self::Heartbeat,
             _ => return None,
         })
     }
 }
 
-/// One control message (64 bytes).
+/// One control message (72 bytes).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("rtexpo::ControlMsg")]
 #[repr(C)]
@@ -70,9 +86,11 @@ pub struct ControlMsg {
     pub count: u64,
     /// Command-specific value (EpisodeEnd: return).
     pub value: f64,
+    /// Command-specific second count (Ack: the actor's incarnation; Heartbeat: the pid).
+    pub arg: u64,
 }
 
-const _: () = assert!(std::mem::size_of::<ControlMsg>() == 64);
+const _: () = assert!(std::mem::size_of::<ControlMsg>() == 72);
 
 impl ControlMsg {
     /// The command, `None` if unknown.
@@ -87,8 +105,8 @@ impl ControlMsg {
 
 type Factory = PsFactory<Svc, ControlMsg, ()>;
 
-fn open_control(ipc: &Ipc) -> Result<(Factory, EventFactory<Svc>, String), IpcError> {
-    let full = ipc.service_name(names::CONTROL);
+fn open_control(ipc: &Ipc, topic: &str) -> Result<(Factory, EventFactory<Svc>, String), IpcError> {
+    let full = ipc.service_name(topic);
     let name = ipc.iox_name(&full)?;
     let l = ipc.limits();
     let f = retry_in_flux(|| {
@@ -130,6 +148,19 @@ impl ControlPublisher {
         flags: u32,
         policy_version: u64,
     ) -> Result<u64, IpcError> {
+        self.send_with_arg(command, count, value, flags, policy_version, 0)
+    }
+
+    /// [`Self::send`] with the second count [`ControlMsg::arg`].
+    pub fn send_with_arg(
+        &mut self,
+        command: ControlCommand,
+        count: u64,
+        value: f64,
+        flags: u32,
+        policy_version: u64,
+        arg: u64,
+    ) -> Result<u64, IpcError> {
         self.seq += 1;
         let m = ControlMsg {
             msg: MsgHeader::new(MsgKind::Control, self.sender, self.seq, policy_version),
@@ -137,6 +168,7 @@ impl ControlPublisher {
             flags,
             count,
             value,
+            arg,
         };
         self.send_raw(m)?;
         Ok(self.seq)
@@ -216,7 +248,13 @@ impl Wakeable for ControlSubscriber {
 impl Ipc {
     /// A control publisher.
     pub fn control_publisher(&self) -> Result<ControlPublisher, IpcError> {
-        let (f, ev, full) = open_control(self)?;
+        self.control_publisher_on(names::CONTROL)
+    }
+
+    /// A publisher of control messages on `topic` ([`names::CONTROL`], [`names::ACKS`] or
+    /// [`names::HEARTBEAT`]).
+    pub fn control_publisher_on(&self, topic: &str) -> Result<ControlPublisher, IpcError> {
+        let (f, ev, full) = open_control(self, topic)?;
         let publisher = f
             .publisher_builder()
             .max_loaned_samples(1)
@@ -235,7 +273,12 @@ impl Ipc {
 
     /// A control subscriber.
     pub fn control_subscriber(&self) -> Result<ControlSubscriber, IpcError> {
-        let (f, ev, full) = open_control(self)?;
+        self.control_subscriber_on(names::CONTROL)
+    }
+
+    /// A subscriber of control messages on `topic` (see [`Self::control_publisher_on`]).
+    pub fn control_subscriber_on(&self, topic: &str) -> Result<ControlSubscriber, IpcError> {
+        let (f, ev, full) = open_control(self, topic)?;
         let subscriber = f
             .subscriber_builder()
             .buffer_size(self.limits().control_buffer)

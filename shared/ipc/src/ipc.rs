@@ -51,6 +51,10 @@ pub mod names {
     pub const ACTOR_NETS: &str = "actor";
     /// Pub-sub control messages (shutdown, episode ends).
     pub const CONTROL: &str = "control";
+    /// Pub-sub acknowledgements of stored transitions (learner -> actors), control-shaped.
+    pub const ACKS: &str = "acks";
+    /// Pub-sub heartbeats (every process -> the supervisor), control-shaped.
+    pub const HEARTBEAT: &str = "heartbeat";
 }
 
 /// The IPC context of one thread: an iceoryx2 node in an isolated domain

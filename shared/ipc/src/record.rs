@@ -47,8 +47,10 @@ pub struct RecordHeader {
     pub step: u64,
     /// Sender-defined flags (e.g. terminal, success).
     pub flags: u32,
-    /// Reserved, 0.
-    pub reserved: u32,
+    /// The sending process's incarnation (chosen at its start): with the sender id it names
+    /// one sequence of `msg.seq` numbers, so a restarted actor's records never collide with
+    /// its predecessor's.
+    pub incarnation: u32,
 }
 
 const _: () = assert!(std::mem::size_of::<RecordHeader>() == 136);
@@ -264,20 +266,69 @@ pub struct RecordPublisher {
     notifier: Notifier<Svc>,
     _factories: (Factory, EventFactory<Svc>),
     sender: SenderId,
+    incarnation: u32,
     seq: u64,
     max_floats: usize,
     service: String,
 }
 
 impl RecordPublisher {
+    /// Stamps every record with `incarnation` ([`RecordHeader::incarnation`]).
+    pub fn with_incarnation(mut self, incarnation: u32) -> Self {
+        self.incarnation = incarnation;
+        self
+    }
+
+    /// Records published so far (the last sequence number given; resends not counted).
+    pub fn sent(&self) -> u64 {
+        self.seq
+    }
+
+    /// The incarnation stamped into every record.
+    pub fn incarnation(&self) -> u32 {
+        self.incarnation
+    }
+
     /// Publishes one record of `layout` made of `segments` (one slice per layout segment);
-    /// returns its sequence number. Checks the layout, lengths and finiteness first.
+    /// returns its sequence number (the next of this publisher's). Checks the layout, lengths
+    /// and finiteness first.
     pub fn publish(
         &mut self,
         layout: &RecordLayout,
         meta: &RecordMeta,
         segments: &[&[f32]],
     ) -> Result<u64, IpcError> {
+        let seq = self.seq + 1;
+        self.publish_as(layout, meta, segments, seq)?;
+        self.seq = seq;
+        Ok(seq)
+    }
+
+    /// Publishes a record again under the sequence number it was first sent with (a resend
+    /// of a record the receiver has not acknowledged).
+    pub fn republish(
+        &mut self,
+        layout: &RecordLayout,
+        meta: &RecordMeta,
+        segments: &[&[f32]],
+        seq: u64,
+    ) -> Result<(), IpcError> {
+        if seq == 0 || seq > self.seq {
+            return Err(IpcError::Limit(format!(
+                "resend of sequence number {seq}: only 1..={} were sent",
+                self.seq
+            )));
+        }
+        self.publish_as(layout, meta, segments, seq)
+    }
+
+    fn publish_as(
+        &mut self,
+        layout: &RecordLayout,
+        meta: &RecordMeta,
+        segments: &[&[f32]],
+        seq: u64,
+    ) -> Result<(), IpcError> {
         let lens: Vec<usize> = segments.iter().map(|s| s.len()).collect();
         layout.check_lens(&lens).map_err(IpcError::Limit)?;
         if segments.len() > MAX_SEGMENTS {
@@ -301,23 +352,21 @@ impl RecordPublisher {
                 )));
             }
         }
-        self.seq += 1;
         let mut segment_lens = [0u32; MAX_SEGMENTS];
         for (d, &l) in segment_lens.iter_mut().zip(&lens) {
             *d = l as u32;
         }
         let header = RecordHeader {
-            msg: MsgHeader::new(MsgKind::Record, self.sender, self.seq, meta.policy_version),
+            msg: MsgHeader::new(MsgKind::Record, self.sender, seq, meta.policy_version),
             layout: layout.id,
             n_segments: segments.len() as u32,
             segment_lens,
             episode: meta.episode,
             step: meta.step,
             flags: meta.flags,
-            reserved: 0,
+            incarnation: self.incarnation,
         };
-        self.send_raw(header, segments)?;
-        Ok(self.seq)
+        self.send_raw(header, segments)
     }
 
     /// Sends `header` and the concatenated `parts` unchecked: for tests of malformed records.
@@ -347,7 +396,8 @@ pub struct RecordSubscriber {
     listener: Listener<Svc>,
     _factories: (Factory, EventFactory<Svc>),
     layouts: HashMap<u32, RecordLayout>,
-    last_seq: HashMap<u64, u64>,
+    /// Highest sequence number seen per (sender, incarnation).
+    last_seq: HashMap<(u64, u32), u64>,
     lost: u64,
     max_floats: usize,
     service: String,
@@ -360,8 +410,9 @@ impl RecordSubscriber {
         self.layouts.insert(layout.id, layout);
     }
 
-    /// Records lost so far (sequence gaps per sender, e.g. overwritten because the buffer was
-    /// full).
+    /// Records missing so far: forward sequence gaps per (sender, incarnation), e.g. records
+    /// overwritten because the buffer was full. A resend that fills a gap does not reduce it:
+    /// the receiver's own ledger knows what it finally holds.
     pub fn lost(&self) -> u64 {
         self.lost
     }
@@ -405,10 +456,13 @@ impl RecordSubscriber {
         };
         let h = *sample.user_header();
         self.validate(&h, sample.payload())?;
-        if let Some(last) = self.last_seq.insert(h.msg.sender, h.msg.seq)
-            && h.msg.seq > last + 1
-        {
-            self.lost += h.msg.seq - last - 1;
+        let last = self
+            .last_seq
+            .entry((h.msg.sender, h.incarnation))
+            .or_insert(0);
+        if h.msg.seq > *last {
+            self.lost += h.msg.seq - *last - 1;
+            *last = h.msg.seq;
         }
         Ok(Some(read(RecordRef {
             header: &h,
@@ -505,6 +559,7 @@ impl Ipc {
             notifier,
             _factories: (f, ev),
             sender: self.sender(),
+            incarnation: 0,
             seq: 0,
             max_floats: l.record_max_floats,
             service: full,

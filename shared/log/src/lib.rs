@@ -365,6 +365,47 @@ fn check_schema(path: &Path, topic: &str, channel: &mcap::Channel, expected: &st
     }
 }
 
+/// Log lines waiting to be written into the process's MCAP log as `foxglove.Log` (Foxglove's
+/// Log panel): the tracing layer of `rtexpo-process` puts every warning and error here, and
+/// [`ScalarLog::flush`] writes them on `/<scope>/log`. Bounded: past [`events::CAPACITY`]
+/// waiting lines the oldest go (counted in the next line written).
+pub mod events {
+    use std::sync::Mutex;
+
+    /// Most lines kept waiting.
+    pub const CAPACITY: usize = 4096;
+
+    /// One line.
+    #[derive(Debug, Clone)]
+    pub struct Event {
+        pub time_ns: u64,
+        pub level: super::foxglove::log::Level,
+        pub message: String,
+        pub file: String,
+        pub line: u32,
+    }
+
+    static QUEUE: Mutex<(Vec<Event>, u64)> = Mutex::new((Vec::new(), 0));
+
+    /// Queues a line (a no-op for a process without an MCAP log, once full).
+    pub fn push(e: Event) {
+        let Ok(mut q) = QUEUE.lock() else { return };
+        if q.0.len() >= CAPACITY {
+            q.0.remove(0);
+            q.1 += 1;
+        }
+        q.0.push(e);
+    }
+
+    /// Takes every waiting line, and how many were dropped before them.
+    pub fn take() -> (Vec<Event>, u64) {
+        QUEUE
+            .lock()
+            .map(|mut q| (std::mem::take(&mut q.0), std::mem::take(&mut q.1)))
+            .unwrap_or_default()
+    }
+}
+
 /// A process log of named scalars: one `Scalar` topic `/<scope>/<name>` per name, created on
 /// first use. What the three processes of a run log (losses, Q values, latencies, ...).
 pub struct ScalarLog {
@@ -373,6 +414,7 @@ pub struct ScalarLog {
     channels: HashMap<String, Channel<Scalar>>,
     episode: Option<Channel<EpisodeEnd>>,
     scene: Option<Channel<foxglove::SceneUpdate>>,
+    lines: Option<Channel<foxglove::Log>>,
 }
 
 impl ScalarLog {
@@ -384,6 +426,7 @@ impl ScalarLog {
             channels: HashMap::new(),
             episode: None,
             scene: None,
+            lines: None,
         })
     }
 
@@ -439,13 +482,49 @@ impl ScalarLog {
         self.writer.write(&c, now_ns(), info)
     }
 
-    /// See [`LogWriter::flush`].
+    /// Writes the waiting [`events`] on `/<scope>/log` as `foxglove.Log`.
+    pub fn write_events(&mut self) -> Result<()> {
+        let (lines, dropped) = events::take();
+        if lines.is_empty() {
+            return Ok(());
+        }
+        let channel = match self.lines {
+            Some(c) => c,
+            None => *self
+                .lines
+                .insert(self.writer.channel(&format!("/{}/log", self.scope))?),
+        };
+        for (i, e) in lines.into_iter().enumerate() {
+            let message = if i == 0 && dropped > 0 {
+                format!("({dropped} earlier lines dropped) {}", e.message)
+            } else {
+                e.message
+            };
+            let msg = foxglove::Log {
+                timestamp: Some(prost_types::Timestamp {
+                    seconds: (e.time_ns / 1_000_000_000) as i64,
+                    nanos: (e.time_ns % 1_000_000_000) as i32,
+                }),
+                level: e.level as i32,
+                message,
+                name: self.scope.clone(),
+                file: e.file,
+                line: e.line,
+            };
+            self.writer.write(&channel, e.time_ns, &msg)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the waiting [`events`], then see [`LogWriter::flush`].
     pub fn flush(&mut self) -> Result<()> {
+        self.write_events()?;
         self.writer.flush()
     }
 
-    /// See [`LogWriter::finish`].
-    pub fn finish(self) -> Result<PathBuf> {
+    /// Writes the waiting [`events`], then see [`LogWriter::finish`].
+    pub fn finish(mut self) -> Result<PathBuf> {
+        self.write_events()?;
         self.writer.finish()
     }
 }

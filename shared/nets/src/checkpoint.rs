@@ -6,7 +6,6 @@
 //! `b"RTXPCKPT" | u32 format | u32 header_len | header JSON | u64 weights_len | weights | u32 crc32`
 //! where the CRC covers everything before it.
 
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
@@ -56,18 +55,7 @@ pub fn save(
         version,
         meta,
     };
-    let bytes = encode(&header, policy)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = path.with_extension("tmp");
-    let mut file =
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    file.write_all(&bytes)
-        .and_then(|_| file.sync_all())
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    crate::state::write_atomic(path, &encode(&header, policy)?)
 }
 
 /// Serializes a policy into checkpoint bytes.

@@ -59,6 +59,7 @@ use burn::prelude::*;
 
 use crate::critic::{Critic, CriticEnsemble};
 use crate::matmul::{Operand, matmul};
+use crate::state::{StateReader, StateWriter};
 
 /// LayerNorm's epsilon: [`LayerNormConfig`]'s default, which [`crate::critic::CriticConfig`]
 /// uses (burn keeps the field private).
@@ -405,6 +406,16 @@ impl Ensemble {
         );
         polyak(&mut self.params, &online.params, tau);
     }
+
+    /// Saves the weights as section `name` of a training state.
+    pub fn save(&self, w: &mut StateWriter, name: &str) {
+        w.floats(name, &self.params);
+    }
+
+    /// Restores the weights from section `name` (an ensemble of the same sizes).
+    pub fn restore(&mut self, r: &StateReader, name: &str) -> anyhow::Result<()> {
+        r.floats_into(name, &mut self.params)
+    }
 }
 
 /// Reusable buffers of the inference forward.
@@ -732,6 +743,22 @@ impl Trainer {
             scratch: vec![TrainScratch::default()],
             member_stats: vec![(0.0, 0.0); net.members],
         }
+    }
+
+    /// Saves Adam's moments and step count as sections `name.m`, `name.v`, `name.steps`.
+    pub fn save(&self, w: &mut StateWriter, name: &str) {
+        w.floats(&format!("{name}.m"), &self.m);
+        w.floats(&format!("{name}.v"), &self.v);
+        w.u64s(&format!("{name}.steps"), &[self.steps as u64]);
+    }
+
+    /// Restores what [`Self::save`] wrote (a trainer of the same sizes).
+    pub fn restore(&mut self, r: &StateReader, name: &str) -> anyhow::Result<()> {
+        r.floats_into(&format!("{name}.m"), &mut self.m)?;
+        r.floats_into(&format!("{name}.v"), &mut self.v)?;
+        let [steps] = r.u64s(&format!("{name}.steps"))?;
+        self.steps = steps as i32;
+        Ok(())
     }
 
     /// Splits the members over `threads` threads (at least 1) in each step.

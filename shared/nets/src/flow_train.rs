@@ -57,6 +57,7 @@ use crate::bc::{BcBatch, BcConfig, draw_noise};
 use crate::flow::{FlowConfig, FlowModel, LAYER_NORM_EPS, time_frequencies};
 use crate::fused::{erf, values};
 use crate::matmul::{Operand, matmul};
+use crate::state::{StateReader, StateWriter};
 
 /// burn's `AdamWConfig` defaults (beta_1, beta_2, epsilon), which [`BcTrainer`] keeps.
 ///
@@ -328,6 +329,24 @@ impl FlowTrainer {
     pub fn learning_rate(&self) -> f64 {
         let warm = self.config.warmup_steps.max(1) as f64;
         self.config.learning_rate * ((self.steps + 1) as f64 / warm).min(1.0)
+    }
+
+    /// Saves the weights, AdamW's moments and the step count as sections `name.*`.
+    pub fn save(&self, w: &mut StateWriter, name: &str) {
+        w.floats(&format!("{name}.params"), &self.params);
+        w.floats(&format!("{name}.m"), &self.moment_1);
+        w.floats(&format!("{name}.v"), &self.moment_2);
+        w.u64s(&format!("{name}.steps"), &[self.steps as u64]);
+    }
+
+    /// Restores what [`Self::save`] wrote (a trainer of the same sizes).
+    pub fn restore(&mut self, r: &StateReader, name: &str) -> anyhow::Result<()> {
+        r.floats_into(&format!("{name}.params"), &mut self.params)?;
+        r.floats_into(&format!("{name}.m"), &mut self.moment_1)?;
+        r.floats_into(&format!("{name}.v"), &mut self.moment_2)?;
+        let [steps] = r.u64s(&format!("{name}.steps"))?;
+        self.steps = steps as usize;
+        Ok(())
     }
 
     /// Writes the current weights into `model` (same sizes), keeping its parameter ids, devices

@@ -17,6 +17,7 @@ mod matmul;
 pub mod normalize;
 pub mod policy;
 pub mod polyak;
+pub mod state;
 
 pub use flow::{FlowConfig, FlowModel};
 pub use normalize::{Normalizer, Stats};

@@ -56,6 +56,50 @@ impl IpcArgs {
     }
 }
 
+/// How often every process says it is alive ([`start_heartbeat`]).
+pub const HEARTBEAT_PERIOD: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Publishes a heartbeat on [`rtexpo_ipc::names::HEARTBEAT`] every [`HEARTBEAT_PERIOD`] from
+/// a thread of its own for as long as the process lives; the supervisor (`rtexpo train`)
+/// restarts a process whose heartbeats stop (stopped, hung in the kernel, starved). Start it
+/// before changing the process's scheduling: the thread keeps the policy it started with, so
+/// a learner at SCHED_IDLE still beats on time.
+pub fn start_heartbeat(ipc: &IpcArgs, sender: SenderId) {
+    let args = ipc.clone();
+    let spawned = std::thread::Builder::new()
+        .name("heartbeat".into())
+        .spawn(move || {
+            let publisher = args
+                .ipc(sender)
+                .and_then(|ipc| Ok(ipc.control_publisher_on(rtexpo_ipc::names::HEARTBEAT)?));
+            let mut publisher = match publisher {
+                Ok(p) => p,
+                Err(e) => {
+                    tracing::warn!(
+                        error = format!("{e:#}"),
+                        "no heartbeat (the supervisor may restart this process)"
+                    );
+                    return;
+                }
+            };
+            let pid = std::process::id() as u64;
+            for beat in 1.. {
+                let _ = publisher.send_with_arg(
+                    rtexpo_ipc::ControlCommand::Heartbeat,
+                    beat,
+                    0.0,
+                    0,
+                    0,
+                    pid,
+                );
+                std::thread::sleep(HEARTBEAT_PERIOD);
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(error = %e, "no heartbeat thread");
+    }
+}
+
 /// `--method`: every method with its one-line description in `--help`.
 pub fn method_help() -> String {
     format!(
@@ -186,22 +230,77 @@ pub struct LogArgs {
 /// Routes `tracing` events to stderr in `format`: rtexpo's own at info and above, other
 /// crates' at warn (`RUST_LOG` overrides, e.g. `RUST_LOG=debug`).
 pub fn init_tracing(format: LogFormat) {
+    use tracing_subscriber::prelude::*;
     let _ = FORMAT.set(format);
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,rtexpo=info"));
     use std::io::IsTerminal;
     // Colours only on a terminal: a launcher's per-process stderr files stay plain text.
-    let fmt = tracing_subscriber::fmt()
+    let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(filter);
-    let _ = match format {
+        .with_ansi(std::io::stderr().is_terminal());
+    let fmt = match format {
         LogFormat::Human => fmt
             .with_timer(tracing_subscriber::fmt::time::uptime())
             .compact()
-            .try_init(),
-        LogFormat::Json => fmt.json().flatten_event(true).try_init(),
+            .boxed(),
+        LogFormat::Json => fmt.json().flatten_event(true).boxed(),
     };
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(fmt)
+        .with(McapEvents)
+        .try_init();
+}
+
+/// Puts every warning and error into [`rtexpo_log::events`]: the process's MCAP log carries
+/// them as `foxglove.Log` (restarts, misses, drops, resends, refused inputs).
+struct McapEvents;
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for McapEvents {
+    fn on_event(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        use rtexpo_log::foxglove::log::Level;
+        let meta = event.metadata();
+        let level = match *meta.level() {
+            tracing::Level::ERROR => Level::Error,
+            tracing::Level::WARN => Level::Warning,
+            _ => return,
+        };
+        let mut text = Text::default();
+        event.record(&mut text);
+        rtexpo_log::events::push(rtexpo_log::events::Event {
+            time_ns: rtexpo_log::now_ns(),
+            level,
+            message: text.0,
+            file: meta.file().unwrap_or_default().to_string(),
+            line: meta.line().unwrap_or(0),
+        });
+    }
+}
+
+/// An event's message, then its fields as `name=value`.
+#[derive(Default)]
+struct Text(String);
+
+impl tracing::field::Visit for Text {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        use std::fmt::Write;
+        if field.name() == "message" {
+            let rest = std::mem::take(&mut self.0);
+            let _ = write!(self.0, "{value:?}{rest}");
+        } else {
+            let _ = write!(self.0, " {}={value:?}", field.name());
+        }
+    }
+    fn record_str(&mut self, field: &tracing::field::Field, value: &str) {
+        use std::fmt::Write;
+        if field.name() == "message" {
+            let rest = std::mem::take(&mut self.0);
+            let _ = write!(self.0, "{value}{rest}");
+        } else {
+            let _ = write!(self.0, " {}={value}", field.name());
+        }
+    }
 }
 
 /// How a binary ends: success, or its error as one line on stderr (`error: ...`, or

@@ -39,6 +39,9 @@ pub struct ChunkTransition {
     pub success: bool,
     pub episode: u64,
     pub actor: u32,
+    /// The sending actor process's incarnation ([`rtexpo_ipc::RecordHeader::incarnation`]):
+    /// an actor restarted under the same index starts its episodes at 0 again.
+    pub incarnation: u32,
     pub policy_version: u64,
     /// A reward window ([`reward_windows`]), not an executed chunk: the critic trains
     /// on it; it is not counted in K and is not a BC example.
@@ -263,6 +266,7 @@ pub fn from_episode(
             success: last && episode.success,
             episode: episode.id,
             actor: 0,
+            incarnation: 0,
             policy_version: 0,
             critic_only: false,
         });

@@ -61,12 +61,33 @@ impl TransitionWire {
         }
     }
 
-    /// Publishes `t` (chunk `index` of its episode).
+    /// Publishes `t` (chunk `index` of its episode); returns its sequence number.
     pub fn publish(
         &self,
         publisher: &mut RecordPublisher,
         t: &ChunkTransition,
         index: u64,
+    ) -> Result<u64> {
+        self.send(publisher, t, index, None)
+    }
+
+    /// Sends `t` again under its first sequence number `seq` (unacknowledged by the learner).
+    pub fn republish(
+        &self,
+        publisher: &mut RecordPublisher,
+        t: &ChunkTransition,
+        index: u64,
+        seq: u64,
+    ) -> Result<u64> {
+        self.send(publisher, t, index, Some(seq))
+    }
+
+    fn send(
+        &self,
+        publisher: &mut RecordPublisher,
+        t: &ChunkTransition,
+        index: u64,
+        again: Option<u64>,
     ) -> Result<u64> {
         let bit = |on: bool, b: u32| if on { b } else { 0 };
         let flags = bit(t.terminated, TERMINATED)
@@ -94,9 +115,13 @@ impl TransitionWire {
             &idx,
             &t.latent,
         ];
-        publisher
-            .publish(&self.layout, &meta, &segments)
-            .map_err(|e| anyhow!("publishing a transition: {e}"))
+        match again {
+            None => publisher.publish(&self.layout, &meta, &segments),
+            Some(seq) => publisher
+                .republish(&self.layout, &meta, &segments, seq)
+                .map(|_| seq),
+        }
+        .map_err(|e| anyhow!("publishing a transition: {e}"))
     }
 
     /// Decodes a received record (already validated against the layout by the subscriber).
@@ -124,6 +149,7 @@ impl TransitionWire {
             critic_only: r.header.flags & CRITIC_ONLY != 0,
             episode: r.header.episode,
             actor: r.sender().index(),
+            incarnation: r.header.incarnation,
             policy_version: r.header.msg.policy_version,
         };
         for (name, v) in [
@@ -171,7 +197,10 @@ mod tests {
                 .with_sender(SenderId::actor(3));
             let mut sub = ipc.record_subscriber(names::TRANSITIONS).unwrap();
             sub.expect(wire.layout.clone());
-            let mut publ = ipc.record_publisher(names::TRANSITIONS).unwrap();
+            let mut publ = ipc
+                .record_publisher(names::TRANSITIONS)
+                .unwrap()
+                .with_incarnation(41);
             let t = ChunkTransition {
                 policy_obs: vec![1.0, 2.0, 3.0],
                 prefix: vec![0.5; 4],
@@ -188,13 +217,22 @@ mod tests {
                 success: true,
                 episode: 11,
                 actor: 3,
+                incarnation: 41,
                 policy_version: 7,
                 critic_only: true,
             };
-            wire.publish(&mut publ, &t, 2).unwrap();
+            assert_eq!(wire.publish(&mut publ, &t, 2).unwrap(), 1);
             sub.wait(std::time::Duration::from_secs(1)).unwrap();
             let r = sub.try_recv().unwrap().expect("a record");
             assert_eq!(wire.decode(r.as_ref(), 2).unwrap(), t);
+            // A resend keeps its sequence number; a number never sent is refused.
+            assert_eq!(wire.republish(&mut publ, &t, 2, 1).unwrap(), 1);
+            sub.wait(std::time::Duration::from_secs(1)).unwrap();
+            assert_eq!(
+                sub.try_recv().unwrap().expect("the resend").header.msg.seq,
+                1
+            );
+            assert!(wire.republish(&mut publ, &t, 2, 5).is_err());
             // A transition that breaks the layout is refused before it is sent.
             let mut bad = t.clone();
             bad.critic_obs.push(1.0);
