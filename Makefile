@@ -15,7 +15,7 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn bench-torch
+.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn bench-torch fault-test
 
 GRID    ?= quick
 JOBS    ?= 2
@@ -76,6 +76,13 @@ lint:
 ## single-thread SGEMM rate, one table
 bench-nets: build bench-torch
 	$(BIN) bench nets
+
+## fault-test: the fault-injection latency tests (rtexpo fault): every scenario on a short
+## supervised training run of $(TASK); table, and runs/$(TASK)/fault/fault.json
+FAULT_STEPS ?= 600
+fault-test: $(CKPT)
+	$(BIN) fault --task $(TASK) --checkpoint $(CKPT) --demos $(DEMOS) --env-steps $(FAULT_STEPS) \
+		--out $(TASKDIR)/fault
 
 bench-system: $(CKPT)
 	$(BIN) bench system --checkpoint $(CKPT)

@@ -168,6 +168,9 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     }
     let config = args.task.load_config()?;
     ensure!(args.actors >= 1, "--actors must be >= 1");
+    rtexpo_ipc::Limits::default()
+        .check_actors(args.actors as usize)
+        .map_err(|e| anyhow::anyhow!("--actors {}: {e}", args.actors))?;
     let total = args.env_steps.unwrap_or(config.rl.env_steps);
     let per_actor = total.div_ceil(args.actors as u64);
     let out = args.out.clone().unwrap_or_else(|| {
@@ -344,6 +347,8 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
                     }
                     Some(ControlCommand::ActorDone) if actor < done.len() => {
                         done[actor] = true;
+                        let now = launch.offset[actor] + m.count;
+                        launch.steps[actor] = launch.steps[actor].max(now);
                         sup.mark_done(&format!("actor{actor}"));
                     }
                     _ => {}

@@ -66,6 +66,37 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// Most actors one run can have under these limits: each actor is a record publisher, a
+    /// weights subscriber (beside the server's), a chunk client and a port on every control
+    /// topic (beside the learner's, the server's and the launcher's).
+    pub fn max_actors(&self) -> usize {
+        self.record_max_publishers
+            .min(self.weights_max_subscribers.saturating_sub(1))
+            .min(self.max_chunk_clients)
+            .min(self.control_max_ports.saturating_sub(4))
+    }
+
+    /// Refuses `actors` actors if these limits cannot hold them, naming the limit.
+    pub fn check_actors(&self, actors: usize) -> Result<(), String> {
+        let limits = [
+            ("record_max_publishers", self.record_max_publishers, actors),
+            (
+                "weights_max_subscribers",
+                self.weights_max_subscribers,
+                actors + 1,
+            ),
+            ("max_chunk_clients", self.max_chunk_clients, actors),
+            ("control_max_ports", self.control_max_ports, actors + 4),
+        ];
+        match limits.iter().find(|(_, limit, need)| need > limit) {
+            Some((name, limit, need)) => Err(format!(
+                "{actors} actors need {need} of Limits::{name}, which is {limit} (at most {} actors)",
+                self.max_actors()
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// Longest chunk-request payload in floats: observation + a full-horizon prefix + the
     /// initial noise of every candidate.
     pub fn request_max_floats(&self) -> usize {
@@ -75,5 +106,19 @@ impl Limits {
     /// Longest chunk-response payload in floats: chunks + noise.
     pub fn response_max_floats(&self) -> usize {
         2 * self.max_candidates * self.max_horizon * self.max_action_dim
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn too_many_actors_are_refused_naming_the_limit() {
+        let l = Limits::default();
+        assert_eq!(l.max_actors(), 5);
+        assert!(l.check_actors(5).is_ok());
+        let err = l.check_actors(6).unwrap_err();
+        assert!(err.contains("weights_max_subscribers"), "{err}");
     }
 }
