@@ -291,10 +291,11 @@ impl Actor {
     ) -> Result<Vec<f32>> {
         match self.method.def().acts {
             Acts::EditAndSelect => {}
-            Acts::NoisePolicy => return self.run_decoded(latest, resp, d),
-            // A step policy's chunk is its own (taken before any response); the base policy
-            // alone runs in-process, never in an actor.
-            Acts::StepPolicy | Acts::Base => {
+            // The one chunk sampled runs as it is (the base policy alone, on the clock; DSRL's
+            // chunk decoded from its noise policy's noise).
+            Acts::NoisePolicy | Acts::Base => return self.run_decoded(latest, resp, d),
+            // A step policy's chunk is its own (taken before any response).
+            Acts::StepPolicy => {
                 anyhow::bail!("method {} does not choose among chunks", self.method)
             }
         }
@@ -314,7 +315,8 @@ impl Actor {
         Ok(chosen.chunk)
     }
 
-    /// DSRL: the one chunk decoded from the noise policy's noise runs as it is.
+    /// The one chunk in the response runs as it is (DSRL: decoded from the noise policy's
+    /// noise; a base-only method: the base policy's sample).
     fn run_decoded(
         &mut self,
         latest: &Observation,

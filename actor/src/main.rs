@@ -68,9 +68,18 @@ fn run(args: Args) -> Result<()> {
     let config = args.run.task.load_config()?;
     let rl = config.rl.clone();
     let method = args.run.method;
+    // A method that fine-tunes nothing acts with the base policy alone: on the clock only
+    // (on the chunk-delay timeline `rtexpo train` evaluates it in-process), without a learner.
+    let base_only = method.def().acts == Acts::Base;
     anyhow::ensure!(
-        method.learns(),
-        "method {method} fine-tunes nothing: `rtexpo train --method {method}` evaluates it in-process"
+        !base_only || args.latency == Latency::WallClock,
+        "method {method} fine-tunes nothing: `rtexpo train --method {method}` evaluates it \
+         in-process (an actor runs it only with --latency wall-clock)"
+    );
+    anyhow::ensure!(
+        method.eval_mode() != Some("rtc-guided"),
+        "method {method}: the inference server samples with prefix inpainting, not guidance \
+         (use bc-rtc-prefix on the clock)"
     );
     let mut task = Sensor::new(args.run.task.make_task()?, args.fault_nan_obs_at);
     let bad_observations = task.bad.clone();
@@ -86,24 +95,29 @@ fn run(args: Args) -> Result<()> {
     let mut weights = ipc.weights_subscriber(names::ACTOR_NETS)?;
     let mut control = ipc.control_subscriber()?;
     let announce = ipc.control_publisher()?;
-    // The learner publishes the first weights when it starts: wait for them.
+    // The learner publishes the first weights when it starts: wait for them (a base-only
+    // method has no learner: its selection networks are never used).
     let dev = device::inference();
-    let mut patience = Patience::new(Duration::from_secs(30));
-    let nets = loop {
-        if stop.load(Ordering::SeqCst) {
-            return Ok(());
-        }
-        if let Some(waited) = patience.due() {
-            warn!(waited_s = waited, "no weights from a learner yet; waiting");
-        }
-        while let Ok(Some(m)) = control.try_recv() {
-            if m.command() == Some(ControlCommand::Shutdown) {
+    let nets = if base_only {
+        local_nets(&config, &spec, timing, &dev)
+    } else {
+        let mut patience = Patience::new(Duration::from_secs(30));
+        loop {
+            if stop.load(Ordering::SeqCst) {
                 return Ok(());
             }
-        }
-        weights.wait(Duration::from_millis(100))?;
-        if let Some(r) = weights.try_recv_with(|_, b| ActorNets::decode(b, &dev))? {
-            break r?;
+            if let Some(waited) = patience.due() {
+                warn!(waited_s = waited, "no weights from a learner yet; waiting");
+            }
+            while let Ok(Some(m)) = control.try_recv() {
+                if m.command() == Some(ControlCommand::Shutdown) {
+                    return Ok(());
+                }
+            }
+            weights.wait(Duration::from_millis(100))?;
+            if let Some(r) = weights.try_recv_with(|_, b| ActorNets::decode(b, &dev))? {
+                break r?;
+            }
         }
     };
     let dims = nets.header.dims.clone();
@@ -123,8 +137,9 @@ fn run(args: Args) -> Result<()> {
         log.scalar("weights_version", nets.version() as f64, 0)?;
     }
     let mut actor = Actor {
-        // A noise policy decodes one chunk from its own noise.
-        candidates: if method.def().acts == Acts::NoisePolicy {
+        // A noise policy decodes one chunk from its own noise; the base policy alone runs the
+        // first it samples.
+        candidates: if matches!(method.def().acts, Acts::NoisePolicy | Acts::Base) {
             1
         } else {
             args.candidates.unwrap_or(rl.candidates)
@@ -166,7 +181,7 @@ fn run(args: Args) -> Result<()> {
         stop,
         shutdown: false,
         training: true,
-        train_enabled: !args.no_train,
+        train_enabled: !args.no_train && !base_only,
         last_request: None,
         request_noise: None,
         local_chunk: None,
@@ -203,4 +218,38 @@ fn run(args: Args) -> Result<()> {
         log.finish()?;
     }
     Ok(())
+}
+
+/// Untrained selection networks of the run's sizes, for an actor whose method acts with the
+/// base policy alone (they are never used to choose).
+fn local_nets(
+    config: &rtexpo_config::TaskConfig,
+    spec: &rtexpo_tasks::TaskSpec,
+    timing: rtexpo_rollout::ChunkDelay,
+    dev: &burn::prelude::Device,
+) -> ActorNets {
+    use rtexpo_nets::Stats;
+    let dims = rtexpo_select::AgentDims {
+        critic_obs_dim: spec.critic_obs_dim,
+        policy_obs_dim: spec.policy_obs_dim,
+        action_dim: spec.action_dim,
+        horizon: config.chunk.horizon,
+        exec_horizon: timing.exec_horizon,
+        delay: timing.delay,
+    };
+    let norm = rtexpo_select::InputNorm {
+        critic_obs: Stats::identity(dims.critic_obs_dim),
+        action: Stats::identity(dims.action_dim),
+        action_half_range: None,
+    };
+    let rl = &config.rl;
+    ActorNets::init(
+        dims,
+        norm,
+        &spec.action_mask,
+        &rl.hidden,
+        rl.ensemble,
+        rl.edit_scale,
+        dev,
+    )
 }

@@ -82,11 +82,16 @@ enum Fault {
 fn scenarios() -> Vec<(String, Fault)> {
     use rtexpo_config::Method;
     let mut v = vec![("fault-free".to_string(), Fault::None)];
-    for ms in [0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0] {
-        v.push((
-            format!("latency-{ms}"),
-            Fault::Latency(ms, Method::RtExpoFt),
-        ));
+    // The sweep per method: Real-Time EXPO-FT, RTC (the base policy with prefix inpainting,
+    // what the inference server samples) and naive execution (no prefix), all on the clock.
+    for (method, suffix) in [
+        (Method::RtExpoFt, ""),
+        (Method::BcRtcPrefix, "-rtc"),
+        (Method::Bc, "-naive"),
+    ] {
+        for ms in [0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0] {
+            v.push((format!("latency-{ms}{suffix}"), Fault::Latency(ms, method)));
+        }
     }
     v.extend([
         ("jitter".to_string(), Fault::Jitter),
@@ -105,6 +110,7 @@ fn scenarios() -> Vec<(String, Fault)> {
 #[derive(Debug, Serialize)]
 pub struct Row {
     pub scenario: String,
+    pub method: String,
     pub latency: String,
     pub injected_latency_ms: f64,
     /// From the fault to the supervisor's seeing it (a kill: the exit reaped).
@@ -418,6 +424,7 @@ fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
     let learner = &summary["learner"];
     Row {
         scenario: name.to_string(),
+        method: summary["method"].as_str().unwrap_or("?").to_string(),
         latency: summary["latency"].as_str().unwrap_or("?").to_string(),
         injected_latency_ms: summary["injected_latency_ms"].as_f64().unwrap_or(0.0),
         detect_s,
@@ -487,9 +494,9 @@ fn print_table(rows: &[Row], args: &Args) {
         args.task.name, args.env_steps, args.final_eval_episodes, args.seed
     );
     println!(
-        "| scenario | timeline | injected ms | detect s | recover s | missed deadlines | late chunks | tail / hold steps (ticks) | sent / stored / lost / dup | degraded | update calls | exits | success (vs fault-free) |"
+        "| scenario | method | timeline | injected ms | detect s | recover s | missed deadlines | late chunks | tail / hold steps (ticks) | sent / stored / lost / dup | degraded | update calls | exits | success (vs fault-free) |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---|---|---|---:|---|---:|");
+    println!("|---|---|---|---:|---:|---:|---:|---:|---|---|---|---:|---|---:|");
     let s = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2}"));
     for r in rows {
         let degraded: Vec<String> = r
@@ -510,9 +517,10 @@ fn print_table(rows: &[Row], args: &Args) {
             .success_vs_fault_free
             .map_or(String::new(), |d| format!(" ({:+.0} pp)", 100.0 * d));
         println!(
-            "| {}{} | {} | {:.0} | {} | {} | {} | {} | {} / {} ({}) | {} / {} / {} / {} | {} | {} | {} | {:.0}%{vs} |",
+            "| {}{} | {} | {} | {:.0} | {} | {} | {} | {} | {} / {} ({}) | {} / {} / {} / {} | {} | {} | {} | {:.0}%{vs} |",
             r.scenario,
             if r.error.is_some() { " (failed)" } else { "" },
+            r.method,
             r.latency,
             r.injected_latency_ms,
             s(r.detect_s),

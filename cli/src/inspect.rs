@@ -24,6 +24,9 @@ pub enum Command {
     Latency(Files),
     /// One line per episode: file, topic, id, actor, length, return, success.
     Episodes(Files),
+    /// The warnings and errors each process logged (`foxglove.Log`: restarts, silences,
+    /// resends, timeouts, refused weights and observations), in time order.
+    Events(Files),
     /// One CSV file per topic (and input file) into DIR.
     Export {
         #[arg(long, value_name = "DIR")]
@@ -616,6 +619,49 @@ fn plot(out: &Path, files: &[PathBuf]) -> Result<()> {
     Ok(())
 }
 
+/// `inspect events`: every `foxglove.Log` line of the files, merged in time order.
+fn events(args: Files) -> Result<()> {
+    #[derive(Serialize)]
+    struct Line {
+        file: String,
+        topic: String,
+        time_ns: u64,
+        level: String,
+        message: String,
+    }
+    let mut lines = Vec::new();
+    for f in &args.files {
+        for (t, topic, l) in rtexpo_log::read_log_lines(f)? {
+            lines.push(Line {
+                file: f.display().to_string(),
+                topic,
+                time_ns: t,
+                level: rtexpo_log::foxglove::log::Level::try_from(l.level)
+                    .map(|v| v.as_str_name().to_lowercase())
+                    .unwrap_or_else(|_| l.level.to_string()),
+                message: l.message,
+            });
+        }
+    }
+    lines.sort_by_key(|l| l.time_ns);
+    if args.json {
+        println!("{}", serde_json::to_string(&lines)?);
+        return Ok(());
+    }
+    let start = lines.first().map_or(0, |l| l.time_ns);
+    for l in &lines {
+        println!(
+            "{:>9.3} s  {:<7} {:<16} {}",
+            (l.time_ns - start) as f64 * 1e-9,
+            l.level,
+            l.topic,
+            l.message
+        );
+    }
+    println!("{} lines", lines.len());
+    Ok(())
+}
+
 pub fn run(cmd: Command) -> Result<()> {
     match cmd {
         Command::Summary(args) => {
@@ -632,6 +678,7 @@ pub fn run(cmd: Command) -> Result<()> {
         }
         Command::Latency(args) => latency(args),
         Command::Episodes(args) => episodes(args),
+        Command::Events(args) => events(args),
         Command::Export { csv, files } => export(&csv, &files),
         Command::Plot { out, files } => plot(&out, &files),
         Command::Recover { input, output } => {

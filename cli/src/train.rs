@@ -188,13 +188,22 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     let timing = args
         .method
         .timing(config.chunk.delay, config.chunk.exec_horizon);
+    let wall_clock = args.latency == Latency::WallClock;
     ensure!(
-        args.latency == Latency::ChunkDelay
-            || !(args.method.eval_mode().is_some() || args.method.per_step()),
-        "--latency wall-clock needs a method with a chunk policy and a learner (not {})",
+        !wall_clock || !args.method.per_step(),
+        "--latency wall-clock needs a method with a chunk policy (not {}, which acts every step)",
         args.method
     );
-    if let Some(mode) = args.method.eval_mode() {
+    ensure!(
+        !wall_clock || args.method.eval_mode() != Some("rtc-guided"),
+        "--latency wall-clock --method {}: the inference server samples with prefix inpainting, \
+         not guidance (bc-rtc-prefix is RTC on the clock)",
+        args.method
+    );
+    // A method that fine-tunes nothing: evaluated in-process on the chunk-delay timeline; on
+    // the clock, the server and actors run it without a learner.
+    let learns = args.method.learns();
+    if let (Some(mode), false) = (args.method.eval_mode(), wall_clock) {
         return run_pretrained(&args, &config, timing, mode.parse()?, &out);
     }
     let baseline = if args.baseline_episodes > 0 {
@@ -285,7 +294,9 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         use tokio::signal::unix::{SignalKind, signal};
         let mut sigint = signal(SignalKind::interrupt())?;
         let mut sigterm = signal(SignalKind::terminate())?;
-        sup.start("learner", "rtexpo-learner", &mut launch)?;
+        if learns {
+            sup.start("learner", "rtexpo-learner", &mut launch)?;
+        }
         sup.start("server", "rtexpo-inference-server", &mut launch)?;
         for i in 0..args.actors {
             if done[i as usize] {
@@ -384,6 +395,7 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     recover_killed_logs(&out, args.actors);
     let steps = launch.steps.clone();
     match update_seconds(&out) {
+        _ if !learns => {}
         Ok(secs) => {
             for e in &mut evals {
                 // Weights version v is the result of update calls 1..v-1.

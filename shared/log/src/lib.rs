@@ -285,6 +285,35 @@ pub fn part_path(path: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
+/// Every `foxglove.Log` line in the log file at `path` (any topic), with its log time and
+/// topic, in file order (a `.part` of a killed process reads up to its last whole chunk).
+pub fn read_log_lines(path: impl AsRef<Path>) -> Result<Vec<(u64, String, foxglove::Log)>> {
+    let path = path.as_ref();
+    let bytes = fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut out = Vec::new();
+    let expected = <foxglove::Log as Name>::full_name();
+    for message in mcap::MessageStream::new(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid MCAP file: {e}", path.display()))?
+    {
+        // A cut file ends where its last whole chunk does.
+        let Ok(message) = message else { break };
+        let channel = &message.channel;
+        if channel.schema.as_ref().is_none_or(|s| s.name != expected) {
+            continue;
+        }
+        let line =
+            <foxglove::Log as prost::Message>::decode(&message.data[..]).with_context(|| {
+                format!(
+                    "{}: a foxglove.Log on {} does not decode",
+                    path.display(),
+                    channel.topic
+                )
+            })?;
+        out.push((message.log_time, channel.topic.clone(), line));
+    }
+    Ok(out)
+}
+
 /// Reads every message on `topic` of the finished MCAP file at `path`, decoded as `M`, with its
 /// log time in nanoseconds, in file order.
 ///
