@@ -216,7 +216,13 @@ impl Actor {
         use rand::Rng;
         let drop =
             self.drop_responses > 0.0 && self.fault_rng.random::<f64>() < self.drop_responses;
-        self.degraded.responses_dropped += drop as u64;
+        if drop {
+            self.degraded.responses_dropped += 1;
+            warn!(
+                dropped = self.degraded.responses_dropped,
+                "chunk response dropped (fault injection)"
+            );
+        }
         drop
     }
 

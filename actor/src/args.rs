@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use rtexpo_config::Latency;
-use rtexpo_process::{LogArgs, RunArgs};
+use rtexpo_process::{ActorFaults, LogArgs, RunArgs};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -76,14 +76,6 @@ pub struct Args {
     /// going on with the last weights (counted as a learner timeout).
     #[arg(long, default_value_t = 60.0)]
     pub learner_timeout_s: f64,
-    /// Wall-clock mode: the injected latency of each chunk is --inject-latency-ms times a
-    /// log-normal factor with median 1 and this sigma (0: constant; 0.5: p99 = 3.2 x median).
-    #[arg(long, default_value_t = 0.0)]
-    pub inject_jitter: f64,
-    /// Fault injection: drop this fraction of chunk responses as if the server had lost them.
-    #[arg(long, default_value_t = 0.0)]
-    pub fault_drop_responses: f64,
-    /// Fault injection: the sensor reads NaN at this env step (counted over the run).
-    #[arg(long, value_name = "STEP")]
-    pub fault_nan_obs_at: Option<u64>,
+    #[command(flatten)]
+    pub faults: ActorFaults,
 }

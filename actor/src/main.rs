@@ -81,7 +81,7 @@ fn run(args: Args) -> Result<()> {
         "method {method}: the inference server samples with prefix inpainting, not guidance \
          (use bc-rtc-prefix on the clock)"
     );
-    let mut task = Sensor::new(args.run.task.make_task()?, args.fault_nan_obs_at);
+    let mut task = Sensor::new(args.run.task.make_task()?, args.faults.fault_nan_obs_at);
     let bad_observations = task.bad.clone();
     let spec = task.spec().clone();
     let delay = args.delay.unwrap_or(config.chunk.delay);
@@ -91,6 +91,12 @@ fn run(args: Args) -> Result<()> {
     );
     let timing = method.timing(delay, config.chunk.exec_horizon);
     timing.validate(config.chunk.horizon)?;
+    let max = args.run.ipc.max_actors;
+    anyhow::ensure!(
+        (args.index as usize) < max,
+        "--index {}: the run is sized for --max-actors {max} (indices 0..{max})",
+        args.index
+    );
     let ipc = args.run.ipc(SenderId::actor(args.index))?;
     let mut weights = ipc.weights_subscriber(names::ACTOR_NETS)?;
     let mut control = ipc.control_subscriber()?;
@@ -161,8 +167,8 @@ fn run(args: Args) -> Result<()> {
         learner_timeout: Duration::from_secs_f64(args.learner_timeout_s.max(0.0)),
         degraded: Default::default(),
         index: args.index,
-        drop_responses: args.fault_drop_responses.clamp(0.0, 1.0),
-        inject_jitter: args.inject_jitter.max(0.0),
+        drop_responses: args.faults.fault_drop_responses.clamp(0.0, 1.0),
+        inject_jitter: args.faults.inject_jitter.max(0.0),
         fault_rng: ChaCha8Rng::seed_from_u64(0xFA17 + args.index as u64),
         bad_observations,
         wire,

@@ -115,11 +115,12 @@ pub struct Row {
     pub injected_latency_ms: f64,
     /// From the fault to the supervisor's seeing it (a kill: the exit reaped).
     pub detect_s: Option<f64>,
-    /// From the fault to acting normally again (a kill of the server or the actor: the next
-    /// chunk response in an actor's log; of the learner: its next update call).
+    /// From the fault to acting normally again (a kill of the server or the actor: the first
+    /// chunk response after the restart in an actor's log; of the learner: the restarted one
+    /// serving again; a stall: the first response after SIGCONT).
     pub recover_s: Option<f64>,
-    /// From a restart to the first fresh chunk (kill-server: "acting on fresh chunks again").
-    pub fresh_chunks_after_restart_s: Option<f64>,
+    /// The part of `recover_s` after the restart (kill-server: acting on fresh chunks again).
+    pub after_restart_s: Option<f64>,
     pub missed_deadlines: u64,
     pub late_chunks: u64,
     pub tail_steps: u64,
@@ -311,7 +312,8 @@ fn run_scenario(args: &Args, fault: Fault, dir: &Path) -> Result<()> {
     match fault {
         Fault::Jitter => line.extend(["--inject-jitter".into(), "0.5".into()]),
         Fault::DropResponses => line.extend(["--fault-drop-responses".into(), "0.1".into()]),
-        Fault::CorruptWeights => line.extend(["--fault-corrupt-weights-at".into(), "3".into()]),
+        // Version 2: the first an update call makes (a short run on the clock makes few).
+        Fault::CorruptWeights => line.extend(["--fault-corrupt-weights-at".into(), "2".into()]),
         Fault::NanObservation => line.extend(["--fault-nan-obs-at".into(), "50".into()]),
         _ => {}
     }
@@ -398,14 +400,14 @@ fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
             .filter(|h| h["what"] == "started" && h["process"].as_str() == Some(process))
             .filter_map(|h| h["at_ns"].as_u64())
             .find(|&t| fault_ns.is_some_and(|f| t > f));
+        // Recovered: the restarted learner serves again (replay restored, weights published);
+        // an actor acts on a chunk that came after the restart.
         let next = match process {
-            "learner" => first_after(dir, "learner", "/learner/update_seconds", fault_ns),
-            _ => first_after(dir, "actor0", "/actor0/chunk_rtt_ms", fault_ns),
+            "learner" => first_after(dir, "learner", "/learner/serving", restarted),
+            _ => first_after(dir, "actor0", "/actor0/chunk_rtt_ms", restarted),
         };
         recover_s = secs_between(fault_ns, next);
-        if process == "server" {
-            fresh = secs_between(restarted, next);
-        }
+        fresh = secs_between(restarted, next);
     } else if fault == Fault::StallServer {
         let resumed = at("fault_resume", None);
         recover_s = secs_between(
@@ -429,7 +431,7 @@ fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
         injected_latency_ms: summary["injected_latency_ms"].as_f64().unwrap_or(0.0),
         detect_s,
         recover_s,
-        fresh_chunks_after_restart_s: fresh,
+        after_restart_s: fresh,
         missed_deadlines: sum("missed_deadlines"),
         late_chunks: sum("late_chunks"),
         tail_steps: sum("tail_steps"),
@@ -524,7 +526,10 @@ fn print_table(rows: &[Row], args: &Args) {
             r.latency,
             r.injected_latency_ms,
             s(r.detect_s),
-            s(r.recover_s),
+            match (r.recover_s, r.after_restart_s) {
+                (Some(x), Some(y)) => format!("{x:.2} ({y:.2} after restart)"),
+                (x, _) => s(x),
+            },
             r.missed_deadlines,
             r.late_chunks,
             r.tail_steps,

@@ -88,19 +88,14 @@ pub struct Args {
     faults: FaultArgs,
 }
 
+/// Most actors `rtexpo train` starts.
+const MAX_ACTORS: usize = 64;
+
 /// Faults injected into the processes on purpose (`rtexpo fault` sets these).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct FaultArgs {
-    /// Wall-clock mode: jitter of the injected latency (log-normal sigma; 0.5: p99 = 3.2 x
-    /// the median).
-    #[arg(long, default_value_t = 0.0)]
-    pub inject_jitter: f64,
-    /// Fault injection: the actors drop this fraction of chunk responses.
-    #[arg(long, default_value_t = 0.0)]
-    pub fault_drop_responses: f64,
-    /// Fault injection: actor 0's sensor reads NaN at this env step.
-    #[arg(long, value_name = "STEP")]
-    pub fault_nan_obs_at: Option<u64>,
+    #[command(flatten)]
+    pub actor: rtexpo_process::ActorFaults,
     /// Fault injection: the learner publishes actor weights damaged from version V to the end
     /// of that burst of update calls.
     #[arg(long, value_name = "V")]
@@ -168,9 +163,11 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     }
     let config = args.task.load_config()?;
     ensure!(args.actors >= 1, "--actors must be >= 1");
-    rtexpo_ipc::Limits::default()
-        .check_actors(args.actors as usize)
-        .map_err(|e| anyhow::anyhow!("--actors {}: {e}", args.actors))?;
+    ensure!(
+        args.actors as usize <= MAX_ACTORS,
+        "--actors {}: at most {MAX_ACTORS} (the services of a run are sized for them)",
+        args.actors
+    );
     let total = args.env_steps.unwrap_or(config.rl.env_steps);
     let per_actor = total.div_ceil(args.actors as u64);
     let out = args.out.clone().unwrap_or_else(|| {
@@ -224,11 +221,14 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     let domain = format!("rtx{tag}_");
     let _ = remove_domain(&domain);
     // Where the three meet; the actor and the learner also get the task and the method.
+    let max_actors = (args.actors as usize).max(5);
     let meet = vec![
         "--namespace".to_string(),
         namespace.clone(),
         "--ipc-domain".into(),
         domain.clone(),
+        "--max-actors".into(),
+        max_actors.to_string(),
         "--log-format".into(),
         rtexpo_process::log_format().name(),
     ];
@@ -262,7 +262,12 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     if resuming {
         launch.steps_from_logs()?;
     }
-    let ipc = Ipc::new(&namespace, Some(&domain))?.with_sender(SenderId::tool(0));
+    let ipc = Ipc::with_limits(
+        &namespace,
+        Some(&domain),
+        rtexpo_ipc::Limits::for_actors(max_actors),
+    )?
+    .with_sender(SenderId::tool(0));
     let mut control = ipc.control_subscriber()?;
     let mut heartbeats = ipc.control_subscriber_on(names::HEARTBEAT)?;
     let mut shutdown = ipc.control_publisher()?;
@@ -272,6 +277,15 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         .build()
         .context("starting the supervisor's runtime")?;
     let mut sup = Supervisor::new(args.supervise.clone(), &out);
+    // The launcher's own log: the supervisor's warnings (restarts, silences, faults) as
+    // foxglove.Log lines.
+    let mut sup_log = rtexpo_process::open_log(
+        Some(&out.join(log_name("supervisor", 0))),
+        "supervisor",
+        &args.task.name,
+        serde_json::to_string(&config)?,
+    )?;
+    let mut flushed = Instant::now();
     info!(
         "{} {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
         args.task.name,
@@ -377,6 +391,10 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
             };
             injector.tick(&t, &mut sup)?;
             sup.tick(&mut launch)?;
+            if let (Some(log), true) = (&mut sup_log, flushed.elapsed() >= Duration::from_secs(1)) {
+                log.flush()?;
+                flushed = Instant::now();
+            }
         }
         Ok(())
     });
@@ -384,6 +402,9 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     // Stop everyone and wait (children also see a terminal's Ctrl-C themselves).
     let _ = shutdown.shutdown();
     runtime.block_on(sup.stop(Duration::from_secs(60)))?;
+    if let Some(log) = sup_log {
+        log.finish()?;
+    }
     while let Ok(Some(m)) = control.try_recv() {
         // The learner's last Progress message carries the final update-call count.
         if m.command() == Some(ControlCommand::Progress) {
@@ -704,16 +725,10 @@ impl Restart for Launch<'_> {
                     args.latency.to_string(),
                     "--inject-latency-ms".into(),
                     args.inject_latency_ms.to_string(),
-                    "--inject-jitter".into(),
-                    args.faults.inject_jitter.to_string(),
-                    "--fault-drop-responses".into(),
-                    args.faults.fault_drop_responses.to_string(),
                     "--summary".into(),
                     path(&actor_summary(&self.out, i as u32)),
                 ]);
-                if let (Some(step), 0) = (args.faults.fault_nan_obs_at, i) {
-                    a.extend(["--fault-nan-obs-at".into(), step.to_string()]);
-                }
+                a.extend(args.faults.actor.to_args(i == 0));
                 for (flag, v) in [
                     ("--eval-every", args.eval_every.map(|v| v.to_string())),
                     ("--eval-episodes", args.eval_episodes.map(|v| v.to_string())),

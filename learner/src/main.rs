@@ -313,6 +313,15 @@ fn run(args: Args) -> Result<()> {
     let mut log = args
         .run
         .open_log("learner", serde_json::to_string(&config)?)?;
+    if let Some(log) = &mut log {
+        // Serving again: the replay restored, the next weights version published.
+        log.scalar(
+            "serving",
+            learner.calls() as f64,
+            store.replay.online_len() as u64,
+        )?;
+        log.flush()?;
+    }
 
     let k = rl.update_every as u64;
     // A resumed learner runs the calls its restored episode ends made due, and tells the

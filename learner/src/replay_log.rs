@@ -62,18 +62,7 @@ impl ReplayLog {
             .with_context(|| format!("opening the replay log {}", path.display()))?;
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes)?;
-        let mut r = Reader {
-            bytes: &bytes,
-            at: 0,
-        };
-        ensure!(
-            r.take(8) == Some(MAGIC.as_slice()),
-            "{}: not an rtexpo replay log",
-            path.display()
-        );
-        let Some(found) = r.bytes_field() else {
-            bail!("{}: the replay log's header is cut short", path.display());
-        };
+        let (mut r, found) = Reader::header(&bytes, path)?;
         ensure!(
             found == descriptor.as_bytes(),
             "{}: the replay log is of another run ({}), this one is {descriptor}",
@@ -124,18 +113,7 @@ impl ReplayLog {
     pub fn read(path: &Path) -> Result<(String, Vec<Entry>)> {
         let bytes = std::fs::read(path)
             .with_context(|| format!("reading the replay log {}", path.display()))?;
-        let mut r = Reader {
-            bytes: &bytes,
-            at: 0,
-        };
-        ensure!(
-            r.take(8) == Some(MAGIC.as_slice()),
-            "{}: not an rtexpo replay log",
-            path.display()
-        );
-        let Some(descriptor) = r.bytes_field() else {
-            bail!("{}: the replay log's header is cut short", path.display());
-        };
+        let (mut r, descriptor) = Reader::header(&bytes, path)?;
         let descriptor = String::from_utf8_lossy(descriptor).into_owned();
         let mut entries = Vec::new();
         while let Some(Ok(e)) = r.frame() {
@@ -236,6 +214,20 @@ struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
+    /// A reader past the header of the log `bytes` (read from `path`), and its descriptor.
+    fn header(bytes: &'a [u8], path: &Path) -> Result<(Self, &'a [u8])> {
+        let mut r = Reader { bytes, at: 0 };
+        ensure!(
+            r.take(8) == Some(MAGIC.as_slice()),
+            "{}: not an rtexpo replay log",
+            path.display()
+        );
+        let Some(descriptor) = r.bytes_field() else {
+            bail!("{}: the replay log's header is cut short", path.display());
+        };
+        Ok((r, descriptor))
+    }
+
     fn take(&mut self, n: usize) -> Option<&'a [u8]> {
         let s = self.bytes.get(self.at..self.at.checked_add(n)?)?;
         self.at += n;

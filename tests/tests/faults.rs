@@ -11,7 +11,8 @@ use std::path::Path;
 use rtexpo_tests::{Scratch, launcher_inputs, ok, rtexpo};
 use serde_json::Value;
 
-/// `rtexpo fault` on the tiny config, chunk-delay timeline: its rows by scenario.
+/// `rtexpo fault` on the tiny config, chunk-delay timeline: its rows by scenario, and the
+/// folder of the runs.
 fn fault_rows(dir: &Scratch, scenarios: &str) -> (Vec<Value>, String) {
     let (cfg, demos, ckpt, _) = launcher_inputs(dir);
     let out = dir.path("fault").to_str().unwrap().to_string();
@@ -89,7 +90,7 @@ fn each_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_duplicated() 
         assert!(detect < 1.0 && recover < 10.0, "{row}");
     }
     let server = &rows[0];
-    let fresh = server["fresh_chunks_after_restart_s"].as_f64().unwrap();
+    let fresh = server["after_restart_s"].as_f64().unwrap();
     assert!(
         fresh < 2.0,
         "fresh chunks within 2 s of the restart: {server}"
@@ -102,6 +103,8 @@ fn a_killed_learner_resumes_with_the_same_replay_and_the_next_weights_version() 
     let (rows, out) = fault_rows(&dir, "kill-learner");
     let row = &rows[0];
     assert_whole(row);
+    let recover = row["recover_s"].as_f64().expect("serving again");
+    assert!(recover < 30.0, "{row}");
     let run = Path::new(&out).join("kill-learner");
     // The replay the learner ends with holds every transition the actor sent (the replay
     // log is checked against the actor's count above; the learner's own count agrees).
@@ -164,6 +167,56 @@ fn a_killed_learner_resumes_with_the_same_replay_and_the_next_weights_version() 
         versions.windows(2).all(|w| w[1] >= w[0]),
         "weights versions never go back: {versions:?}"
     );
+
+    // A damaged checkpoint: the learner says so in one line and resumes from the one before.
+    let state = run.join("state");
+    let ckpt = state.join("learner.state");
+    let mut bytes = std::fs::read(&ckpt).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xFF;
+    std::fs::write(&ckpt, bytes).unwrap();
+    assert!(state.join("learner.state.prev").exists());
+    let domain = format!("rtxfaultresume{}_", std::process::id());
+    let stderr = dir.path("resume.stderr");
+    let mut learner = std::process::Command::new(rtexpo_tests::bin("rtexpo-learner"))
+        .args([
+            "--config",
+            dir.path("tiny.toml").to_str().unwrap(),
+            "--checkpoint",
+            dir.path("p.ckpt").to_str().unwrap(),
+            "--demos",
+            dir.path("demos.mcap").to_str().unwrap(),
+            "--state-dir",
+            state.to_str().unwrap(),
+            "--resume",
+            "--namespace",
+            "resume",
+            "--ipc-domain",
+            &domain,
+        ])
+        .stderr(std::fs::File::create(&stderr).unwrap())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let text = loop {
+        let text = std::fs::read_to_string(&stderr).unwrap_or_default();
+        if text.contains("resumed from the checkpoint") || std::time::Instant::now() > deadline {
+            break text;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &learner.id().to_string()])
+        .status();
+    let status = learner.wait().unwrap();
+    let _ = rtexpo_ipc::remove_domain(&domain);
+    let warned: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("checkpoint unreadable; resuming from the one before it"))
+        .collect();
+    assert_eq!(warned.len(), 1, "one line: {text}");
+    assert!(text.contains("resumed from the checkpoint"), "{text}");
+    assert!(status.success(), "{status}: {text}");
 }
 
 #[test]

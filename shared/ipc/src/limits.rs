@@ -76,6 +76,19 @@ impl Limits {
             .min(self.control_max_ports.saturating_sub(4))
     }
 
+    /// The default limits, raised where `actors` actors need more (every process of a run
+    /// must use the same).
+    pub fn for_actors(actors: usize) -> Self {
+        let d = Self::default();
+        Self {
+            record_max_publishers: d.record_max_publishers.max(actors),
+            weights_max_subscribers: d.weights_max_subscribers.max(actors + 1),
+            max_chunk_clients: d.max_chunk_clients.max(actors),
+            control_max_ports: d.control_max_ports.max(actors + 4),
+            ..d
+        }
+    }
+
     /// Refuses `actors` actors if these limits cannot hold them, naming the limit.
     pub fn check_actors(&self, actors: usize) -> Result<(), String> {
         let limits = [
@@ -120,5 +133,8 @@ mod tests {
         assert!(l.check_actors(5).is_ok());
         let err = l.check_actors(6).unwrap_err();
         assert!(err.contains("weights_max_subscribers"), "{err}");
+        let big = Limits::for_actors(64);
+        assert_eq!(big.max_actors(), 64);
+        assert_eq!(Limits::for_actors(3), l, "the defaults hold up to 5");
     }
 }

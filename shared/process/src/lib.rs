@@ -46,13 +46,54 @@ pub struct IpcArgs {
     /// (processes of one run use the same one; tests use one per test).
     #[arg(long, default_value = rtexpo_ipc::DEFAULT_PREFIX)]
     pub ipc_domain: String,
+    /// Most actors the run's services are sized for (every process of a run must be given the
+    /// same number; `rtexpo train` passes it on). Up to 5 the default limits hold them.
+    #[arg(long, default_value_t = 5)]
+    pub max_actors: usize,
 }
 
 impl IpcArgs {
     pub fn ipc(&self, sender: SenderId) -> Result<Ipc> {
-        Ok(Ipc::new(&self.namespace, Some(&self.ipc_domain))
-            .with_context(|| format!("iceoryx2 node in domain {}", self.ipc_domain))?
-            .with_sender(sender))
+        Ok(Ipc::with_limits(
+            &self.namespace,
+            Some(&self.ipc_domain),
+            rtexpo_ipc::Limits::for_actors(self.max_actors),
+        )
+        .with_context(|| format!("iceoryx2 node in domain {}", self.ipc_domain))?
+        .with_sender(sender))
+    }
+}
+
+/// What an actor is told to go through on purpose (`rtexpo fault`; the launcher passes them
+/// on): latency jitter, lost chunk responses, a NaN sensor reading.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ActorFaults {
+    /// Wall-clock mode: the injected latency of each chunk is --inject-latency-ms times a
+    /// log-normal factor with median 1 and this sigma (0: constant; 0.5: p99 = 3.2 x median).
+    #[arg(long, default_value_t = 0.0)]
+    pub inject_jitter: f64,
+    /// Fault injection: drop this fraction of chunk responses as if the server had lost them.
+    #[arg(long, default_value_t = 0.0)]
+    pub fault_drop_responses: f64,
+    /// Fault injection: the sensor reads NaN at this env step (counted over the run; only
+    /// actor 0 when given to `rtexpo train`).
+    #[arg(long, value_name = "STEP")]
+    pub fault_nan_obs_at: Option<u64>,
+}
+
+impl ActorFaults {
+    /// The same as command-line arguments (the NaN reading only if `with_nan`).
+    pub fn to_args(&self, with_nan: bool) -> Vec<String> {
+        let mut a = vec![
+            "--inject-jitter".to_string(),
+            self.inject_jitter.to_string(),
+            "--fault-drop-responses".into(),
+            self.fault_drop_responses.to_string(),
+        ];
+        if let (Some(step), true) = (self.fault_nan_obs_at, with_nan) {
+            a.extend(["--fault-nan-obs-at".into(), step.to_string()]);
+        }
+        a
     }
 }
 
