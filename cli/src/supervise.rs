@@ -83,6 +83,8 @@ pub struct Supervisor {
     pub happenings: Vec<Happening>,
     pub exits: Vec<Exit>,
     stopping: bool,
+    /// A resumed run: the stopped run's stderr files are appended to.
+    resuming: bool,
 }
 
 /// How a process is started again: the arguments for incarnation `n` (0 = the first).
@@ -91,7 +93,7 @@ pub trait Restart {
 }
 
 impl Supervisor {
-    pub fn new(policy: Policy, out: &Path) -> Self {
+    pub fn new(policy: Policy, out: &Path, resuming: bool) -> Self {
         Self {
             policy,
             out: out.to_path_buf(),
@@ -100,6 +102,7 @@ impl Supervisor {
             happenings: Vec::new(),
             exits: Vec::new(),
             stopping: false,
+            resuming,
         }
     }
 
@@ -138,10 +141,13 @@ impl Supervisor {
             (p.name.clone(), p.bin.clone(), p.starts)
         };
         let args = restart.args(&name, n);
-        // One stderr file per process; a restarted incarnation appends to it.
+        // One stderr file per process; a restarted incarnation (or a resumed run's) appends
+        // to it.
         let stderr = std::fs::OpenOptions::new()
             .create(true)
-            .append(true)
+            .write(true)
+            .append(n > 0 || self.resuming)
+            .truncate(n == 0 && !self.resuming)
             .open(self.out.join(format!("{name}.stderr")))
             .with_context(|| format!("opening {name}.stderr"))?;
         let child = tokio::process::Command::new(rtexpo_process::sibling_binary(&bin)?)

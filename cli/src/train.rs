@@ -245,8 +245,18 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     let resuming = args.resume.is_some();
     let state = out.join("state");
     if !resuming {
-        // A fresh run: no state of an earlier run in this folder is continued.
+        // A fresh run: no state of an earlier run in this folder is continued, and no log of
+        // a restarted incarnation of one is read as this run's.
         let _ = std::fs::remove_dir_all(&state);
+        for entry in std::fs::read_dir(&out).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let restarted = name
+                .split_once("-r")
+                .is_some_and(|(_, rest)| rest.starts_with(|c: char| c.is_ascii_digit()));
+            if restarted && (name.ends_with(".mcap") || name.ends_with(".mcap.part")) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
     }
     let mut launch = Launch {
         args: &args,
@@ -258,6 +268,7 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         steps: vec![0; args.actors as usize],
         offset: vec![0; args.actors as usize],
         resuming,
+        logs_before: Default::default(),
     };
     if resuming {
         launch.steps_from_logs()?;
@@ -276,11 +287,18 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         .enable_all()
         .build()
         .context("starting the supervisor's runtime")?;
-    let mut sup = Supervisor::new(args.supervise.clone(), &out);
+    let mut sup = Supervisor::new(args.supervise.clone(), &out, resuming);
     // The launcher's own log: the supervisor's warnings (restarts, silences, faults) as
     // foxglove.Log lines.
     let mut sup_log = rtexpo_process::open_log(
-        Some(&out.join(log_name("supervisor", 0))),
+        Some(&out.join(log_name(
+            "supervisor",
+            if resuming {
+                incarnation_logs(&out, "supervisor").len() as u32
+            } else {
+                0
+            },
+        ))),
         "supervisor",
         &args.task.name,
         serde_json::to_string(&config)?,
@@ -631,6 +649,8 @@ struct Launch<'a> {
     /// Env steps of each actor index before its running incarnation started.
     offset: Vec<u64>,
     resuming: bool,
+    /// Per process: logs a stopped run left (a resumed run's incarnations number after them).
+    logs_before: std::collections::HashMap<String, u32>,
 }
 
 impl Launch<'_> {
@@ -655,14 +675,18 @@ impl Launch<'_> {
         Ok(())
     }
 
-    fn log(&self, name: &str, n: u32) -> Vec<String> {
-        // A resumed run's first incarnations write new logs after the old ones.
-        let n = n + if self.resuming {
-            incarnation_logs(&self.out, name).len() as u32
-        } else {
-            0
-        };
-        let path = self.out.join(log_name(name, n));
+    fn log(&mut self, name: &str, n: u32) -> Vec<String> {
+        // A resumed run's incarnations write new logs after the stopped run's (counted once,
+        // when the first starts).
+        let out = &self.out;
+        let before = *self.logs_before.entry(name.to_string()).or_insert_with(|| {
+            if self.resuming {
+                incarnation_logs(out, name).len() as u32
+            } else {
+                0
+            }
+        });
+        let path = self.out.join(log_name(name, n + before));
         vec!["--log".into(), path.display().to_string()]
     }
 }
