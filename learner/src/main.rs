@@ -353,7 +353,13 @@ fn run(args: Args) -> Result<()> {
         }
         while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
             let stats = learner.update_call(&store.replay)?;
-            // Checkpoint before publishing: a version once published is never redone.
+            // The call's log first, then the checkpoint, then the version: whatever a kill
+            // interrupts, the log holds every call the checkpoint does (a call redone after a
+            // resume is logged twice), and a version once published is never redone.
+            if let Some(log) = &mut log {
+                log_update(log, &stats, learner.calls(), &store.replay)?;
+                log.flush()?;
+            }
             if let Some(dir) = &args.state_dir {
                 let every = Duration::from_secs_f64(args.checkpoint_every_s);
                 if last_checkpoint.is_none_or(|t| t.elapsed() >= every) {
@@ -383,10 +389,6 @@ fn run(args: Args) -> Result<()> {
                 );
             }
             actor_pub.publish(version, WEIGHTS_FORMAT, &nets)?;
-            if let Some(log) = &mut log {
-                log_update(log, &stats, learner.calls(), &store.replay)?;
-                log.flush()?;
-            }
             while let Some(m) = control.try_recv().unwrap_or(None) {
                 shutdown |= m.command() == Some(ControlCommand::Shutdown);
             }

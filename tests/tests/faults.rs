@@ -117,8 +117,10 @@ fn a_killed_learner_resumes_with_the_same_replay_and_the_next_weights_version() 
         u(actor, "transitions_sent"),
         "replay size: {summary}"
     );
-    // Weights versions: the calls logged by both incarnations are 1..=N, each once (the
-    // resumed learner redoes only a call its checkpoint had not covered).
+    // Weights versions: the calls logged by both incarnations are 1..=N with none skipped
+    // (the log is written before the checkpoint, so it holds every call the checkpoint
+    // does; the resumed learner redoes only a call the checkpoint had not covered, which the
+    // first incarnation may have logged too).
     let mut calls = Vec::new();
     for log in ["learner.mcap", "learner-r1.mcap"] {
         let path = run.join(log);
@@ -148,7 +150,7 @@ fn a_killed_learner_resumes_with_the_same_replay_and_the_next_weights_version() 
     assert_eq!(
         all,
         (1..=n).collect::<BTreeSet<u64>>(),
-        "calls 1..={n}, each once"
+        "calls 1..={n}, none skipped"
     );
     assert!(
         after.windows(2).all(|w| w[1] == w[0] + 1),
