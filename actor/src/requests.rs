@@ -46,6 +46,12 @@ impl Actor {
     }
 }
 
+/// How long to wait before asking again after `failures` failed attempts in a row (at least
+/// 1): 100 ms doubling to 1.6 s.
+pub(crate) fn retry_delay(failures: u32) -> Duration {
+    Duration::from_millis(100 << failures.saturating_sub(1).min(4))
+}
+
 impl Actor {
     /// Asks again for the last request's chunk. While that fails (no server to ask), it waits
     /// between attempts, 100 ms doubling to 1.6 s, and says so at attempts 1, 2, 4, 8, ...
@@ -63,7 +69,7 @@ impl Actor {
                 if failures.is_power_of_two() {
                     warn!(error = %e, attempts = *failures, "chunk request not sent; retrying");
                 }
-                std::thread::sleep(Duration::from_millis(100 << (*failures - 1).min(4)));
+                std::thread::sleep(retry_delay(*failures));
             }
         }
         Ok(())

@@ -21,6 +21,7 @@ use tracing::{info, warn};
 
 use crate::actor::{Actor, Stopped};
 use crate::args::Args;
+use crate::requests::retry_delay;
 use crate::summary::write_summary;
 
 /// The shortest wait for a chunk response before it is given up and asked for again.
@@ -303,8 +304,7 @@ fn episode(
                         if failures.is_power_of_two() {
                             warn!(error = %e, attempts = failures, "chunk request not sent; holding");
                         }
-                        retry_at =
-                            Instant::now() + Duration::from_millis(100 << (failures - 1).min(4));
+                        retry_at = Instant::now() + retry_delay(failures);
                     }
                 }
             }

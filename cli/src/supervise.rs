@@ -74,6 +74,15 @@ struct Proc {
     killed: bool,
 }
 
+/// What a stopping supervisor ticks with (it starts nothing again).
+struct NoRestart;
+
+impl Restart for NoRestart {
+    fn args(&mut self, _: &str, _: u32) -> Vec<String> {
+        Vec::new()
+    }
+}
+
 /// Every process of a run.
 pub struct Supervisor {
     policy: Policy,
@@ -338,12 +347,6 @@ impl Supervisor {
                         let _ = c.start_kill();
                         p.killed = true;
                     }
-                }
-            }
-            struct NoRestart;
-            impl Restart for NoRestart {
-                fn args(&mut self, _: &str, _: u32) -> Vec<String> {
-                    Vec::new()
                 }
             }
             self.tick(&mut NoRestart)?;
