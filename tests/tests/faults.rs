@@ -235,20 +235,29 @@ fn bad_inputs_are_refused_in_one_line_and_the_run_goes_on() {
     assert_eq!(degraded(1, "bad_observations"), 1, "{}", rows[1]);
     assert!(degraded(2, "responses_dropped") >= 1, "{}", rows[2]);
     assert!(degraded(2, "chunk_resends") >= degraded(2, "responses_dropped"));
-    // Each refusal is one line in the actor's log.
-    for (scenario, line) in [
+    // Each refusal is one line in the actor's log (a burst of damaged versions may be met
+    // more than once: one line each).
+    for (i, scenario, counter, line) in [
         (
+            0,
             "corrupt-weights",
+            "weights_refused",
             "refused actor weights; keeping the last ones",
         ),
         (
+            1,
             "nan-observation",
+            "bad_observations",
             "observation with a non-finite value; using the last finite one",
         ),
     ] {
         let stderr =
             std::fs::read_to_string(Path::new(&out).join(scenario).join("actor0.stderr")).unwrap();
         let hits: Vec<&str> = stderr.lines().filter(|l| l.contains(line)).collect();
-        assert_eq!(hits.len(), 1, "{scenario}: one line, got {hits:?}");
+        assert_eq!(
+            hits.len() as u64,
+            degraded(i, counter),
+            "{scenario}: one line per refusal, got {hits:?}"
+        );
     }
 }
