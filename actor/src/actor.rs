@@ -35,6 +35,9 @@ pub(crate) struct Degraded {
     pub chunk_resends: u64,
     /// Chunk responses dropped on purpose (fault injection).
     pub responses_dropped: u64,
+    /// Times chunk requests moved to another inference server (away from a gone one, or
+    /// back to the home server).
+    pub server_failovers: u64,
 }
 
 /// Why acting stopped early.
@@ -52,6 +55,8 @@ pub struct Actor {
     pub(crate) dims: AgentDims,
     pub(crate) method: Method,
     pub(crate) candidates: usize,
+    /// The control period (a request's slack is the steps to its boundary times this).
+    pub(crate) period: Duration,
     pub(crate) client: ChunkClient,
     pub(crate) weights: WeightsSubscriber,
     pub(crate) control: ControlSubscriber,
@@ -241,6 +246,7 @@ impl Actor {
     pub(crate) fn degraded(&self) -> Degraded {
         let mut d = self.degraded.clone();
         d.bad_observations = self.bad_observations.load(Ordering::Relaxed);
+        d.server_failovers = self.client.failovers();
         d
     }
 

@@ -20,6 +20,10 @@ pub struct Args {
     /// Actor index (sender id, seeds).
     #[arg(long, default_value_t = 0)]
     pub index: u32,
+    /// Inference servers of the run: this actor asks server `index mod servers` and moves to
+    /// another while that one is gone.
+    #[arg(long, default_value_t = 1)]
+    pub servers: usize,
     /// Env steps this actor trains for (default: the config's rl.env_steps).
     #[arg(long)]
     pub env_steps: Option<u64>,

@@ -75,6 +75,7 @@ pub(crate) fn train_chunk_delay(
     let mut id = 0u64;
     let mut sent_at_last_end = 0u64;
     let mut successes = 0u64;
+    let train_start_ns = rtexpo_ipc::now_ns();
     while actor.env_steps < budget {
         if actor.stopping() {
             return Err(Stopped.into());
@@ -114,6 +115,7 @@ pub(crate) fn train_chunk_delay(
             next_eval += eval_every;
         }
     }
+    let train_end_ns = rtexpo_ipc::now_ns();
     info!(
         actor = args.index,
         episodes = id,
@@ -129,7 +131,13 @@ pub(crate) fn train_chunk_delay(
     actor
         .announce
         .send(ControlCommand::ActorDone, actor.env_steps, 0.0, 0, v)?;
-    write_summary(actor, args, None)?;
+    // The training phase on the host's monotonic clock: the actors' phases together give the
+    // run's collection rate (`rtexpo bench scale`).
+    let phase = serde_json::json!({
+        "train_start_ns": train_start_ns,
+        "train_end_ns": train_end_ns,
+    });
+    write_summary(actor, args, Some(phase))?;
     Ok(())
 }
 

@@ -26,10 +26,17 @@ impl Actor {
         Ok(())
     }
 
-    /// Sends a chunk request (the server answers asynchronously). Methods without prefix
+    /// Sends a chunk request (the server answers asynchronously) whose answer is due
+    /// `steps_left` control steps from now (its slack; 0: at once). Methods without prefix
     /// inpainting send none (d = 0 to the base policy; the window still starts at the
     /// timeline's d).
-    pub(crate) fn send_request(&mut self, obs: &[f32], prefix: &[f32]) -> Result<u64, IpcError> {
+    pub(crate) fn send_request(
+        &mut self,
+        obs: &[f32],
+        prefix: &[f32],
+        steps_left: usize,
+    ) -> Result<u64, IpcError> {
+        let slack_us = (self.period.as_secs_f64() * 1e6 * steps_left as f64) as u32;
         let prefix = if self.method.prefix() { prefix } else { &[] };
         let req = ChunkRequest {
             obs,
@@ -40,6 +47,7 @@ impl Actor {
             action_dim: self.dims.action_dim as u32,
             policy_version: self.version(),
             obs_stamp_ns: 0,
+            slack_us,
             noise: self.request_noise.as_deref(),
         };
         self.client.request(&req)
@@ -62,7 +70,8 @@ impl Actor {
             .clone()
             .ok_or_else(|| anyhow!("take() before request()"))?;
         self.degraded.chunk_resends += 1;
-        match self.send_request(&o, &p) {
+        // the boundary it was for has passed: at once
+        match self.send_request(&o, &p, 0) {
             Ok(_) => *failures = 0,
             Err(e) => {
                 *failures += 1;
@@ -91,7 +100,10 @@ impl ChunkSource for Actor {
         self.pending_d = next.d;
         let mut attempts = 0u32;
         loop {
-            match self.send_request(&next.obs.policy, next.prefix) {
+            // No slack: on the chunk-delay timeline the actor waits for the answer (simulated
+            // time stands still), so every millisecond a server waits for a bigger batch is
+            // lost. A wall-clock actor sends the time to its boundary (`wallclock.rs`).
+            match self.send_request(&next.obs.policy, next.prefix, 0) {
                 Ok(_) => return Ok(()),
                 Err(IpcError::NoServer(e)) => {
                     if self.stopping() {
@@ -115,6 +127,7 @@ impl ChunkSource for Actor {
             return Ok(chunk);
         }
         let mut failures = 0u32;
+        let mut waited = 0u32;
         let resp = loop {
             match self.client.wait(Duration::from_millis(100)) {
                 // Fault injection: as if the server had lost it (asked again below).
@@ -123,6 +136,12 @@ impl ChunkSource for Actor {
                 Ok(None) => {
                     if self.stopping() {
                         return Err(Stopped.into());
+                    }
+                    // Every 300 ms without an answer: a killed server's port looks connected
+                    // until its node is cleaned up; then its requests read as dropped.
+                    waited += 1;
+                    if waited.is_multiple_of(3) {
+                        self.client.reap_dead_servers();
                     }
                     if self.client.in_flight() == 0 {
                         self.resend(&mut failures)?;

@@ -187,9 +187,12 @@ pub fn run(
         hold_steps = st.hold_steps,
         "wall-clock run done"
     );
+    let now_ns = rtexpo_ipc::now_ns();
     let extra = serde_json::json!({
         "mode": "wall-clock",
         "seconds": started.elapsed().as_secs_f64(),
+        "train_start_ns": now_ns - started.elapsed().as_nanos() as u64,
+        "train_end_ns": now_ns,
         "ticks": st.ticks,
         "episodes": st.episodes,
         "successes": st.successes,
@@ -286,7 +289,7 @@ fn episode(
             }
             if Instant::now() >= retry_at {
                 actor.prepare_request(&obs, &prefix)?;
-                match actor.send_request(&obs.policy, &prefix) {
+                match actor.send_request(&obs.policy, &prefix, window_end.saturating_sub(t)) {
                     Ok(_) => {
                         failures = 0;
                         pending = Some(Pending {

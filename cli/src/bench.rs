@@ -29,6 +29,9 @@ pub enum Command {
     System(crate::bench_system::SystemArgs),
     /// A grid of tasks x methods x seeds: runs, a table in the paper's layout, learning curves.
     Learn(crate::bench_learn::LearnArgs),
+    /// Training runs with more and more actors: env steps/s, server batches and time per
+    /// request, the FLOP bound, chunk round trip, learner lag, shared memory per actor.
+    Scale(crate::bench_scale::ScaleArgs),
 }
 
 #[derive(clap::Args)]
@@ -127,7 +130,7 @@ fn sgemm_gflops(iters: usize) -> f64 {
 
 /// Matmul GFLOP of one flow-model forward over `examples` examples (`requests` observations
 /// encoded), plus the time conditioning, which is computed once per flow time.
-fn flow_forward_gflop(c: &FlowConfig, examples: usize, requests: usize) -> f64 {
+pub(crate) fn flow_forward_gflop(c: &FlowConfig, examples: usize, requests: usize) -> f64 {
     let (h, ch, hid, t) = (
         c.horizon,
         c.channel_dim,
@@ -459,6 +462,7 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::Nets(args) => args,
         Command::System(args) => return crate::bench_system::run(args),
         Command::Learn(args) => return crate::bench_learn::run(args),
+        Command::Scale(args) => return crate::bench_scale::run(args),
     };
     let torch = torch_times(&args.torch);
     let sgemm = sgemm_gflops(args.iters);

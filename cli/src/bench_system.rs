@@ -193,6 +193,7 @@ fn round_trips(
         action_dim: spec.action_dim as u32,
         policy_version: 0,
         obs_stamp_ns: 0,
+        slack_us: 0,
         noise: None,
     };
     // Wait for the server to come up.

@@ -98,6 +98,8 @@ fn scenarios() -> Vec<(String, Fault)> {
         ("stall-server".into(), Fault::StallServer),
         ("drop-responses".into(), Fault::DropResponses),
         ("kill-server".into(), Fault::Kill("server")),
+        // Two servers, two actors: server 0's actor asks server 1 until server 0 is back.
+        ("kill-server-of-2".into(), Fault::Kill("server0")),
         ("kill-learner".into(), Fault::Kill("learner")),
         ("kill-actor".into(), Fault::Kill("actor0")),
         ("corrupt-weights".into(), Fault::CorruptWeights),
@@ -315,6 +317,9 @@ fn run_scenario(args: &Args, fault: Fault, dir: &Path) -> Result<()> {
         // Version 2: the first an update call makes (a short run on the clock makes few).
         Fault::CorruptWeights => line.extend(["--fault-corrupt-weights-at".into(), "2".into()]),
         Fault::NanObservation => line.extend(["--fault-nan-obs-at".into(), "50".into()]),
+        Fault::Kill("server0") => {
+            line.extend(["--actors", "2", "--servers", "2"].map(String::from))
+        }
         _ => {}
     }
     let train_args = TrainLine::try_parse_from(&line)
@@ -404,6 +409,8 @@ fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
         // an actor acts on a chunk that came after the restart.
         let next = match process {
             "learner" => first_after(dir, "learner", "/learner/serving", restarted),
+            // one of two servers: acting again on the other one, or on the restarted one
+            "server0" => first_after(dir, "actor0", "/actor0/chunk_rtt_ms", fault_ns),
             _ => first_after(dir, "actor0", "/actor0/chunk_rtt_ms", restarted),
         };
         recover_s = secs_between(fault_ns, next);

@@ -2,6 +2,7 @@
 
 mod bench;
 mod bench_learn;
+mod bench_scale;
 mod bench_system;
 mod demos;
 mod eval;

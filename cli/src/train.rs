@@ -35,6 +35,15 @@ pub struct Args {
     /// Number of actor processes.
     #[arg(long, default_value_t = 1)]
     actors: u32,
+    /// Number of inference servers: actor i asks server i mod K, and another while that one
+    /// is down (it is restarted meanwhile).
+    #[arg(long, default_value_t = 1)]
+    servers: u32,
+    /// Most requests in one forward pass of a server (default: --actors, so a server that
+    /// takes over a gone one's actors batches them too; a batch also runs once every actor
+    /// that asked in the last 2 s is in it, or before the earliest request's deadline).
+    #[arg(long)]
+    max_batch: Option<usize>,
     /// Seed of the learner (networks, minibatches).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -91,6 +100,19 @@ pub struct Args {
 /// Most actors `rtexpo train` starts.
 const MAX_ACTORS: usize = 64;
 
+/// Most inference servers `rtexpo train` starts.
+const MAX_SERVERS: u32 = 8;
+
+/// The supervisor's name of inference server `k` of `servers`: `server` when there is one,
+/// else `server<k>`.
+pub fn server_name(k: u32, servers: u32) -> String {
+    if servers == 1 {
+        "server".into()
+    } else {
+        format!("server{k}")
+    }
+}
+
 /// Faults injected into the processes on purpose (`rtexpo fault` sets these).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct FaultArgs {
@@ -145,6 +167,11 @@ struct Summary {
     /// deadline counters: missed deadlines, jitter, chunk latency, late chunks, tail and hold
     /// steps).
     actor_summaries: Vec<serde_json::Value>,
+    /// Inference servers.
+    servers: u32,
+    /// The most shared memory the run's iceoryx2 domain had resident (sampled every 100 ms),
+    /// MiB.
+    shm_peak_mib: f64,
 }
 
 /// Where actor `i` writes its own summary line.
@@ -166,6 +193,12 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     ensure!(
         args.actors as usize <= MAX_ACTORS,
         "--actors {}: at most {MAX_ACTORS} (the services of a run are sized for them)",
+        args.actors
+    );
+    ensure!(
+        (1..=MAX_SERVERS).contains(&args.servers) && args.servers <= args.actors,
+        "--servers {}: from 1 to min({MAX_SERVERS}, --actors {})",
+        args.servers,
         args.actors
     );
     let total = args.env_steps.unwrap_or(config.rl.env_steps);
@@ -304,6 +337,7 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         serde_json::to_string(&config)?,
     )?;
     let mut flushed = Instant::now();
+    let mut shm_peak_mib = 0f64;
     info!(
         "{} {}: {} actor(s) x {per_actor} env steps, d = {}, C = {}, seed {}; logs in {}",
         args.task.name,
@@ -329,7 +363,13 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         if learns {
             sup.start("learner", "rtexpo-learner", &mut launch)?;
         }
-        sup.start("server", "rtexpo-inference-server", &mut launch)?;
+        for k in 0..args.servers {
+            sup.start(
+                &server_name(k, args.servers),
+                "rtexpo-inference-server",
+                &mut launch,
+            )?;
+        }
         for i in 0..args.actors {
             if done[i as usize] {
                 continue;
@@ -409,8 +449,11 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
             };
             injector.tick(&t, &mut sup)?;
             sup.tick(&mut launch)?;
-            if let (Some(log), true) = (&mut sup_log, flushed.elapsed() >= Duration::from_secs(1)) {
-                log.flush()?;
+            shm_peak_mib = shm_peak_mib.max(rtexpo_ipc::shm_usage(&domain).allocated_mib());
+            if flushed.elapsed() >= Duration::from_secs(1) {
+                if let Some(log) = &mut sup_log {
+                    log.flush()?;
+                }
                 flushed = Instant::now();
             }
         }
@@ -431,7 +474,7 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     }
     drop((shutdown, control, heartbeats, ipc));
     let _ = remove_domain(&domain);
-    recover_killed_logs(&out, args.actors);
+    recover_killed_logs(&out, args.actors, args.servers);
     let steps = launch.steps.clone();
     match update_seconds(&out) {
         _ if !learns => {}
@@ -481,6 +524,8 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
             .filter_map(|i| std::fs::read_to_string(actor_summary(&out, i)).ok())
             .filter_map(|line| serde_json::from_str(&line).ok())
             .collect(),
+        servers: args.servers,
+        shm_peak_mib,
     };
     if args.no_report {
         std::fs::write(
@@ -557,9 +602,9 @@ fn update_seconds(out: &Path) -> Result<Vec<f64>> {
 
 /// Finishes the MCAP logs of killed incarnations (`<name>.mcap.part`: everything up to their
 /// last flush) into `<name>.mcap`, so that every log of the run reads as a whole file.
-fn recover_killed_logs(out: &Path, actors: u32) {
-    let names = ["learner".to_string(), "server".to_string()]
-        .into_iter()
+fn recover_killed_logs(out: &Path, actors: u32, servers: u32) {
+    let names = std::iter::once("learner".to_string())
+        .chain((0..servers).map(|k| server_name(k, servers)))
         .chain((0..actors).map(|i| format!("actor{i}")));
     for name in names {
         for log in incarnation_logs(out, &name) {
@@ -722,14 +767,21 @@ impl Restart for Launch<'_> {
                 }
                 a
             }
-            "server" => {
+            server if server.starts_with("server") => {
+                let k: u32 = server["server".len()..].parse().unwrap_or(0);
+                let max_batch = args.max_batch.unwrap_or(args.actors as usize);
                 let mut a = self.meet.clone();
-                a.extend(self.log("server", n));
+                a.extend(self.log(server, n));
                 a.extend([
                     "--checkpoint".into(),
                     path(&args.checkpoint),
+                    // each server its own noise
                     "--seed".into(),
-                    args.seed.to_string(),
+                    (args.seed + k as u64).to_string(),
+                    "--index".into(),
+                    k.to_string(),
+                    "--max-batch".into(),
+                    max_batch.max(1).to_string(),
                 ]);
                 a
             }
@@ -743,6 +795,8 @@ impl Restart for Launch<'_> {
                 a.extend([
                     "--index".into(),
                     i.to_string(),
+                    "--servers".into(),
+                    args.servers.to_string(),
                     "--env-steps".into(),
                     left.to_string(),
                     "--latency".into(),
@@ -816,6 +870,8 @@ fn run_pretrained(
         latency: Latency::ChunkDelay,
         injected_latency_ms: 0.0,
         actor_summaries: Vec::new(),
+        servers: 0,
+        shm_peak_mib: 0.0,
     };
     report(args.json, &summary, out)?;
     Ok(())

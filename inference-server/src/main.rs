@@ -1,8 +1,11 @@
-//! `rtexpo-inference-server`: the slow base policy. Drains every waiting chunk request (from
-//! any number of actors) into one batched prefix-conditioned sampling call, answers each
-//! request with its N chunks and the noise they were integrated from, and swaps in new base
-//! weights from the learner between batches (a bad blob is refused and the current weights
-//! kept).
+//! `rtexpo-inference-server`: the slow base policy. Gathers chunk requests (from any number of
+//! actors) into one batched prefix-conditioned sampling call, up to `--max-batch` requests or
+//! until the earliest request's deadline would be missed (`batching.rs`), splits the batch over
+//! the cores, answers each request with its N chunks and the noise they were integrated from,
+//! and swaps in new base weights from the learner between batches (a bad blob is refused and
+//! the current weights kept). Server `--index k` of a run serves the service `chunk/<k>`.
+
+mod batching;
 
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -20,6 +23,8 @@ use rtexpo_nets::checkpoint;
 use rtexpo_nets::{BasePolicy, ChunkRequest, Forward, SampledBatch, device};
 use rtexpo_process::{IpcArgs, LogArgs, open_log, shutdown_flag};
 use tracing::{info, warn};
+
+use batching::{ActiveSenders, BatchPolicy, CostModel, Decision, Pending};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -41,6 +46,13 @@ struct Args {
     /// Most requests in one forward pass.
     #[arg(long, default_value_t = 16)]
     max_batch: usize,
+    /// This server's index among the run's inference servers (it serves `chunk/<index>`).
+    #[arg(long, default_value_t = 0)]
+    index: u32,
+    /// Milliseconds kept free before the earliest request's deadline beyond the predicted
+    /// forward pass when gathering a batch.
+    #[arg(long, default_value_t = 3.0)]
+    deadline_margin_ms: f64,
     /// Seed of the sampling noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -57,28 +69,37 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    rtexpo_process::start_heartbeat(&args.ipc, SenderId::server(0));
+    let me = SenderId::server(args.index);
+    rtexpo_process::start_heartbeat(&args.ipc, me);
     let stop = shutdown_flag()?;
     rtexpo_process::realtime::precise_sleeps();
     let dev = device::inference();
     let (header, mut policy) = checkpoint::load(&args.checkpoint, &dev)?;
     policy.fused();
     let mut version = 0u64;
-    let ipc = args.ipc.ipc(SenderId::server(0))?;
+    let ipc = args.ipc.ipc(me)?;
     let shape = ChunkShape {
         obs_dim: policy.config.obs_dim,
         horizon: policy.config.horizon,
         action_dim: policy.config.action_dim,
     };
-    let mut server = ipc.chunk_server(Some(shape))?;
+    let mut server = ipc.chunk_server_on(args.index as usize, Some(shape))?;
+    let policy_rule = BatchPolicy {
+        max_batch: args.max_batch.max(1),
+        margin: Duration::from_secs_f64(args.deadline_margin_ms.max(0.0) * 1e-3),
+    };
+    let mut cost = CostModel::new();
+    let mut active = ActiveSenders::default();
     let mut weights = ipc.weights_subscriber(names::BASE_POLICY)?;
     let mut control = ipc.control_subscriber()?;
     let mut log = open_log(args.log.as_deref(), "server", &header.task, String::new())?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut batch: Vec<IncomingChunkRequest> = Vec::new();
     let mut spin_us = 0;
-    let (mut batches, mut served, mut swaps) = (0u64, 0u64, 0u64);
+    let (mut batches, mut served, mut swaps, mut late) = (0u64, 0u64, 0u64, 0u64);
     info!(
+        index = args.index,
+        max_batch = args.max_batch,
         checkpoint = %args.checkpoint.display(),
         obs = shape.obs_dim,
         horizon = shape.horizon,
@@ -127,16 +148,27 @@ fn run(args: Args) -> Result<()> {
             Err(e) => warn!(error = %e, "weights not received"),
         }
         batch.clear();
-        server.drain(args.max_batch, &mut batch)?;
+        server.drain(policy_rule.max_batch, &mut batch)?;
         if batch.is_empty() {
             continue;
         }
+        let gathered = gather(
+            &mut server,
+            &mut batch,
+            &policy_rule,
+            &cost,
+            &mut active,
+            &stop,
+        )?;
         spin_us = args.spin_us;
         let n_req = batch.len();
         let waited: Vec<f64> = batch.iter().map(request_age_ms).collect();
+        let deadlines: Vec<Option<u64>> = batch.iter().map(request_deadline).collect();
+        let candidates: usize = batch.iter().map(|r| r.header().n as usize).sum();
         let start = Instant::now();
         let result = sample(&policy, &batch, &mut rng);
         let infer_ms = start.elapsed().as_secs_f64() * 1e3;
+        cost.observe(candidates, infer_ms);
         match result {
             Ok(sampled) => {
                 // Each request's chunks go from the batch's buffer straight into its loaned
@@ -151,6 +183,9 @@ fn run(args: Args) -> Result<()> {
                     };
                     if let Err(e) = server.respond(req, &reply) {
                         warn!(error = %e, "response not sent");
+                    }
+                    if deadlines[r].is_some_and(|d| rtexpo_ipc::now_ns() > d) {
+                        late += 1;
                     }
                     if let Some(log) = &mut log {
                         log.scalar("wait_before_batch_ms", *queue_ms, served)?;
@@ -169,6 +204,9 @@ fn run(args: Args) -> Result<()> {
         if let Some(log) = &mut log {
             log.scalar("infer_ms", infer_ms, batches)?;
             log.scalar("batch_size", n_req as f64, batches)?;
+            log.scalar("batch_candidates", candidates as f64, batches)?;
+            log.scalar("gather_ms", gathered.as_secs_f64() * 1e3, batches)?;
+            log.scalar("late_responses", late as f64, batches)?;
             if batches % 50 == 0 {
                 log.flush()?;
             }
@@ -177,6 +215,7 @@ fn run(args: Args) -> Result<()> {
     info!(
         requests = served,
         batches,
+        late,
         weights_version = version,
         swaps,
         "stopping"
@@ -201,6 +240,52 @@ fn poll_requests(server: &rtexpo_ipc::ChunkServer, spin: Duration) -> bool {
         std::thread::sleep(POLL);
     }
     false
+}
+
+/// Waits for more requests while [`BatchPolicy::decide`] says so (at most until the earliest
+/// deadline less the predicted forward pass); returns how long it gathered.
+fn gather(
+    server: &mut rtexpo_ipc::ChunkServer,
+    batch: &mut Vec<IncomingChunkRequest>,
+    rule: &BatchPolicy,
+    cost: &CostModel,
+    active: &mut ActiveSenders,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<Duration> {
+    let start = Instant::now();
+    let mut noted = 0;
+    loop {
+        let now = rtexpo_ipc::now_ns();
+        for r in &batch[noted..] {
+            active.note(r.header().msg.sender, now);
+        }
+        noted = batch.len();
+        let pending: Vec<Pending> = batch
+            .iter()
+            .map(|r| Pending {
+                sender: r.header().msg.sender,
+                deadline_ns: request_deadline(r),
+                candidates: r.header().n as usize,
+            })
+            .collect();
+        let expected = active.count(now);
+        match rule.decide(&pending, expected, now, cost) {
+            Decision::Run => return Ok(start.elapsed()),
+            Decision::WaitUntil(t) => {
+                if stop.load(Ordering::SeqCst) {
+                    return Ok(start.elapsed());
+                }
+                server.wait(Duration::from_nanos(t - now))?;
+                server.drain(rule.max_batch - batch.len(), batch)?;
+            }
+        }
+    }
+}
+
+/// When `req`'s answer is due, if it says (see [`batching::deadline_ns`]).
+fn request_deadline(req: &IncomingChunkRequest) -> Option<u64> {
+    let h = req.header();
+    batching::deadline_ns(h.msg.stamp_ns, h.slack_us, req.received_ns())
 }
 
 /// How often [`poll_requests`] looks.

@@ -98,6 +98,30 @@ fn each_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_duplicated() 
 }
 
 #[test]
+fn a_killed_server_of_two_leaves_its_actor_to_the_other_and_nothing_is_lost() {
+    let dir = Scratch::new("faultkill2");
+    let (rows, _) = fault_rows(&dir, "kill-server-of-2");
+    let row = &rows[0];
+    assert_whole(row);
+    let exits: Vec<&str> = row["exits"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    assert!(
+        exits.contains(&"server0#0=signal 9 (killed)") && exits.contains(&"server1#0=0"),
+        "server 0 killed, server 1 served on: {row}"
+    );
+    assert!(
+        u(&row["degraded"], "server_failovers") >= 1,
+        "actor 0 asked the other server: {row}"
+    );
+    let recover = row["recover_s"].as_f64().expect("recovered");
+    assert!(recover < 5.0, "acting again within 5 s: {row}");
+}
+
+#[test]
 fn a_killed_learner_resumes_with_the_same_replay_and_the_next_weights_version() {
     let dir = Scratch::new("faultlearner");
     let (rows, out) = fault_rows(&dir, "kill-learner");

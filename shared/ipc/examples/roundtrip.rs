@@ -91,6 +91,7 @@ fn client_run(ipc: &Ipc, label: &str, n: u32, h: u32, a: u32, iters: usize) -> R
             action_dim: a,
             policy_version: 0,
             obs_stamp_ns: 0,
+            slack_us: 0,
             noise: None,
         };
         let (t0, c0) = (Instant::now(), thread_cpu_ns());

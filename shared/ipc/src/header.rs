@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of every payload layout and header in this crate. Bump it whenever a header field or
 /// a payload layout changes; receivers drop messages with any other value.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// What a message is; stored in [`MsgHeader::kind`] and checked by every receiver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

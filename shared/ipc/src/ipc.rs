@@ -32,7 +32,8 @@ pub const SHM_DIR: &str = "/dev/shm";
 /// is `rtexpo/<namespace>/<leaf>` ([`Ipc::service_name`]); an event service with the same name
 /// as a data service is its wake-up channel (iceoryx2 keys services by name *and* pattern).
 pub mod names {
-    /// Request-response: chunk sampling (actor -> inference server), plus its event service.
+    /// Request-response: chunk sampling (actor -> inference server), plus its event service;
+    /// one per inference server, `chunk/<server index>` ([`chunk_service`]).
     pub const CHUNK: &str = "chunk";
     /// Event service per chunk client: `chunk/response/<client id hex>`.
     pub const CHUNK_RESPONSE: &str = "chunk/response";
@@ -55,6 +56,12 @@ pub mod names {
     pub const ACKS: &str = "acks";
     /// Pub-sub heartbeats (every process -> the supervisor), control-shaped.
     pub const HEARTBEAT: &str = "heartbeat";
+
+    /// The chunk service of inference server `server` (0-based): `chunk/<server>`. iceoryx2
+    /// delivers a request to every server connected to its service, so each server has its own.
+    pub fn chunk_service(server: usize) -> String {
+        format!("{CHUNK}/{server}")
+    }
 }
 
 /// The IPC context of one thread: an iceoryx2 node in an isolated domain

@@ -84,7 +84,9 @@ impl Limits {
             record_max_publishers: d.record_max_publishers.max(actors),
             weights_max_subscribers: d.weights_max_subscribers.max(actors + 1),
             max_chunk_clients: d.max_chunk_clients.max(actors),
-            control_max_ports: d.control_max_ports.max(actors + 4),
+            // beside the actors: the learner, the launcher, up to 8 inference servers, a bridge
+            // and a monitor
+            control_max_ports: d.control_max_ports.max(actors + 12),
             ..d
         }
     }

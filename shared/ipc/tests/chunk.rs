@@ -82,6 +82,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
                     action_dim: A as u32,
                     policy_version: j as u64,
                     obs_stamp_ns: 0,
+                    slack_us: 0,
                     noise: None,
                 })
                 .unwrap();
@@ -125,6 +126,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             },
             Duration::from_secs(10),
@@ -256,12 +258,14 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
         let mut h = ChunkRequestHeader {
             msg: MsgHeader::new(MsgKind::ChunkRequest, SenderId::actor(1), 1, 0),
             obs_stamp_ns: 0,
+            slack_us: 0,
             obs_dim: OBS as u32,
             d: 2,
             n: 4,
             horizon: H as u32,
             action_dim: A as u32,
             flags: 0,
+            reserved: 0,
         };
         let obs = [1.0f32; OBS];
         let seq = client.send_raw(h, &[&obs]).unwrap();
@@ -318,6 +322,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap();
@@ -344,6 +349,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap_err();
@@ -358,6 +364,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap_err();
@@ -374,6 +381,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap();
@@ -394,6 +402,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
                 action_dim: A as u32,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap();
@@ -441,6 +450,7 @@ fn chunk_without_server_fails_fast_and_cancel_skips_work() {
             action_dim: A as u32,
             policy_version: 0,
             obs_stamp_ns: 0,
+            slack_us: 0,
             noise: None,
         };
         assert!(matches!(client.request(&req), Err(IpcError::NoServer(_))));
@@ -524,6 +534,7 @@ fn chunk_requests_carry_the_clients_noise() {
             action_dim: A as u32,
             policy_version: 0,
             obs_stamp_ns: 0,
+            slack_us: 0,
             noise: Some(&noise),
         };
         client.request(&req).unwrap();
@@ -539,6 +550,77 @@ fn chunk_requests_carry_the_clients_noise() {
             "{err}"
         );
         drop(got);
+    }
+    common::assert_clean(&prefix);
+}
+
+#[test]
+fn requests_move_to_another_server_while_the_home_one_is_gone_and_come_back() {
+    let prefix = common::prefix("chunkfail");
+    let ns = "chunk_failover";
+    {
+        let ipc = Ipc::new(ns, Some(&prefix))
+            .unwrap()
+            .with_sender(SenderId::actor(3));
+        let mut client = ipc.chunk_client_of(2, 1).unwrap();
+        let obs = [0.5f32; OBS];
+        let req = ChunkRequest {
+            obs: &obs,
+            prefix: &[],
+            d: 0,
+            n: 2,
+            horizon: H as u32,
+            action_dim: A as u32,
+            policy_version: 0,
+            obs_stamp_ns: 0,
+            slack_us: 5000,
+            noise: None,
+        };
+        // one round trip; returns the server that answered
+        let ask = |client: &mut rtexpo_ipc::ChunkClient, servers: &mut [Option<ChunkServer>]| {
+            client.request(&req).unwrap();
+            for (k, srv) in servers.iter_mut().enumerate() {
+                let Some(srv) = srv else { continue };
+                if srv.wait(Duration::from_millis(200)).unwrap() {
+                    let r = srv.try_recv().unwrap().unwrap();
+                    assert_eq!(r.header().slack_us, 5000);
+                    let (chunks, noise) = fake_policy(r.obs(), 2);
+                    let reply = rtexpo_ipc::ChunkReply {
+                        chunks: &chunks,
+                        noise: &noise,
+                        policy_version: k as u64,
+                        infer_ms: 0.1,
+                        batch_size: 1,
+                    };
+                    srv.respond(r, &reply).unwrap();
+                    let resp = client.wait(Duration::from_secs(5)).unwrap().unwrap();
+                    return resp.policy_version() as usize;
+                }
+            }
+            panic!("no server got the request");
+        };
+        let mut servers = [
+            Some(ipc.chunk_server_on(0, None).unwrap()),
+            Some(ipc.chunk_server_on(1, None).unwrap()),
+        ];
+        assert_eq!(ask(&mut client, &mut servers), 1, "home server first");
+        servers[1] = None;
+        assert_eq!(
+            ask(&mut client, &mut servers),
+            0,
+            "the other while home is gone"
+        );
+        assert_eq!((client.server(), client.failovers()), (0, 1));
+        servers[1] = Some(ipc.chunk_server_on(1, None).unwrap());
+        assert_eq!(
+            ask(&mut client, &mut servers),
+            1,
+            "home again once it is back"
+        );
+        assert_eq!(client.failovers(), 2);
+        servers = [None, None];
+        assert!(matches!(client.request(&req), Err(IpcError::NoServer(_))));
+        drop(servers);
     }
     common::assert_clean(&prefix);
 }

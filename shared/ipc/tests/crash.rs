@@ -76,6 +76,7 @@ fn sigkilled_process_is_cleaned_up_and_services_reopen() {
                 action_dim: 1,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap();

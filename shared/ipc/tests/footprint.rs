@@ -125,6 +125,7 @@ fn full_topology_shm_footprint() {
                         action_dim: a,
                         policy_version: 0,
                         obs_stamp_ns: 0,
+                        slack_us: 0,
                         noise: None,
                     })
                     .unwrap();

@@ -61,6 +61,7 @@ fn waits_time_out_without_spinning() {
                 action_dim: 2,
                 policy_version: 0,
                 obs_stamp_ns: 0,
+                slack_us: 0,
                 noise: None,
             })
             .unwrap();

@@ -40,6 +40,7 @@ fn hot_paths_read_in_place_and_copy_nothing_out() {
             action_dim: 1,
             policy_version: 0,
             obs_stamp_ns: 0,
+            slack_us: 0,
             noise: None,
         };
         client.request(&request).unwrap();

@@ -47,6 +47,9 @@ pub struct ChunkRequest<'a> {
     /// The initial noise of every candidate (`N * H * A` floats, normalized action space), e.g.
     /// chosen by a noise-space policy; `None`: the server draws it.
     pub noise: Option<&'a [f32]>,
+    /// How long the answer may take (microseconds from the send): the time to the chunk
+    /// boundary it is for. The server batches it with others no longer than that; 0: at once.
+    pub slack_us: u32,
 }
 
 /// A validated response, read in place: it holds the response sample in shared memory (no
@@ -99,24 +102,20 @@ struct InFlight {
     pending: Pending,
 }
 
-/// The actor's side: sends requests without blocking, collects responses.
-pub struct ChunkClient {
+/// One inference server's service as a client sees it: the request-response port, the event
+/// that wakes the server and this port's own response event.
+struct Route {
     client: ReqPort,
     req_notifier: Notifier<Svc>,
     resp_listener: Listener<Svc>,
-    _factories: (Factory, EventFactory<Svc>, EventFactory<Svc>),
-    in_flight: VecDeque<InFlight>,
-    sender: SenderId,
-    seq: u64,
-    limits: Limits,
+    factories: (Factory, EventFactory<Svc>, EventFactory<Svc>),
     service: String,
 }
 
-impl ChunkClient {
-    /// Creates a client (see [`Ipc::chunk_client`]).
-    pub(crate) fn new(ipc: &Ipc) -> Result<Self, IpcError> {
-        let (factory, full) = open_chunk_service(ipc)?;
-        let l = ipc.limits().clone();
+impl Route {
+    fn new(ipc: &Ipc, server: usize) -> Result<Self, IpcError> {
+        let (factory, full) = open_chunk_service(ipc, server)?;
+        let l = ipc.limits();
         let client = factory
             .client_builder()
             .initial_max_slice_len(l.request_max_floats())
@@ -132,13 +131,98 @@ impl ChunkClient {
             client,
             req_notifier,
             resp_listener,
-            _factories: (factory, req_event, resp_event),
+            factories: (factory, req_event, resp_event),
+            service: full,
+        })
+    }
+
+    /// Servers connected to this service (a killed one counts until its node is cleaned up).
+    fn servers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self.factories.0.dynamic_config().number_of_servers()
+    }
+}
+
+/// The actor's side: sends requests without blocking, collects responses. It holds a port on
+/// every inference server's service and asks one at a time: its home server (`actor index mod
+/// servers`, chosen by the caller), another one while the home server is gone, and the home
+/// server again once it is back and nothing is in flight.
+pub struct ChunkClient {
+    routes: Vec<Route>,
+    home: usize,
+    current: usize,
+    /// A request was given up or dropped: look for dead servers before the next send.
+    suspect: bool,
+    failovers: u64,
+    ipc: Ipc,
+    in_flight: VecDeque<InFlight>,
+    sender: SenderId,
+    seq: u64,
+    limits: Limits,
+}
+
+impl ChunkClient {
+    /// Creates a client of `servers` inference servers that asks `home` first (see
+    /// [`Ipc::chunk_client_of`]).
+    pub(crate) fn new(ipc: &Ipc, servers: usize, home: usize) -> Result<Self, IpcError> {
+        if servers == 0 || home >= servers {
+            return Err(IpcError::Limit(format!(
+                "home server {home} of {servers} servers"
+            )));
+        }
+        let routes = (0..servers)
+            .map(|k| Route::new(ipc, k))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            routes,
+            home,
+            current: home,
+            suspect: false,
+            failovers: 0,
+            ipc: ipc.clone(),
             in_flight: VecDeque::new(),
             sender: ipc.sender(),
             seq: 0,
-            limits: l,
-            service: full,
+            limits: ipc.limits().clone(),
         })
+    }
+
+    /// The server requests go to now.
+    pub fn server(&self) -> usize {
+        self.current
+    }
+
+    /// How many times requests moved to another server (away from a gone one, or back home).
+    pub fn failovers(&self) -> u64 {
+        self.failovers
+    }
+
+    /// Removes what killed processes of the domain left behind (a killed server's port stays
+    /// connected until then, and its requests are never answered); true if the current server
+    /// is gone. In-flight requests to a gone server then read as dropped.
+    pub fn reap_dead_servers(&mut self) -> bool {
+        let _ = self.ipc.cleanup_dead_nodes();
+        self.routes[self.current].servers() == 0
+    }
+
+    /// Before a send with nothing in flight: after a given-up request, clean up dead servers;
+    /// go back to the home server if it is there.
+    fn pick_route(&mut self) {
+        if !self.in_flight.is_empty() {
+            return;
+        }
+        if std::mem::take(&mut self.suspect) {
+            self.reap_dead_servers();
+        }
+        if self.current != self.home && self.routes[self.home].servers() > 0 {
+            tracing::info!(
+                from = self.current,
+                to = self.home,
+                "chunk requests go back to the home server"
+            );
+            self.current = self.home;
+            self.failovers += 1;
+        }
     }
 
     /// Number of requests sent and not yet answered.
@@ -218,6 +302,8 @@ impl ChunkClient {
             horizon: r.horizon,
             action_dim: r.action_dim,
             flags: if r.noise.is_some() { REQUEST_NOISE } else { 0 },
+            slack_us: r.slack_us,
+            reserved: 0,
         };
         let header = ChunkRequestHeader {
             obs_stamp_ns: if r.obs_stamp_ns == 0 {
@@ -239,34 +325,75 @@ impl ChunkClient {
         header: ChunkRequestHeader,
         parts: &[&[f32]],
     ) -> Result<u64, IpcError> {
+        self.pick_route();
+        let first = self.current;
+        let tried = if self.in_flight.is_empty() {
+            self.routes.len()
+        } else {
+            1
+        };
+        let mut gone = None;
+        for step in 0..tried {
+            let k = (first + step) % self.routes.len();
+            match self.send_on(k, header, parts) {
+                Ok((pending, sent_ns)) => {
+                    if k != first {
+                        tracing::warn!(
+                            from = first,
+                            to = k,
+                            "inference server gone; chunk requests go to another"
+                        );
+                        self.current = k;
+                        self.failovers += 1;
+                    }
+                    self.in_flight.push_back(InFlight {
+                        seq: header.msg.seq,
+                        sent_ns,
+                        n: header.n,
+                        horizon: header.horizon,
+                        action_dim: header.action_dim,
+                        d: header.d,
+                        pending,
+                    });
+                    return Ok(header.msg.seq);
+                }
+                Err(e @ IpcError::NoServer(_)) => gone = Some(e),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(gone.unwrap_or_else(|| IpcError::NoServer(self.routes[first].service.clone())))
+    }
+
+    fn send_on(
+        &mut self,
+        k: usize,
+        header: ChunkRequestHeader,
+        parts: &[&[f32]],
+    ) -> Result<(Pending, u64), IpcError> {
+        let route = &self.routes[k];
+        if route.servers() == 0 {
+            return Err(IpcError::NoServer(route.service.clone()));
+        }
         let len: usize = parts.iter().map(|p| p.len()).sum();
-        let mut req = self
+        let mut req = route
             .client
             .loan_slice_uninit(len)
-            .map_err(ice(format!("loan request on {}", self.service)))?;
+            .map_err(ice(format!("loan request on {}", route.service)))?;
         *req.user_header_mut() = header;
         let mut it = parts.iter().flat_map(|p| p.iter().copied());
         let req = req.write_from_fn(|_| it.next().unwrap_or(0.0));
         let sent_ns = now_ns();
         let pending = req
             .send()
-            .map_err(ice(format!("send request on {}", self.service)))?;
+            .map_err(ice(format!("send request on {}", route.service)))?;
         if pending.number_of_server_connections() == 0 {
-            return Err(IpcError::NoServer(self.service.clone()));
+            return Err(IpcError::NoServer(route.service.clone()));
         }
-        self.req_notifier
+        route
+            .req_notifier
             .notify()
-            .map_err(ice(format!("notify {}", self.service)))?;
-        self.in_flight.push_back(InFlight {
-            seq: header.msg.seq,
-            sent_ns,
-            n: header.n,
-            horizon: header.horizon,
-            action_dim: header.action_dim,
-            d: header.d,
-            pending,
-        });
-        Ok(header.msg.seq)
+            .map_err(ice(format!("notify {}", route.service)))?;
+        Ok((pending, sent_ns))
     }
 
     /// Takes one answered request if any (oldest first); never blocks. `Err` means one request
@@ -277,16 +404,17 @@ impl ChunkClient {
             let f = &self.in_flight[i];
             // read the connection state first: a server sends before it disconnects
             let connected = f.pending.is_connected();
-            let received = f
-                .pending
-                .receive()
-                .map_err(ice(format!("receive response on {}", self.service)))?;
+            let received = f.pending.receive().map_err(ice(format!(
+                "receive response on {}",
+                self.routes[self.current].service
+            )))?;
             if let Some(resp) = received {
                 let f = self.in_flight.remove(i).expect("index in range");
                 return Self::validate(&f, resp).map(Some);
             }
             if !connected {
                 let f = self.in_flight.remove(i).expect("index in range");
+                self.suspect = true;
                 return Err(IpcError::Dropped(f.seq));
             }
             i += 1;
@@ -376,7 +504,7 @@ impl ChunkClient {
             if now >= deadline {
                 return Ok(None);
             }
-            let listener = &self.resp_listener;
+            let listener = &self.routes[self.current].resp_listener;
             let in_flight = &self.in_flight;
             wait_until(listener, deadline - now, || {
                 in_flight
@@ -411,18 +539,20 @@ impl ChunkClient {
     pub fn cancel(&mut self, seq: u64) -> bool {
         let before = self.in_flight.len();
         self.in_flight.retain(|f| f.seq != seq);
+        self.suspect |= before != self.in_flight.len();
         before != self.in_flight.len()
     }
 
     /// Forgets every outstanding request.
     pub fn cancel_all(&mut self) {
+        self.suspect |= !self.in_flight.is_empty();
         self.in_flight.clear();
     }
 }
 
 impl Wakeable for ChunkClient {
     fn listener(&self) -> &Listener<Svc> {
-        &self.resp_listener
+        &self.routes[self.current].resp_listener
     }
     fn is_ready(&self) -> bool {
         self.has_response()

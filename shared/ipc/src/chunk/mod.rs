@@ -1,6 +1,6 @@
 //! Chunk sampling, actor -> inference server -> actor, over iceoryx2 request-response.
 //!
-//! * Service `rtexpo/<ns>/chunk`: `request_response::<[f32], [f32]>()` with user headers
+//! * Service `rtexpo/<ns>/chunk/<server>` (one per inference server): `request_response::<[f32], [f32]>()` with user headers
 //!   [`ChunkRequestHeader`] / [`ChunkResponseHeader`]. Request payload: `obs (obs_dim) ++ prefix
 //!   (d * A)`, with [`REQUEST_NOISE`] in its flags followed by `noise (N * H * A)`. Response
 //!   payload: `chunks (N * H * A) ++ noise (N * H * A)`, row-major `[candidate][step][action]`.
@@ -33,14 +33,30 @@ use crate::error::IpcError;
 use crate::ipc::Ipc;
 
 impl Ipc {
-    /// A chunk client (actor side) with this context's sender id.
+    /// A chunk client (actor side) of the one inference server 0, with this context's sender
+    /// id.
     pub fn chunk_client(&self) -> Result<ChunkClient, IpcError> {
-        ChunkClient::new(self)
+        ChunkClient::new(self, 1, 0)
     }
 
-    /// A chunk server (inference-server side); with `expected`, requests of another shape are
-    /// answered with [`ChunkStatus::ShapeMismatch`].
+    /// A chunk client of `servers` inference servers that asks server `home` while it is
+    /// there and another one while it is not.
+    pub fn chunk_client_of(&self, servers: usize, home: usize) -> Result<ChunkClient, IpcError> {
+        ChunkClient::new(self, servers, home)
+    }
+
+    /// Inference server 0's side; with `expected`, requests of another shape are answered
+    /// with [`ChunkStatus::ShapeMismatch`].
     pub fn chunk_server(&self, expected: Option<ChunkShape>) -> Result<ChunkServer, IpcError> {
-        ChunkServer::new(self, expected)
+        ChunkServer::new(self, 0, expected)
+    }
+
+    /// Inference server `index`'s side (its own service, `chunk/<index>`).
+    pub fn chunk_server_on(
+        &self,
+        index: usize,
+        expected: Option<ChunkShape>,
+    ) -> Result<ChunkServer, IpcError> {
+        ChunkServer::new(self, index, expected)
     }
 }

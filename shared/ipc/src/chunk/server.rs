@@ -90,7 +90,8 @@ pub struct ChunkReply<'a> {
 }
 
 /// The inference server's side: receives requests (batch them by draining), answers each.
-/// Run one per namespace: iceoryx2 delivers every request to every connected server.
+/// One per service: iceoryx2 delivers every request to every server connected to it, so each
+/// inference server has its own (`chunk/<index>`).
 pub struct ChunkServer {
     server: SrvPort,
     req_listener: Listener<Svc>,
@@ -106,8 +107,12 @@ pub struct ChunkServer {
 }
 
 impl ChunkServer {
-    pub(crate) fn new(ipc: &Ipc, expected: Option<ChunkShape>) -> Result<Self, IpcError> {
-        let (factory, full) = open_chunk_service(ipc)?;
+    pub(crate) fn new(
+        ipc: &Ipc,
+        index: usize,
+        expected: Option<ChunkShape>,
+    ) -> Result<Self, IpcError> {
+        let (factory, full) = open_chunk_service(ipc, index)?;
         let l = ipc.limits().clone();
         let server = factory
             .server_builder()
@@ -135,6 +140,12 @@ impl ChunkServer {
     /// Requests rejected so far (each also answered with an error status and logged).
     pub fn rejected(&self) -> u64 {
         self.rejected
+    }
+
+    /// Clients connected to this server's service (actors, tools, a bridge).
+    pub fn clients(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory;
+        self._factories.0.dynamic_config().number_of_clients()
     }
 
     /// True if a request is waiting.

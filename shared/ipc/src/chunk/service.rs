@@ -1,5 +1,5 @@
 //! The iceoryx2 services of chunk sampling, opened alike by client and server: the
-//! request-response service `chunk`, the request event service (wakes the server) and each
+//! request-response service `chunk/<server>`, the request event service (wakes the server) and each
 //! client's response event service `chunk/response/<client id>` (wakes that client).
 
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
@@ -11,8 +11,9 @@ use crate::ipc::{Ipc, Svc, names, retry_in_flux};
 
 pub(super) type Factory = RrFactory<Svc, [f32], ChunkRequestHeader, [f32], ChunkResponseHeader>;
 
-pub(super) fn open_chunk_service(ipc: &Ipc) -> Result<(Factory, String), IpcError> {
-    let full = ipc.service_name(names::CHUNK);
+/// Opens (or creates) the request-response service of inference server `server`.
+pub(super) fn open_chunk_service(ipc: &Ipc, server: usize) -> Result<(Factory, String), IpcError> {
+    let full = ipc.service_name(&names::chunk_service(server));
     let name = ipc.iox_name(&full)?;
     let l = ipc.limits();
     let f = retry_in_flux(|| {

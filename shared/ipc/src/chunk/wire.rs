@@ -30,6 +30,12 @@ pub struct ChunkRequestHeader {
     pub action_dim: u32,
     /// Bit [`REQUEST_NOISE`]: the payload ends with the initial noise of every candidate.
     pub flags: u32,
+    /// How long after `msg.stamp_ns` the requester can wait for the answer, in microseconds
+    /// (its deadline: the chunk boundary the answer is for). The server gathers a batch until
+    /// the earliest deadline would be missed; 0: answer as soon as possible.
+    pub slack_us: u32,
+    /// Zero (keeps the header a multiple of 8 bytes).
+    pub reserved: u32,
 }
 
 /// [`ChunkRequestHeader::flags`] bit: the request carries the initial noise to integrate from
@@ -116,7 +122,7 @@ impl ChunkResponseHeader {
 }
 
 const _: () = assert!(std::mem::size_of::<MsgHeader>() == 40);
-const _: () = assert!(std::mem::size_of::<ChunkRequestHeader>() == 72);
+const _: () = assert!(std::mem::size_of::<ChunkRequestHeader>() == 80);
 const _: () = assert!(std::mem::size_of::<ChunkResponseHeader>() == 88);
 
 /// Outcome code of a chunk response.
