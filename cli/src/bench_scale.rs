@@ -358,7 +358,20 @@ fn one_run(
             .iter()
             .map(|a| f(a, "rtt_ms_p99"))
             .fold(0.0, f64::max),
-        slack_ms: config.chunk.delay as f64 * 1e3 / 30.0,
+        // the d the wall-clock actors used (from their measured latency), else the config's
+        slack_ms: {
+            let d: Vec<f64> = actors
+                .iter()
+                .map(|a| f(a, "d_p50"))
+                .filter(|d| d.is_finite())
+                .collect();
+            let d = if d.is_empty() {
+                config.chunk.delay as f64
+            } else {
+                percentile(&d, 0.5)
+            };
+            d * 1e3 / 30.0
+        },
         late_responses: late,
         hold_fraction: (run.latency == Latency::WallClock).then(|| holds / ticks.max(1.0)),
         learner_calls_behind: (stored / config.rl.update_every.max(1) as u64) as i64 - calls as i64,
