@@ -15,7 +15,7 @@ TASKDIR := $(RUNS)/$(TASK)
 DEMOS   := $(TASKDIR)/demos.mcap
 CKPT    := $(TASKDIR)/pretrained.ckpt
 
-.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn bench-torch fault-test
+.PHONY: run build test lint demos pretrain eval inspect clean-runs bench-nets bench-system bench-learn bench-scale bench-torch fault-test
 
 GRID    ?= quick
 JOBS    ?= 2
@@ -76,6 +76,11 @@ lint:
 ## single-thread SGEMM rate, one table
 bench-nets: build bench-torch
 	$(BIN) bench nets
+
+## bench-scale: rtexpo bench scale (training runs with 1..16 actors, the paper-size and a small
+## base policy, chunk-delay and wall-clock; table + results/scale/scale.json)
+bench-scale: $(CKPT)
+	$(BIN) bench scale --data $(TASKDIR) --latency chunk-delay,wall-clock
 
 ## fault-test: the fault-injection latency tests (rtexpo fault): every scenario on a short
 ## supervised training run of $(TASK); table, and runs/$(TASK)/fault/fault.json
