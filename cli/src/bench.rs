@@ -32,6 +32,9 @@ pub enum Command {
     /// Training runs with more and more actors: env steps/s, server batches and time per
     /// request, the FLOP bound, chunk round trip, learner lag, shared memory per actor.
     Scale(crate::bench_scale::ScaleArgs),
+    /// A short training run on one host and again split over two hosts by the bridge: chunk
+    /// round trip (p50/p99) and transitions/s, both ways, with the delivery counts.
+    Bridge(crate::bench_bridge::BridgeArgs),
 }
 
 #[derive(clap::Args)]
@@ -463,6 +466,7 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::System(args) => return crate::bench_system::run(args),
         Command::Learn(args) => return crate::bench_learn::run(args),
         Command::Scale(args) => return crate::bench_scale::run(args),
+        Command::Bridge(args) => return crate::bench_bridge::run(args),
     };
     let torch = torch_times(&args.torch);
     let sgemm = sgemm_gflops(args.iters);

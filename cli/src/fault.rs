@@ -336,28 +336,20 @@ fn run_scenario(args: &Args, fault: Fault, dir: &Path) -> Result<()> {
     train::run_with(train_args, &mut trigger)
 }
 
-/// The row of a finished (or failed) scenario, from what its run left on disk.
-fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
-    let summary: Value = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|s| serde_json::from_str(&s).ok())
-        .unwrap_or(Value::Null);
+/// Transitions of a run: sent, stored, lost and duplicated.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Delivery {
+    pub sent: u64,
+    pub stored: u64,
+    pub lost: u64,
+    pub duplicated: u64,
+}
+
+/// What each actor incarnation sent (`actors`: their summaries; a killed one left none: the
+/// highest sequence number that reached the learner) against the replay log of the run in
+/// `dir` on disk (`state/replay.log`).
+pub(crate) fn delivery(dir: &Path, actors: &[Value]) -> Delivery {
     let n = |v: &Value, k: &str| v.get(k).and_then(Value::as_u64).unwrap_or(0);
-    let actors: Vec<Value> = summary["actor_summaries"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default();
-    let sum = |k: &str| actors.iter().map(|a| n(a, k)).sum::<u64>();
-    let mut degraded = BTreeMap::new();
-    for a in &actors {
-        if let Some(d) = a["degraded"].as_object() {
-            for (k, v) in d {
-                *degraded.entry(k.clone()).or_insert(0) += v.as_u64().unwrap_or(0);
-            }
-        }
-    }
-    // Transitions: what each actor incarnation sent (its summary; a killed one left none: the
-    // highest sequence number that reached the learner) against the replay log on disk.
     let mut held: BTreeMap<(u32, u32), (u64, std::collections::BTreeSet<u64>, u64)> =
         BTreeMap::new();
     if let Ok((_, entries)) = ReplayLog::read(&dir.join("state").join("replay.log")) {
@@ -381,6 +373,40 @@ fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
     }
     let stored: u64 = held.values().map(|h| h.1.len() as u64).sum();
     let duplicated: u64 = held.values().map(|h| h.0 - h.1.len() as u64).sum();
+    Delivery {
+        sent,
+        stored,
+        lost,
+        duplicated,
+    }
+}
+
+/// The row of a finished (or failed) scenario, from what its run left on disk.
+fn read_row(name: &str, fault: Fault, dir: &Path) -> Row {
+    let summary: Value = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or(Value::Null);
+    let n = |v: &Value, k: &str| v.get(k).and_then(Value::as_u64).unwrap_or(0);
+    let actors: Vec<Value> = summary["actor_summaries"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let sum = |k: &str| actors.iter().map(|a| n(a, k)).sum::<u64>();
+    let mut degraded = BTreeMap::new();
+    for a in &actors {
+        if let Some(d) = a["degraded"].as_object() {
+            for (k, v) in d {
+                *degraded.entry(k.clone()).or_insert(0) += v.as_u64().unwrap_or(0);
+            }
+        }
+    }
+    let Delivery {
+        sent,
+        stored,
+        lost,
+        duplicated,
+    } = delivery(dir, &actors);
     let happenings = summary["supervisor"]
         .as_array()
         .cloned()

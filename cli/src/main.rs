@@ -1,6 +1,7 @@
 //! `rtexpo`: the user command line.
 
 mod bench;
+mod bench_bridge;
 mod bench_learn;
 mod bench_scale;
 mod bench_system;

@@ -91,6 +91,23 @@ pub struct Args {
     /// Write summary.json but print nothing (`rtexpo fault` prints its own table).
     #[arg(long, hide = true)]
     no_report: bool,
+    /// The --actors actors run on other hosts (deploy/multihost/launch.sh actor-host starts
+    /// them there with their env-step budgets): start the learner and the inference server
+    /// only, count the actors' ActorDone (carried by the bridges) and send Shutdown when every
+    /// one is done.
+    #[arg(long)]
+    remote_actors: bool,
+    /// Service namespace of the run (default: one made up for this run). The bridges and
+    /// processes on the other hosts must be given the same.
+    #[arg(long)]
+    namespace: Option<String>,
+    /// Also start and supervise this host's bridge (`rtexpo-bridge --role learner-host`),
+    /// listening on these Zenoh endpoints (e.g. tcp/0.0.0.0:7447).
+    #[arg(long, value_name = "ENDPOINT")]
+    bridge_listen: Vec<String>,
+    /// Also start and supervise this host's bridge with this Zenoh configuration (json5).
+    #[arg(long, value_name = "FILE")]
+    bridge_config: Option<PathBuf>,
     #[command(flatten)]
     supervise: Policy,
     #[command(flatten)]
@@ -250,7 +267,11 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     };
 
     let tag = format!("{}{}", std::process::id(), args.seed);
-    let namespace = format!("train{tag}");
+    let namespace = args
+        .namespace
+        .clone()
+        .unwrap_or_else(|| format!("train{tag}"));
+    let bridged = !args.bridge_listen.is_empty() || args.bridge_config.is_some();
     let domain = format!("rtx{tag}_");
     let _ = remove_domain(&domain);
     // Where the three meet; the actor and the learner also get the task and the method.
@@ -360,6 +381,9 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
         use tokio::signal::unix::{SignalKind, signal};
         let mut sigint = signal(SignalKind::interrupt())?;
         let mut sigterm = signal(SignalKind::terminate())?;
+        if bridged {
+            sup.start("bridge", "rtexpo-bridge", &mut launch)?;
+        }
         if learns {
             sup.start("learner", "rtexpo-learner", &mut launch)?;
         }
@@ -371,7 +395,7 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
             )?;
         }
         for i in 0..args.actors {
-            if done[i as usize] {
+            if done[i as usize] || args.remote_actors {
                 continue;
             }
             sup.start(&format!("actor{i}"), "rtexpo-actor", &mut launch)?;
@@ -764,6 +788,22 @@ impl Restart for Launch<'_> {
                 }
                 if let Some(v) = args.faults.fault_corrupt_weights_at {
                     a.extend(["--fault-corrupt-weights-at".into(), v.to_string()]);
+                }
+                a
+            }
+            "bridge" => {
+                let mut a = self.meet.clone();
+                a.extend([
+                    "--role".into(),
+                    "learner-host".into(),
+                    "--summary".into(),
+                    path(&self.out.join("bridge.json")),
+                ]);
+                for e in &args.bridge_listen {
+                    a.extend(["--listen".into(), e.clone()]);
+                }
+                if let Some(c) = &args.bridge_config {
+                    a.extend(["--zenoh-config".into(), path(c)]);
                 }
                 a
             }

@@ -51,6 +51,8 @@ pub enum Role {
     Learner = 3,
     /// Tests, benchmarks and command-line tools.
     Tool = 4,
+    /// A bridge carrying a run's services to other hosts (`rtexpo-bridge`).
+    Bridge = 5,
 }
 
 /// Who sent a message: `role << 32 | index`, e.g. `SenderId::new(Role::Actor, 3)`.
@@ -78,6 +80,10 @@ impl SenderId {
     pub const fn tool(index: u32) -> Self {
         Self::new(Role::Tool, index)
     }
+    /// A bridge (index: its process id).
+    pub const fn bridge(index: u32) -> Self {
+        Self::new(Role::Bridge, index)
+    }
     /// The role part.
     pub fn role(self) -> Role {
         match (self.0 >> 32) as u32 {
@@ -85,6 +91,7 @@ impl SenderId {
             2 => Role::InferenceServer,
             3 => Role::Learner,
             4 => Role::Tool,
+            5 => Role::Bridge,
             _ => Role::Unknown,
         }
     }
@@ -102,6 +109,7 @@ impl std::fmt::Display for SenderId {
             Role::InferenceServer => "server",
             Role::Learner => "learner",
             Role::Tool => "tool",
+            Role::Bridge => "bridge",
         };
         write!(f, "{role}-{}", self.index())
     }

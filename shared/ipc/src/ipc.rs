@@ -56,6 +56,8 @@ pub mod names {
     pub const ACKS: &str = "acks";
     /// Pub-sub heartbeats (every process -> the supervisor), control-shaped.
     pub const HEARTBEAT: &str = "heartbeat";
+    /// Event services of [`crate::Bell`]s: `bell/<pid>-<n>`.
+    pub const BELL: &str = "bell";
 
     /// The chunk service of inference server `server` (0-based): `chunk/<server>`. iceoryx2
     /// delivers a request to every server connected to its service, so each server has its own.

@@ -16,6 +16,7 @@
 //! | `weights/<channel>` (+ event) | pub-sub `[u8]`, header [`WeightsHeader`], history 1 | serialized weights | learner -> server (`base`), actors (`actor`) |
 //! | `weights/<channel>/join` | event | "deliver me the history" | subscriber -> publisher |
 //! | `control` (+ event) | pub-sub [`ControlMsg`] | shutdown, episode end, pause | any -> any |
+//! | `bell/<pid>-<n>` | event | wakes a thread fed over a channel ([`Bell`]) | any thread -> its owner |
 //!
 //! Every header starts with [`MsgHeader`]: schema version ([`SCHEMA_VERSION`]), message kind,
 //! sender id ([`SenderId`], `role << 32 | index`), per-port sequence number, `CLOCK_MONOTONIC`
@@ -107,6 +108,7 @@
 //! Ports use iceoryx2's single-threaded `ipc::Service`: create an [`Ipc`] (cheap) in every
 //! thread that talks IPC; ports are not `Send`.
 
+pub mod bell;
 pub mod chunk;
 pub mod control;
 pub mod error;
@@ -117,6 +119,7 @@ pub mod record;
 pub mod wait;
 pub mod weights;
 
+pub use bell::{Bell, BellRinger};
 pub use chunk::{
     ChunkClient, ChunkReply, ChunkRequest, ChunkRequestHeader, ChunkResponse, ChunkResponseHeader,
     ChunkServer, ChunkShape, ChunkStatus, IncomingChunkRequest,
@@ -130,7 +133,7 @@ pub use ipc::{
     DEFAULT_PREFIX, DomainRemoval, Ipc, SHM_DIR, ShmUsage, Svc, iceoryx2_root_dir,
     leftover_resources, names, remove_domain, shm_usage,
 };
-pub use limits::Limits;
+pub use limits::{BRIDGE_PORTS, Limits};
 pub use record::{
     MAX_SEGMENTS, Record, RecordHeader, RecordLayout, RecordMeta, RecordPublisher, RecordRef,
     RecordSubscriber, SegLen,

@@ -25,14 +25,14 @@ pub struct Limits {
     /// episode of RLPD's one-step transitions and a half; a chunk-delay actor runs at most
     /// one episode ahead of the learner).
     pub record_buffer: usize,
-    /// Record publishers per stream, i.e. actors (8).
+    /// Record publishers per stream: the actors and a bridge (8).
     pub record_max_publishers: usize,
     /// Record subscribers per stream (2: the learner plus a monitor).
     pub record_max_subscribers: usize,
     /// Largest serialized weights blob in bytes (64 MiB; the Kinetix actor networks, with their
     /// 776-value critic input, are 19 MB).
     pub weights_max_bytes: usize,
-    /// Weights subscribers per channel (6: server + 4 actors + 1 spare).
+    /// Weights subscribers per channel (7: server + 5 actors + a bridge).
     pub weights_max_subscribers: usize,
     /// Weights publishers per channel (2: the learner plus a restarting one).
     pub weights_max_publishers: usize,
@@ -57,7 +57,7 @@ impl Default for Limits {
             record_max_publishers: 8,
             record_max_subscribers: 2,
             weights_max_bytes: 64 << 20,
-            weights_max_subscribers: 6,
+            weights_max_subscribers: 7,
             weights_max_publishers: 2,
             control_max_ports: 16,
             control_buffer: 16,
@@ -65,24 +65,34 @@ impl Default for Limits {
     }
 }
 
+/// Ports one bridge (`rtexpo-bridge`, carrying a run's services to other hosts) takes on a host
+/// beside the run's own processes: a record publisher or subscriber on the transitions stream,
+/// a weights subscriber per carried channel, a publisher and subscribers on each control topic.
+/// Its chunk clients stand for remote actors, so they are counted among the actors. Every
+/// host's services leave room for one, so a run with a bridge opens every service it opens
+/// without one.
+pub const BRIDGE_PORTS: usize = 1;
+
 impl Limits {
-    /// Most actors one run can have under these limits: each actor is a record publisher, a
-    /// weights subscriber (beside the server's), a chunk client and a port on every control
-    /// topic (beside the learner's, the server's and the launcher's).
+    /// Most actors one run can have under these limits (on all its hosts together): each actor
+    /// is a record publisher, a weights subscriber (beside the server's), a chunk client and a
+    /// port on every control topic (beside the learner's, the server's, the launcher's and a
+    /// spare), and every host keeps room for a bridge ([`BRIDGE_PORTS`]).
     pub fn max_actors(&self) -> usize {
         self.record_max_publishers
-            .min(self.weights_max_subscribers.saturating_sub(1))
+            .saturating_sub(BRIDGE_PORTS)
+            .min(self.weights_max_subscribers.saturating_sub(1 + BRIDGE_PORTS))
             .min(self.max_chunk_clients)
-            .min(self.control_max_ports.saturating_sub(4))
+            .min(self.control_max_ports.saturating_sub(4 + BRIDGE_PORTS))
     }
 
-    /// The default limits, raised where `actors` actors need more (every process of a run
-    /// must use the same).
+    /// The default limits, raised where `actors` actors (and a bridge) need more (every process
+    /// of a run must use the same).
     pub fn for_actors(actors: usize) -> Self {
         let d = Self::default();
         Self {
-            record_max_publishers: d.record_max_publishers.max(actors),
-            weights_max_subscribers: d.weights_max_subscribers.max(actors + 1),
+            record_max_publishers: d.record_max_publishers.max(actors + BRIDGE_PORTS),
+            weights_max_subscribers: d.weights_max_subscribers.max(actors + 1 + BRIDGE_PORTS),
             max_chunk_clients: d.max_chunk_clients.max(actors),
             // beside the actors: the learner, the launcher, up to 8 inference servers, a bridge
             // and a monitor
@@ -91,17 +101,18 @@ impl Limits {
         }
     }
 
-    /// Refuses `actors` actors if these limits cannot hold them, naming the limit.
+    /// Refuses `actors` actors if these limits cannot hold them (and a bridge), naming the limit.
     pub fn check_actors(&self, actors: usize) -> Result<(), String> {
+        let b = BRIDGE_PORTS;
         let limits = [
-            ("record_max_publishers", self.record_max_publishers, actors),
+            ("record_max_publishers", self.record_max_publishers, actors + b),
             (
                 "weights_max_subscribers",
                 self.weights_max_subscribers,
-                actors + 1,
+                actors + 1 + b,
             ),
             ("max_chunk_clients", self.max_chunk_clients, actors),
-            ("control_max_ports", self.control_max_ports, actors + 4),
+            ("control_max_ports", self.control_max_ports, actors + 4 + b),
         ];
         match limits.iter().find(|(_, limit, need)| need > limit) {
             Some((name, limit, need)) => Err(format!(
