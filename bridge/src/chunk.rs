@@ -189,8 +189,11 @@ impl Answerer {
                     Ok(Some(resp)) => {
                         let key = (sender, resp.header.request_seq);
                         if let Some(id) = self.pending.remove(&key) {
-                            let bytes =
-                                wire::encode_chunk_response(&resp.header, resp.chunks(), resp.noise());
+                            let bytes = wire::encode_chunk_response(
+                                &resp.header,
+                                resp.chunks(),
+                                resp.noise(),
+                            );
                             let _ = out.send(Outbound::ChunkAnswer { id, bytes });
                             counters.exported(SERVICE);
                         }
@@ -231,7 +234,12 @@ fn answer_status(
     status: ChunkStatus,
 ) {
     let h = ChunkResponseHeader {
-        msg: MsgHeader::new(MsgKind::ChunkResponse, rtexpo_ipc::SenderId::bridge(std::process::id()), 0, 0),
+        msg: MsgHeader::new(
+            MsgKind::ChunkResponse,
+            rtexpo_ipc::SenderId::bridge(std::process::id()),
+            0,
+            0,
+        ),
         request_seq: req.msg.seq,
         request_stamp_ns: req.msg.stamp_ns,
         status: status as u32,

@@ -31,7 +31,10 @@ pub enum Outbound {
     /// A record or control message to publish.
     Put { topic: Topic, bytes: Vec<u8> },
     /// New weights on `channel` (also kept as the channel's latest value).
-    Weights { channel: &'static str, bytes: Vec<u8> },
+    Weights {
+        channel: &'static str,
+        bytes: Vec<u8>,
+    },
     /// A local actor's chunk request, to ask the server host.
     ChunkAsk { id: u64, bytes: Vec<u8> },
     /// The answer to remote query `id`.
@@ -41,12 +44,24 @@ pub enum Outbound {
 /// From the network to the IPC thread.
 #[derive(Debug)]
 pub enum Inbound {
-    Put { topic: Topic, bytes: Vec<u8> },
-    Weights { channel: &'static str, bytes: Vec<u8> },
+    Put {
+        topic: Topic,
+        bytes: Vec<u8>,
+    },
+    Weights {
+        channel: &'static str,
+        bytes: Vec<u8>,
+    },
     /// A remote actor's chunk request (query `id`).
-    ChunkQuery { id: u64, bytes: Vec<u8> },
+    ChunkQuery {
+        id: u64,
+        bytes: Vec<u8>,
+    },
     /// The reply to local request `id`, or why there is none.
-    ChunkReply { id: u64, reply: Result<Vec<u8>, ChunkStatus> },
+    ChunkReply {
+        id: u64,
+        reply: Result<Vec<u8>, ChunkStatus>,
+    },
 }
 
 /// Hands [`Inbound`] messages to the IPC thread and wakes it (`Clone + Send`).

@@ -135,11 +135,13 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
                     topic: Topic::Transitions,
                     bytes,
                 } => match wire::decode_record(&bytes, limits.record_max_floats) {
-                    Ok((h, data)) => match transitions_out.as_mut().map(|p| p.send_raw(h, &[&data])) {
-                        Some(Ok(())) => c.imported(names::TRANSITIONS),
-                        Some(Err(e)) => refused(c, names::TRANSITIONS, e),
-                        None => c.ignored(names::TRANSITIONS),
-                    },
+                    Ok((h, data)) => {
+                        match transitions_out.as_mut().map(|p| p.send_raw(h, &[&data])) {
+                            Some(Ok(())) => c.imported(names::TRANSITIONS),
+                            Some(Err(e)) => refused(c, names::TRANSITIONS, e),
+                            None => c.ignored(names::TRANSITIONS),
+                        }
+                    }
                     Err(r) => refused(c, names::TRANSITIONS, r),
                 },
                 Inbound::Put { topic, bytes } => {
@@ -189,7 +191,10 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
                         continue;
                     }
                     let blob = &bytes[at..];
-                    if w.publisher.as_ref().is_none_or(|p| p.capacity() < blob.len()) {
+                    if w.publisher
+                        .as_ref()
+                        .is_none_or(|p| p.capacity() < blob.len())
+                    {
                         let capacity = (blob.len() * 5 / 4 + 4096).min(limits.weights_max_bytes);
                         w.publisher = None;
                         w.publisher = Some(ipc.weights_publisher(channel, capacity)?);
@@ -199,7 +204,12 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
                         Ok(()) => {
                             w.last_version = Some(version);
                             c.imported(&service);
-                            info!(channel, version, bytes = blob.len(), "weights from the network");
+                            info!(
+                                channel,
+                                version,
+                                bytes = blob.len(),
+                                "weights from the network"
+                            );
                         }
                         Err(e) => refused(c, &service, e),
                     }
@@ -299,7 +309,10 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
     if let Some(s) = &transitions_in
         && s.lost() > 0
     {
-        warn!(lost = s.lost(), "transitions overwritten before the bridge read them (the actors resend them)");
+        warn!(
+            lost = s.lost(),
+            "transitions overwritten before the bridge read them (the actors resend them)"
+        );
     }
     Ok(())
 }

@@ -70,7 +70,12 @@ fn run(args: Args) -> Result<()> {
     let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
     let (ring_tx, ring_rx) = std::sync::mpsc::sync_channel(1);
     let local_args = {
-        let (ipc, plan, counters, stop) = (args.ipc.clone(), plan.clone(), counters.clone(), stop.clone());
+        let (ipc, plan, counters, stop) = (
+            args.ipc.clone(),
+            plan.clone(),
+            counters.clone(),
+            stop.clone(),
+        );
         move || -> Result<()> {
             let ipc = ipc.ipc(sender)?;
             local::run(
@@ -98,7 +103,9 @@ fn run(args: Args) -> Result<()> {
             .map_err(|_| anyhow!("the IPC thread panicked"))?
             .and(Err(anyhow!("the IPC thread ended at start")));
     };
-    let runtime = tokio::runtime::Builder::new_current_thread()
+    // zenoh needs a multi-thread scheduler; one worker is enough (zenoh runs its own too)
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .enable_all()
         .build()
         .context("starting the bridge's runtime")?;

@@ -125,20 +125,43 @@ mod tests {
     fn every_service_goes_one_way_and_control_never_loops() {
         let learner = Plan::new(HostRole::LearnerHost, false);
         let actors = Plan::new(HostRole::ActorHost, false);
-        assert_eq!((learner.transitions, actors.transitions), (Way::Import, Way::Export));
+        assert_eq!(
+            (learner.transitions, actors.transitions),
+            (Way::Import, Way::Export)
+        );
         assert_eq!((learner.acks, actors.acks), (Way::Export, Way::Import));
         assert_eq!(learner.weights[0].way, Way::Export);
         assert_eq!(actors.weights[0].way, Way::Import);
-        assert_eq!((learner.weights[1].way, actors.weights[1].way), (Way::Off, Way::Off));
-        assert_eq!((learner.chunk, actors.chunk), (ChunkSide::Answer, ChunkSide::Ask));
+        assert_eq!(
+            (learner.weights[1].way, actors.weights[1].way),
+            (Way::Off, Way::Off)
+        );
+        assert_eq!(
+            (learner.chunk, actors.chunk),
+            (ChunkSide::Answer, ChunkSide::Ask)
+        );
         let split = Plan::new(HostRole::LearnerHost, true);
         let server = Plan::new(HostRole::ServerHost, false);
-        assert_eq!((split.weights[1].way, server.weights[1].way), (Way::Export, Way::Import));
-        assert_eq!((split.chunk, server.chunk), (ChunkSide::Off, ChunkSide::Answer));
+        assert_eq!(
+            (split.weights[1].way, server.weights[1].way),
+            (Way::Export, Way::Import)
+        );
+        assert_eq!(
+            (split.chunk, server.chunk),
+            (ChunkSide::Off, ChunkSide::Answer)
+        );
         // what one side imports (and so republishes locally) the same side never exports
         for p in [&learner, &actors, &server] {
-            for role in [Role::Actor, Role::Learner, Role::Tool, Role::InferenceServer] {
-                assert!(!(p.imports_control(role) && p.exports_control(role)), "{p:?} {role:?}");
+            for role in [
+                Role::Actor,
+                Role::Learner,
+                Role::Tool,
+                Role::InferenceServer,
+            ] {
+                assert!(
+                    !(p.imports_control(role) && p.exports_control(role)),
+                    "{p:?} {role:?}"
+                );
             }
         }
         assert!(learner.exports_control(Role::Tool) && actors.imports_control(Role::Tool));

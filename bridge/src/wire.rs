@@ -57,8 +57,7 @@ const _: () = assert!(std::mem::size_of::<ControlMsg>() == 72);
 
 fn put_pod<T: Pod>(out: &mut Vec<u8>, v: &T) {
     // SAFETY: T is Pod (no padding), so all its bytes are initialized.
-    let bytes =
-        unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) };
+    let bytes = unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) };
     out.extend_from_slice(bytes);
 }
 
@@ -83,7 +82,10 @@ fn put_floats(out: &mut Vec<u8>, v: &[f32]) {
 
 fn floats(bytes: &[u8]) -> Result<Vec<f32>, Refused> {
     if !bytes.len().is_multiple_of(4) {
-        return refuse(format!("{} payload bytes are not whole floats", bytes.len()));
+        return refuse(format!(
+            "{} payload bytes are not whole floats",
+            bytes.len()
+        ));
     }
     Ok(bytes
         .chunks_exact(4)
@@ -271,7 +273,12 @@ mod tests {
         let (back, data) = decode_record(&bytes, 100).unwrap();
         assert_eq!(data, vec![1.0, 2.0, 3.0]);
         assert_eq!(
-            (back.msg.sender, back.msg.seq, back.incarnation, back.segment_lens),
+            (
+                back.msg.sender,
+                back.msg.seq,
+                back.incarnation,
+                back.segment_lens
+            ),
             (h.msg.sender, 17, 99, h.segment_lens)
         );
         assert!(decode_record(&bytes[..bytes.len() - 4], 100).is_err());
@@ -287,10 +294,18 @@ mod tests {
             ..Default::default()
         };
         let good = encode_control(&m);
-        assert_eq!(decode_control(&good).unwrap().command(), Some(ControlCommand::Shutdown));
+        assert_eq!(
+            decode_control(&good).unwrap().command(),
+            Some(ControlCommand::Shutdown)
+        );
         let mut bad = good.clone();
         bad[ENVELOPE + 40] = 77; // the command
-        assert!(decode_control(&bad).unwrap_err().0.contains("unknown command"));
+        assert!(
+            decode_control(&bad)
+                .unwrap_err()
+                .0
+                .contains("unknown command")
+        );
         let mut long = good;
         long.push(0);
         assert!(decode_control(&long).is_err());

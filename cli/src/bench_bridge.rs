@@ -110,13 +110,26 @@ impl Netns {
             names: [format!("rtexpo-a-{pid}"), format!("rtexpo-b-{pid}")],
             addrs: [format!("{net}.1"), format!("{net}.2")],
         };
-        let veth = [format!("rxa{}", pid % 1_000_000), format!("rxb{}", pid % 1_000_000)];
+        let veth = [
+            format!("rxa{}", pid % 1_000_000),
+            format!("rxb{}", pid % 1_000_000),
+        ];
         for n in &ns.names {
             ip(&["netns", "add", n])?;
         }
         ip(&[
-            "link", "add", &veth[0], "netns", &ns.names[0], "type", "veth", "peer", "name",
-            &veth[1], "netns", &ns.names[1],
+            "link",
+            "add",
+            &veth[0],
+            "netns",
+            &ns.names[0],
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &veth[1],
+            "netns",
+            &ns.names[1],
         ])?;
         for k in 0..2 {
             let cidr = format!("{}/24", ns.addrs[k]);
@@ -168,7 +181,8 @@ fn free_port() -> Result<u16> {
 }
 
 fn spawn(mut c: Command, stderr: &Path) -> Result<Child> {
-    let f = std::fs::File::create(stderr).with_context(|| format!("creating {}", stderr.display()))?;
+    let f =
+        std::fs::File::create(stderr).with_context(|| format!("creating {}", stderr.display()))?;
     c.stdout(Stdio::null())
         .stderr(f)
         .spawn()
@@ -242,7 +256,11 @@ fn bridged_run(args: &BridgeArgs, out: &Path, hosts: &Hosts) -> Result<Row> {
     let namespace = format!("bridged{pid}");
     let actor_domain = format!("rtxb{pid}_");
     let _ = remove_domain(&actor_domain);
-    let port = if hosts.netns.is_some() { 7447 } else { free_port()? };
+    let port = if hosts.netns.is_some() {
+        7447
+    } else {
+        free_port()?
+    };
     let endpoint = format!("tcp/{}:{port}", hosts.learner_addr());
     let max_actors = (args.actors as usize).max(5).to_string();
     let until = Instant::now() + Duration::from_secs_f64(args.timeout_s);
@@ -294,7 +312,9 @@ fn bridged_run(args: &BridgeArgs, out: &Path, hosts: &Hosts) -> Result<Row> {
             "--log",
             &out.join(format!("actor{i}.mcap")).display().to_string(),
             "--summary",
-            &out.join(format!("actor{i}-summary.json")).display().to_string(),
+            &out.join(format!("actor{i}-summary.json"))
+                .display()
+                .to_string(),
         ]);
         if let Some(c) = &args.task.config {
             a.arg("--config").arg(c);
@@ -332,7 +352,10 @@ fn row(setup: &str, args: &BridgeArgs, out: &Path, mut failed: Vec<String>) -> R
     let summary: Value = serde_json::from_str(
         &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
     )?;
-    let actors: Vec<Value> = summary["actor_summaries"].as_array().cloned().unwrap_or_default();
+    let actors: Vec<Value> = summary["actor_summaries"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let u = |v: &Value, k: &str| v[k].as_u64().unwrap_or(0);
     let median = |k: &str| {
@@ -373,7 +396,11 @@ fn row(setup: &str, args: &BridgeArgs, out: &Path, mut failed: Vec<String>) -> R
         chunk_rtt_ms_p99: worst("rtt_ms_p99"),
         chunk_rtt_minus_model_us_p50: median("rtt_minus_model_us_p50"),
         chunk_rtt_minus_model_us_p99: worst("rtt_minus_model_us_p99"),
-        weights_version_min: actors.iter().map(|a| u(a, "weights_version")).min().unwrap_or(0),
+        weights_version_min: actors
+            .iter()
+            .map(|a| u(a, "weights_version"))
+            .min()
+            .unwrap_or(0),
         update_calls: u(&summary, "update_calls"),
         seconds,
         failed_exits: failed,
@@ -388,8 +415,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     let scratch = args.out.clone().unwrap_or_else(|| {
         std::env::temp_dir().join(format!("rtexpo-bench-bridge-{}", std::process::id()))
     });
-    std::fs::create_dir_all(&scratch)
-        .with_context(|| format!("creating {}", scratch.display()))?;
+    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
     let mut rows = Vec::new();
     if !args.bridged_only {
         rows.push(local_run(&args, &scratch.join("local"))?);
@@ -404,7 +430,10 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     rows.push(bridged_run(&args, &scratch.join("bridged"), &hosts)?);
     drop(hosts);
     if args.json {
-        println!("{}", serde_json::json!({ "rows": rows, "netns": args.netns }));
+        println!(
+            "{}",
+            serde_json::json!({ "rows": rows, "netns": args.netns })
+        );
         return Ok(());
     }
     println!(
@@ -442,7 +471,11 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         );
     }
     for r in rows.iter().filter(|r| !r.failed_exits.is_empty()) {
-        println!("{}: exits not clean: {}", r.setup, r.failed_exits.join(", "));
+        println!(
+            "{}: exits not clean: {}",
+            r.setup,
+            r.failed_exits.join(", ")
+        );
     }
     Ok(())
 }

@@ -81,7 +81,10 @@ impl Limits {
     pub fn max_actors(&self) -> usize {
         self.record_max_publishers
             .saturating_sub(BRIDGE_PORTS)
-            .min(self.weights_max_subscribers.saturating_sub(1 + BRIDGE_PORTS))
+            .min(
+                self.weights_max_subscribers
+                    .saturating_sub(1 + BRIDGE_PORTS),
+            )
             .min(self.max_chunk_clients)
             .min(self.control_max_ports.saturating_sub(4 + BRIDGE_PORTS))
     }
@@ -105,7 +108,11 @@ impl Limits {
     pub fn check_actors(&self, actors: usize) -> Result<(), String> {
         let b = BRIDGE_PORTS;
         let limits = [
-            ("record_max_publishers", self.record_max_publishers, actors + b),
+            (
+                "record_max_publishers",
+                self.record_max_publishers,
+                actors + b,
+            ),
             (
                 "weights_max_subscribers",
                 self.weights_max_subscribers,
