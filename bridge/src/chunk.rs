@@ -1,15 +1,20 @@
 //! The chunk service across hosts, both halves in this one module.
 //!
+//! Every inference server `k` of the run has its own service `chunk/<k>` and key expression
+//! `rtexpo/<ns>/chunk/<k>`; `--servers K` says how many there are (as the actors are told).
+//!
 //! * [`Asker`] (a host with actors and no inference server): the local chunk server of the
-//!   actors. Each request gets an id, is sent as a Zenoh query on `rtexpo/<ns>/chunk`, and is
+//!   actors on every `chunk/<k>`. Each request gets an id, is sent as a Zenoh query on
+//!   `rtexpo/<ns>/chunk/<k>`, and is
 //!   held (its iceoryx2 `ActiveRequest`) until the reply with that id comes back; then it is
 //!   answered in place, so iceoryx2 routes the chunks to the actor that asked. A query that
 //!   gets no reply (no server host, timeout) is answered `Unavailable`; the actor asks again.
-//! * [`Answerer`] (the inference server's host): answers the queries as chunk clients of the
-//!   real server, one client per remote actor (each client may have `Limits::max_in_flight`
-//!   requests out, as an actor), sending each request's header unchanged (sender, sequence
-//!   number, shape, flags; stamps on this host's clock) so the server batches and answers it as
-//!   if the actor were local.
+//! * [`Answerer`] (the inference servers' host): answers the queries for server `k` as chunk
+//!   clients of it (homed on `k`, failing over to another local server as an actor does), one
+//!   client per remote actor and server (each may have `Limits::max_in_flight` requests out, as
+//!   an actor), sending each request's header unchanged (sender, sequence number, shape, flags,
+//!   `slack_us`; stamps on this host's clock) so the server batches and answers it as if the
+//!   actor were local.
 
 use std::collections::HashMap;
 
@@ -28,28 +33,38 @@ const SERVICE: &str = "chunk";
 
 /// The actors' side: see the module docs.
 pub struct Asker {
-    server: ChunkServer,
-    pending: HashMap<u64, IncomingChunkRequest>,
+    /// One chunk server per inference server of the run, `chunk/<k>`.
+    servers: Vec<ChunkServer>,
+    /// Query id -> (server index, the request).
+    pending: HashMap<u64, (usize, IncomingChunkRequest)>,
     next: u64,
 }
 
 impl Asker {
-    pub fn new(ipc: &Ipc) -> Result<Self, IpcError> {
+    pub fn new(ipc: &Ipc, servers: usize) -> Result<Self, IpcError> {
         Ok(Self {
-            server: ipc.chunk_server(None)?,
+            servers: (0..servers)
+                .map(|k| ipc.chunk_server_on(k, None))
+                .collect::<Result<_, _>>()?,
             pending: HashMap::new(),
             next: 0,
         })
     }
 
-    pub fn port(&self) -> &dyn Wakeable {
-        &self.server
+    pub fn ports(&self) -> Vec<&dyn Wakeable> {
+        self.servers.iter().map(|s| s as &dyn Wakeable).collect()
     }
 
     /// Sends every waiting local request over the network.
     pub fn poll(&mut self, out: &UnboundedSender<Outbound>, counters: &Counters) {
+        for server in 0..self.servers.len() {
+            self.poll_server(server, out, counters);
+        }
+    }
+
+    fn poll_server(&mut self, server: usize, out: &UnboundedSender<Outbound>, counters: &Counters) {
         loop {
-            match self.server.try_recv() {
+            match self.servers[server].try_recv() {
                 Ok(Some(req)) => {
                     let payload: Vec<&[f32]> = [Some(req.obs()), Some(req.prefix()), req.noise()]
                         .into_iter()
@@ -57,8 +72,9 @@ impl Asker {
                         .collect();
                     let bytes = wire::encode_chunk_request(req.header(), &payload);
                     self.next += 1;
-                    self.pending.insert(self.next, req);
+                    self.pending.insert(self.next, (server, req));
                     let _ = out.send(Outbound::ChunkAsk {
+                        server,
                         id: self.next,
                         bytes,
                     });
@@ -77,25 +93,25 @@ impl Asker {
 
     /// Answers request `id` with what came back (or the status it failed with).
     pub fn reply(&mut self, id: u64, reply: Result<Vec<u8>, ChunkStatus>, counters: &Counters) {
-        let Some(req) = self.pending.remove(&id) else {
+        let Some((k, req)) = self.pending.remove(&id) else {
             return; // answered already (a late duplicate)
         };
+        let server = &mut self.servers[k];
         let sent = match reply.map(|b| wire::decode_chunk_response(&b)) {
-            Err(status) => self.server.respond_status(req, status),
+            Err(status) => server.respond_status(req, status),
             Ok(Err(refused)) => {
                 warn!(service = SERVICE, reason = %refused, "refused a malformed reply from the network");
                 counters.refused(SERVICE);
-                self.server.respond_status(req, ChunkStatus::ServerError)
+                server.respond_status(req, ChunkStatus::ServerError)
             }
             Ok(Ok((h, _))) if h.status != ChunkStatus::Ok as u32 => {
                 counters.imported(SERVICE);
-                self.server
-                    .respond_status(req, ChunkStatus::from_u32(h.status))
+                server.respond_status(req, ChunkStatus::from_u32(h.status))
             }
             Ok(Ok((h, data))) => {
                 counters.imported(SERVICE);
                 let half = data.len() / 2;
-                self.server.respond(
+                server.respond(
                     req,
                     &ChunkReply {
                         chunks: &data[..half],
@@ -116,17 +132,19 @@ impl Asker {
 /// The inference server's side: see the module docs.
 pub struct Answerer {
     ipc: Ipc,
-    /// One chunk client per remote sender (actor).
-    clients: HashMap<u64, ChunkClient>,
+    servers: usize,
+    /// One chunk client per (remote sender, inference server asked).
+    clients: HashMap<(u64, usize), ChunkClient>,
     /// (remote sender, its request's sequence number) -> query id.
     pending: HashMap<(u64, u64), u64>,
     max_floats: usize,
 }
 
 impl Answerer {
-    pub fn new(ipc: &Ipc) -> Self {
+    pub fn new(ipc: &Ipc, servers: usize) -> Self {
         Self {
             ipc: ipc.clone(),
+            servers,
             clients: HashMap::new(),
             pending: HashMap::new(),
             max_floats: ipc.limits().request_max_floats(),
@@ -137,9 +155,10 @@ impl Answerer {
         self.clients.values().map(|c| c as &dyn Wakeable).collect()
     }
 
-    /// Passes query `id` on to the local inference server.
+    /// Passes query `id` on to local inference server `server`.
     pub fn query(
         &mut self,
+        server: usize,
         id: u64,
         bytes: &[u8],
         out: &UnboundedSender<Outbound>,
@@ -156,15 +175,25 @@ impl Answerer {
         };
         counters.imported(SERVICE);
         let sender = h.msg.sender;
-        let client = match self.clients.entry(sender) {
+        if server >= self.servers {
+            warn!(
+                server,
+                servers = self.servers,
+                "a request for an inference server this run does not have"
+            );
+            return answer_status(out, id, &h, ChunkStatus::Unavailable);
+        }
+        let client = match self.clients.entry((sender, server)) {
             std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
-            std::collections::hash_map::Entry::Vacant(v) => match self.ipc.chunk_client() {
-                Ok(c) => v.insert(c),
-                Err(e) => {
-                    warn!(error = %e, "no chunk client for a remote actor");
-                    return answer_status(out, id, &h, ChunkStatus::Unavailable);
+            std::collections::hash_map::Entry::Vacant(v) => {
+                match self.ipc.chunk_client_of(self.servers, server) {
+                    Ok(c) => v.insert(c),
+                    Err(e) => {
+                        warn!(error = %e, "no chunk client for a remote actor");
+                        return answer_status(out, id, &h, ChunkStatus::Unavailable);
+                    }
                 }
-            },
+            }
         };
         match client.send_raw(h, &[&data]) {
             Ok(seq) => {
@@ -182,7 +211,7 @@ impl Answerer {
 
     /// Sends every answer the server has given back over the network.
     pub fn poll(&mut self, out: &UnboundedSender<Outbound>, counters: &Counters) {
-        for (&sender, client) in self.clients.iter_mut() {
+        for (&(sender, _), client) in self.clients.iter_mut() {
             loop {
                 let before = client.in_flight_seqs();
                 match client.try_take() {

@@ -35,8 +35,12 @@ pub enum Outbound {
         channel: &'static str,
         bytes: Vec<u8>,
     },
-    /// A local actor's chunk request, to ask the server host.
-    ChunkAsk { id: u64, bytes: Vec<u8> },
+    /// A local actor's chunk request for inference server `server`, to ask the server host.
+    ChunkAsk {
+        server: usize,
+        id: u64,
+        bytes: Vec<u8>,
+    },
     /// The answer to remote query `id`.
     ChunkAnswer { id: u64, bytes: Vec<u8> },
 }
@@ -52,8 +56,9 @@ pub enum Inbound {
         channel: &'static str,
         bytes: Vec<u8>,
     },
-    /// A remote actor's chunk request (query `id`).
+    /// A remote actor's chunk request for inference server `server` (query `id`).
     ChunkQuery {
+        server: usize,
         id: u64,
         bytes: Vec<u8>,
     },
@@ -104,7 +109,8 @@ impl Keys {
     pub fn weights(&self, channel: &str) -> String {
         self.key(&format!("{}/{channel}", names::WEIGHTS))
     }
-    pub fn chunk(&self) -> String {
-        self.key(names::CHUNK)
+    /// Inference server `server`'s chunk service.
+    pub fn chunk(&self, server: usize) -> String {
+        self.key(&names::chunk_service(server))
     }
 }

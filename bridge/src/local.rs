@@ -41,6 +41,8 @@ pub struct LocalArgs {
     pub counters: Arc<Counters>,
     pub stop: Arc<AtomicBool>,
     pub linger: Duration,
+    /// Inference servers of the run (chunk services `chunk/<k>`).
+    pub servers: usize,
 }
 
 fn refused(counters: &Counters, service: &str, reason: impl std::fmt::Display) {
@@ -58,6 +60,7 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
         counters,
         stop,
         linger,
+        servers,
     } = a;
     let c = &*counters;
     let bell = ipc.bell().context("the bridge's bell")?;
@@ -91,11 +94,11 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
         Way::Off => {}
     }
     let mut asker = match plan.chunk {
-        ChunkSide::Ask => Some(Asker::new(&ipc)?),
+        ChunkSide::Ask => Some(Asker::new(&ipc, servers)?),
         _ => None,
     };
     let mut answerer = match plan.chunk {
-        ChunkSide::Answer => Some(Answerer::new(&ipc)),
+        ChunkSide::Answer => Some(Answerer::new(&ipc, servers)),
         _ => None,
     };
     let limits = ipc.limits().clone();
@@ -119,7 +122,7 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
                 ports.push(s);
             }
             if let Some(a) = &asker {
-                ports.push(a.port());
+                ports.extend(a.ports());
             }
             if let Some(a) = &answerer {
                 ports.extend(a.ports());
@@ -214,9 +217,9 @@ pub fn run(a: LocalArgs, ringer: SyncSender<BellRinger>) -> Result<()> {
                         Err(e) => refused(c, &service, e),
                     }
                 }
-                Inbound::ChunkQuery { id, bytes } => {
+                Inbound::ChunkQuery { server, id, bytes } => {
                     if let Some(a) = &mut answerer {
-                        a.query(id, &bytes, &out, c);
+                        a.query(server, id, &bytes, &out, c);
                     }
                 }
                 Inbound::ChunkReply { id, reply } => {

@@ -48,6 +48,10 @@ struct Args {
     /// How long the bridge goes on carrying after a Shutdown before it exits, in seconds.
     #[arg(long, default_value_t = 1.0)]
     linger_s: f64,
+    /// Inference servers of the run (each has its own chunk service; the actors are given the
+    /// same number).
+    #[arg(long, default_value_t = 1)]
+    servers: usize,
     /// Write the counts (per service: exported, imported, refused, ignored) as JSON here at exit.
     #[arg(long, value_name = "FILE")]
     summary: Option<PathBuf>,
@@ -87,6 +91,7 @@ fn run(args: Args) -> Result<()> {
                     counters,
                     stop,
                     linger: Duration::from_secs_f64(args.linger_s.max(0.0)),
+                    servers: args.servers,
                 },
                 ring_tx,
             )
@@ -116,7 +121,7 @@ fn run(args: Args) -> Result<()> {
             .await
             .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
         info!(zid = %session.zid(), "zenoh session open");
-        net::run(session, keys, plan, out_rx, deliver).await
+        net::run(session, keys, plan, out_rx, deliver, args.servers).await
     });
     if net_result.is_err() {
         stop.store(true, Ordering::SeqCst);

@@ -67,7 +67,9 @@ pub async fn run(
     plan: Plan,
     mut outbound: UnboundedReceiver<Outbound>,
     deliver: Deliver,
+    servers: usize,
 ) -> Result<()> {
+    let (query_tx, mut query_rx) = tokio::sync::mpsc::unbounded_channel::<(usize, Query)>();
     // Exported topics.
     let mut publishers = HashMap::new();
     for (topic, way) in [
@@ -177,40 +179,42 @@ pub async fn run(
             }
         });
     }
-    // Chunks.
-    let key = keys.chunk();
-    let querier = match plan.chunk {
-        ChunkSide::Ask => Some(Arc::new(
-            session
-                .declare_querier(key.clone())
-                .consolidation(ConsolidationMode::None)
-                .timeout(CHUNK_TIMEOUT)
-                .express(true)
-                .await
-                .map_err(zerr(format!("querier on {key}")))?,
-        )),
-        _ => None,
-    };
-    let queryable = match plan.chunk {
-        ChunkSide::Answer => Some(
-            session
-                .declare_queryable(key.clone())
-                .await
-                .map_err(zerr(format!("queryable on {key}")))?,
-        ),
-        _ => None,
-    };
+    // Chunks: a querier or a queryable per inference server.
+    let mut queriers = Vec::new();
+    let mut chunk_queries = Vec::new();
+    for k in 0..servers {
+        let key = keys.chunk(k);
+        match plan.chunk {
+            ChunkSide::Ask => queriers.push(Arc::new(
+                session
+                    .declare_querier(key.clone())
+                    .consolidation(ConsolidationMode::None)
+                    .timeout(CHUNK_TIMEOUT)
+                    .express(true)
+                    .await
+                    .map_err(zerr(format!("querier on {key}")))?,
+            )),
+            ChunkSide::Answer => {
+                let tx = query_tx.clone();
+                chunk_queries.push(
+                    session
+                        .declare_queryable(key.clone())
+                        .callback(move |q| {
+                            let _ = tx.send((k, q));
+                        })
+                        .await
+                        .map_err(zerr(format!("queryable on {key}")))?,
+                );
+            }
+            ChunkSide::Off => {}
+        }
+    }
+    drop(query_tx);
     info!(namespace = %keys.topic(Topic::Control), "zenoh side ready");
 
     let mut asked: HashMap<u64, Query> = HashMap::new();
     let mut next_query = 0u64;
     loop {
-        let query = async {
-            match &queryable {
-                Some(q) => q.recv_async().await.ok(),
-                None => std::future::pending().await,
-            }
-        };
         tokio::select! {
             m = outbound.recv() => {
                 let Some(m) = m else { break };
@@ -232,8 +236,8 @@ pub async fn run(
                             warn!(channel, error = %e, "weights not sent");
                         }
                     }
-                    Outbound::ChunkAsk { id, bytes } => {
-                        if let Some(q) = &querier {
+                    Outbound::ChunkAsk { server, id, bytes } => {
+                        if let Some(q) = queriers.get(server) {
                             tokio::spawn(ask(q.clone(), id, bytes, deliver.clone()));
                         }
                     }
@@ -246,15 +250,21 @@ pub async fn run(
                     }
                 }
             }
-            Some(q) = query => {
+            Some((server, q)) = query_rx.recv() => {
                 next_query += 1;
                 let bytes = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
                 asked.insert(next_query, q);
-                deliver.send(Inbound::ChunkQuery { id: next_query, bytes });
+                deliver.send(Inbound::ChunkQuery { server, id: next_query, bytes });
             }
         }
     }
-    drop((subscribers, queryables, publishers, weights_pub));
+    drop((
+        subscribers,
+        queryables,
+        chunk_queries,
+        publishers,
+        weights_pub,
+    ));
     session
         .close()
         .await

@@ -798,6 +798,8 @@ impl Restart for Launch<'_> {
                     "learner-host".into(),
                     "--summary".into(),
                     path(&self.out.join("bridge.json")),
+                    "--servers".into(),
+                    args.servers.to_string(),
                 ]);
                 for e in &args.bridge_listen {
                     a.extend(["--listen".into(), e.clone()]);
