@@ -5,8 +5,13 @@
 # else on the machine: the columns are rates and times.
 # Usage: scripts/results-f8.sh [SECONDS] [ACTORS]   about SECONDS of collection per run
 #                                                   (default 20), actor counts (1,2,4,8,16)
+#        scripts/results-f8.sh report [SECONDS] [ACTORS]
+#                                                   the section again from the runs in
+#                                                   results/scale (nothing is run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+REPORT=
+if [ "${1:-}" = report ]; then REPORT=--report-only; shift; fi
 BIN=target/release
 DIR=runs/ball_balance
 RESULTS=docs/RESULTS.md
@@ -21,14 +26,21 @@ make pretrain >/dev/null
 mkdir -p results/scale
 start=$(date +%s)
 cmd="rtexpo bench scale --actors $ACTORS --models paper,small --latency chunk-delay,wall-clock --seconds $SECONDS_PER_RUN --data $DIR --out results/scale"
-# shellcheck disable=SC2086
-table=$($BIN/$cmd 2>results/scale/stderr)
-took=$(( $(date +%s) - start ))
+if [ -n "$REPORT" ]; then
+  # shellcheck disable=SC2086
+  table=$($BIN/$cmd $REPORT 2>>results/scale/stderr)
+  ran=$(cat results/scale/ran-on)
+else
+  # shellcheck disable=SC2086
+  table=$($BIN/$cmd 2>results/scale/stderr)
+  ran="$stamp All runs took $(( $(date +%s) - start )) s."
+  echo "$ran" > results/scale/ran-on
+fi
 {
   echo "## [F8] Scale-out: \`rtexpo bench scale\`"
   echo
-  echo "$stamp Regenerate with \`scripts/results-f8.sh $SECONDS_PER_RUN $ACTORS\`; nothing else"
-  echo "running; all runs took $took s. Each row is one \`rtexpo train\` run of Real-Time EXPO-FT on"
+  echo "Runs: $ran Tables printed at commit \`$commit\`$dirty. Regenerate with"
+  echo "\`scripts/results-f8.sh $SECONDS_PER_RUN $ACTORS\` (nothing else running; \`report\` first re-prints these runs). Each row is one \`rtexpo train\` run of Real-Time EXPO-FT on"
   echo "ball balancing (learner seed 0, actors on training seeds 2000000 + 1000000 i.., N = 32"
   echo "candidates, d = 5, C = 8, 10 Euler steps), about $SECONDS_PER_RUN s of collection, the learner training"
   echo "beside it at idle priority without gating the actors (\`rl.sync_slack\` unbounded), one"
@@ -46,4 +58,4 @@ took=$(( $(date +%s) - start ))
   echo "$table"
 } > "$OUT"
 python3 scripts/replace-section.py "$RESULTS" F8-SCALE "$OUT"
-echo "F8-SCALE written ($took s)"
+echo "F8-SCALE written"

@@ -47,6 +47,9 @@ pub struct ScaleArgs {
     /// A fixed env-step budget per actor instead of --seconds.
     #[arg(long)]
     steps_per_actor: Option<u64>,
+    /// Run nothing: the tables of the runs already in --out.
+    #[arg(long)]
+    report_only: bool,
     /// Where the demonstrations and the paper-size checkpoint are (`make pretrain`).
     #[arg(long, default_value = "runs/ball_balance")]
     data: PathBuf,
@@ -192,6 +195,7 @@ pub fn run(args: ScaleArgs) -> Result<()> {
         );
     } else {
         print_batches(&batches);
+        print_checks(&rows);
     }
     std::fs::write(
         args.out.join("scale.json"),
@@ -227,7 +231,7 @@ fn prepare(
     };
     let path = args.out.join(format!("ball_balance-{model}.toml"));
     std::fs::write(&path, toml::to_string(&c)?)?;
-    if !ckpt.exists() {
+    if !ckpt.exists() && !args.report_only {
         info!(checkpoint = %ckpt.display(), "pretraining the small base policy");
         let status = std::process::Command::new(std::env::current_exe()?)
             .args(["pretrain", "--task", "ball_balance", "--config"])
@@ -261,37 +265,40 @@ fn one_run(
     dir: &Path,
 ) -> Result<Row> {
     let (model, n, per_actor) = (run.model, run.actors, run.per_actor);
-    let _ = std::fs::remove_dir_all(dir);
     let servers = args.servers.min(n);
-    let status = std::process::Command::new(std::env::current_exe()?)
-        .args(["train", "--task", "ball_balance", "--config"])
-        .arg(config_path)
-        .arg("--checkpoint")
-        .arg(ckpt)
-        .arg("--demos")
-        .arg(demos)
-        .arg("--out")
-        .arg(dir)
-        .args([
-            "--actors".to_string(),
-            n.to_string(),
-            "--servers".into(),
-            servers.to_string(),
-            "--env-steps".into(),
-            (per_actor * n as u64).to_string(),
-            "--baseline-episodes".into(),
-            "0".into(),
-            "--final-eval-episodes".into(),
-            "0".into(),
-            "--no-report".into(),
-            "--latency".into(),
-            run.latency.to_string(),
-        ])
-        .stdout(Stdio::null())
-        .status()
-        .context("starting rtexpo train")?;
-    ensure!(status.success(), "rtexpo train with {n} actors failed");
-    let text = std::fs::read_to_string(dir.join("summary.json"))?;
+    if !args.report_only {
+        let _ = std::fs::remove_dir_all(dir);
+        let status = std::process::Command::new(std::env::current_exe()?)
+            .args(["train", "--task", "ball_balance", "--config"])
+            .arg(config_path)
+            .arg("--checkpoint")
+            .arg(ckpt)
+            .arg("--demos")
+            .arg(demos)
+            .arg("--out")
+            .arg(dir)
+            .args([
+                "--actors".to_string(),
+                n.to_string(),
+                "--servers".into(),
+                servers.to_string(),
+                "--env-steps".into(),
+                (per_actor * n as u64).to_string(),
+                "--baseline-episodes".into(),
+                "0".into(),
+                "--final-eval-episodes".into(),
+                "0".into(),
+                "--no-report".into(),
+                "--latency".into(),
+                run.latency.to_string(),
+            ])
+            .stdout(Stdio::null())
+            .status()
+            .context("starting rtexpo train")?;
+        ensure!(status.success(), "rtexpo train with {n} actors failed");
+    }
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .with_context(|| format!("{}: no run there", dir.display()))?;
     let s: serde_json::Value = serde_json::from_str(&text)?;
     let actors = s["actor_summaries"].as_array().cloned().unwrap_or_default();
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
@@ -440,6 +447,47 @@ fn print_batches(batches: &[BatchRow]) {
         println!(
             "| {} | {} | {} | {} | {:.1} | {:.2} |",
             b.model, b.latency, b.batch, b.batches, b.infer_ms, b.ms_per_request
+        );
+    }
+}
+
+/// Per model and timeline: 8 actors against 1, 8 actors against the FLOP bound, and the actor
+/// counts whose round trip p99 kept within the slack.
+fn print_checks(rows: &[Row]) {
+    println!();
+    println!(
+        "| model | timeline | env steps/s, 8 actors / 1 | 8 actors, of the FLOP bound | RTT p99 within slack at actors |"
+    );
+    println!("|---|---|---:|---:|---|");
+    let mut seen: Vec<(&str, Latency)> = Vec::new();
+    for r in rows {
+        let key = (r.model.as_str(), r.latency);
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        let of = |n: u32| {
+            rows.iter()
+                .find(|x| (x.model.as_str(), x.latency) == key && x.actors == n)
+        };
+        let ratio = match (of(8), of(1)) {
+            (Some(a), Some(b)) => format!("{:.2}x", a.env_steps_per_s / b.env_steps_per_s),
+            _ => "-".into(),
+        };
+        let bound = of(8).map_or("-".into(), |a| format!("{:.0}%", 100.0 * a.of_bound));
+        let within: Vec<String> = rows
+            .iter()
+            .filter(|x| (x.model.as_str(), x.latency) == key)
+            .map(|x| {
+                let ok = x.rtt_ms_p99 <= x.slack_ms;
+                format!("{}{}", x.actors, if ok { " yes" } else { " no" })
+            })
+            .collect();
+        println!(
+            "| {} | {} | {ratio} | {bound} | {} |",
+            r.model,
+            r.latency,
+            within.join(", ")
         );
     }
 }
