@@ -67,6 +67,8 @@ pub struct Row {
     pub transitions_stored: u64,
     pub transitions_lost: u64,
     pub transitions_duplicated: u64,
+    /// Transitions stored per second of the actors' collection (first start of training to the
+    /// last end; the processes' start and the bridges' connecting are left out).
     pub transitions_per_s: f64,
     pub chunk_rtt_ms_p50: f64,
     pub chunk_rtt_ms_p99: f64,
@@ -391,7 +393,7 @@ fn row(setup: &str, args: &BridgeArgs, out: &Path, mut failed: Vec<String>) -> R
         transitions_stored: stored,
         transitions_lost: lost,
         transitions_duplicated: duplicated,
-        transitions_per_s: stored as f64 / seconds,
+        transitions_per_s: stored as f64 / crate::bench_scale::collection_seconds(&actors),
         chunk_rtt_ms_p50: median("rtt_ms_p50"),
         chunk_rtt_ms_p99: worst("rtt_ms_p99"),
         chunk_rtt_minus_model_us_p50: median("rtt_minus_model_us_p50"),

@@ -302,19 +302,11 @@ fn one_run(
     let s: serde_json::Value = serde_json::from_str(&text)?;
     let actors = s["actor_summaries"].as_array().cloned().unwrap_or_default();
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-    let start = actors
-        .iter()
-        .map(|a| f(a, "train_start_ns"))
-        .fold(f64::INFINITY, f64::min);
-    let end = actors
-        .iter()
-        .map(|a| f(a, "train_end_ns"))
-        .fold(0.0, f64::max);
     let env_steps: u64 = actors
         .iter()
         .map(|a| a["env_steps"].as_u64().unwrap_or(0))
         .sum();
-    let span_s = (end - start) * 1e-9;
+    let span_s = collection_seconds(&actors);
     let env_steps_per_s = env_steps as f64 / span_s;
 
     // the servers' forward passes
@@ -449,6 +441,22 @@ fn print_batches(batches: &[BatchRow]) {
             b.model, b.latency, b.batch, b.batches, b.infer_ms, b.ms_per_request
         );
     }
+}
+
+/// Seconds from the first actor's start of training to the last one's end (their summaries'
+/// `train_start_ns` / `train_end_ns`, one monotonic clock): the span the actors collected in,
+/// without the processes' start and the final evaluation.
+pub fn collection_seconds(actors: &[serde_json::Value]) -> f64 {
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let start = actors
+        .iter()
+        .map(|a| f(a, "train_start_ns"))
+        .fold(f64::INFINITY, f64::min);
+    let end = actors
+        .iter()
+        .map(|a| f(a, "train_end_ns"))
+        .fold(0.0, f64::max);
+    (end - start) * 1e-9
 }
 
 /// Per model and timeline: 8 actors against 1, 8 actors against the FLOP bound, and the actor
