@@ -8,8 +8,53 @@
 #        scripts/results-f8.sh report [SECONDS] [ACTORS]
 #                                                   the section again from the runs in
 #                                                   results/scale (nothing is run)
+#        scripts/results-f8.sh bridge [ENV_STEPS]   F8-BRIDGE (paper: ENV_STEPS, default 2000; small: ten times): `rtexpo bench bridge --netns`
+#                                                   (as root) with both model sizes, after
+#                                                   the scale runs made the small one
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${1:-}" = bridge ]; then
+  STEPS=${2:-2000}
+  OUT=$(mktemp)
+  commit=$(git rev-parse --short HEAD)
+  dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+  cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
+  {
+    echo "## [F8] Two hosts over the bridge: \`rtexpo bench bridge --netns\`"
+    echo
+    echo "Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores ($cpu). Regenerate with"
+    echo "\`scripts/results-f8.sh bridge $STEPS\` (as root, nothing else running). Each table is one"
+    echo "\`rtexpo bench bridge\`: the same short \`rtexpo train\` run of Real-Time EXPO-FT on ball"
+    echo "balancing (2 actors on the chunk-delay timeline, learner seed 0, the"
+    echo "learner training beside them without gating the actors) once on one host (\`local\`) and"
+    echo "once split over two network namespaces joined by a veth pair (\`bridged\`: learner,"
+    echo "inference server and a bridge in one; a bridge and the actors in the other; Zenoh over"
+    echo "TCP between them). Transitions/s: transitions the learner stored per second of the actors'"
+    echo "collection; RTT: the actors' chunk round trip (median of their p50s, worst p99), and the"
+    echo "same less the server's model time."
+    for model in small paper; do
+      if [ $model = small ]; then
+        args="--config results/scale/ball_balance-small.toml --checkpoint results/scale/small-pretrained.ckpt"
+        steps=$((STEPS * 10))
+      else
+        args="--config results/scale/ball_balance-paper.toml --checkpoint runs/ball_balance/pretrained.ckpt"
+        steps=$STEPS
+      fi
+      cmd="rtexpo bench bridge $args --demos runs/ball_balance/demos.mcap --actors 2 --env-steps $steps --netns"
+      echo
+      echo "\`$model\` base policy, $steps env steps in all:"
+      echo
+      echo '```'
+      echo "\$ $cmd"
+      echo '```'
+      # shellcheck disable=SC2086
+      target/release/$cmd 2>>/tmp/rtexpo-bench-bridge.stderr | grep '^|'
+    done
+  } > "$OUT"
+  python3 scripts/replace-section.py docs/RESULTS.md F8-BRIDGE "$OUT"
+  echo "F8-BRIDGE written"
+  exit 0
+fi
 REPORT=
 if [ "${1:-}" = report ]; then REPORT=--report-only; shift; fi
 BIN=target/release
@@ -47,9 +92,13 @@ fi
   echo "inference server. \`paper\`: the task config's MLP-mixer (256/512/64, 4 blocks, its"
   echo "pretrained checkpoint); \`small\`: channels 32/64/16, 2 blocks (pretrained on the same"
   echo "demonstrations). FLOP bound: the env steps/s the server's forward passes allow at the"
-  echo "GFLOP/s they reached in the run (C env steps per request); RTT: the actors' chunk round"
+  echo "GFLOP/s they reached in the run (C env steps per request); of bound: env steps/s over it"
+  echo "(wall clock: the ticks that did not hold, since the 30 Hz clock steps on without a chunk);"
+  echo "RTT: the actors' chunk round"
   echo "trip (median of their p50s, worst p99); slack: d control periods (wall clock: the d the"
-  echo "actors used); hold ticks: wall-clock ticks without a chunk; learner calls behind: update"
+  echo "actors used; a wall-clock actor sees an answer at a tick, so an RTT equal to the slack"
+  echo "is in time); late: answers the server sent past their deadline; hold ticks: wall-clock"
+  echo "ticks without a chunk; learner calls behind: update"
   echo "calls due by the stored transitions but not run when collection ended."
   echo
   echo '```'

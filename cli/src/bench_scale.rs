@@ -347,7 +347,8 @@ fn one_run(
         env_steps,
         env_steps_per_s,
         flop_bound_steps_per_s: flop_bound,
-        of_bound: env_steps_per_s / flop_bound,
+        // wall clock: a hold tick runs without the model (the clock goes on either way)
+        of_bound: env_steps_per_s * (1.0 - holds / ticks.max(1.0)).clamp(0.0, 1.0) / flop_bound,
         batch_mean: requests / sizes.len().max(1) as f64,
         batch_max: sizes.iter().copied().fold(0.0, f64::max),
         server_ms_per_request: infer_ms / requests.max(1.0),
@@ -487,7 +488,9 @@ fn print_checks(rows: &[Row]) {
             .iter()
             .filter(|x| (x.model.as_str(), x.latency) == key)
             .map(|x| {
-                let ok = x.rtt_ms_p99 <= x.slack_ms;
+                // a wall-clock actor sees answers at its ticks: one seen at the deadline tick
+                // measures the slack itself and is in time
+                let ok = x.rtt_ms_p99 <= x.slack_ms + 0.5;
                 format!("{}{}", x.actors, if ok { " yes" } else { " no" })
             })
             .collect();
