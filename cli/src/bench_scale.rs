@@ -339,6 +339,7 @@ fn one_run(
     let stored = s["learner"]["online_transitions"].as_u64().unwrap_or(0);
     let ticks: f64 = actors.iter().map(|a| f(a, "ticks")).sum();
     let holds: f64 = actors.iter().map(|a| f(a, "hold_steps")).sum();
+    let hold_fraction = (run.latency == Latency::WallClock).then(|| holds / ticks.max(1.0));
     Ok(Row {
         model: model.to_string(),
         latency: run.latency,
@@ -348,7 +349,7 @@ fn one_run(
         env_steps_per_s,
         flop_bound_steps_per_s: flop_bound,
         // wall clock: a hold tick runs without the model (the clock goes on either way)
-        of_bound: env_steps_per_s * (1.0 - holds / ticks.max(1.0)).clamp(0.0, 1.0) / flop_bound,
+        of_bound: env_steps_per_s * (1.0 - hold_fraction.unwrap_or(0.0)) / flop_bound,
         batch_mean: requests / sizes.len().max(1) as f64,
         batch_max: sizes.iter().copied().fold(0.0, f64::max),
         server_ms_per_request: infer_ms / requests.max(1.0),
@@ -373,7 +374,7 @@ fn one_run(
             d * 1e3 / 30.0
         },
         late_responses: late,
-        hold_fraction: (run.latency == Latency::WallClock).then(|| holds / ticks.max(1.0)),
+        hold_fraction,
         learner_calls_behind: (stored / config.rl.update_every.max(1) as u64) as i64 - calls as i64,
         update_calls: calls,
         shm_mib_per_actor: f(&s, "shm_peak_mib") / n as f64,
