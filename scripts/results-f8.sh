@@ -29,7 +29,11 @@ if [ "${1:-}" = bridge ]; then
     echo "learner training beside them without gating the actors) once on one host (\`local\`) and"
     echo "once split over two network namespaces joined by a veth pair (\`bridged\`: learner,"
     echo "inference server and a bridge in one; a bridge and the actors in the other; Zenoh over"
-    echo "TCP between them). Transitions/s: transitions the learner stored per second of the actors'"
+    echo "TCP between them). Stored / sent: transition records (one per env step) the learner"
+    echo "stored, each once, against those the actors published; resent: sent again because no"
+    echo "acknowledgement covered them (the learner, at idle priority beside actors that keep both"
+    echo "cores busy, lets its stream buffer overwrite; the actors resend until all are stored)."
+    echo "Transitions/s: transitions the learner stored per second of the actors'"
     echo "collection; RTT: the actors' chunk round trip (median of their p50s, worst p99), and the"
     echo "same less the server's model time."
     for model in small paper; do

@@ -164,11 +164,13 @@ impl Actor {
         }
     }
 
-    /// Waits until the learner has acknowledged every transition sent, at most `limit`
-    /// (the end of training: nothing is left only in this process).
+    /// Waits until the learner has acknowledged every transition sent, giving up once `limit`
+    /// has passed without an acknowledgement (the end of training: nothing is left only in
+    /// this process; a learner still storing a backlog is waited for).
     pub(crate) fn flush_outbox(&mut self, limit: Duration) {
         let start = std::time::Instant::now();
-        while self.outbox.len() > 0 && start.elapsed() < limit && !self.stopping() {
+        self.outbox.finishing(Duration::from_secs(2));
+        while self.outbox.len() > 0 && self.outbox.since_ack() < limit && !self.stopping() {
             let _ = self.acks.wait(Duration::from_millis(100));
         }
         if self.outbox.len() > 0 {

@@ -3,6 +3,13 @@
 //! learner incarnation appears or when no acknowledgement has come for `resend_after`. The
 //! learner drops what it holds already, so a resend never duplicates; the bound is an error
 //! that names itself, never a silent drop.
+//!
+//! A resend goes in rounds of at most [`RESEND_WINDOW`]. The stream is first in, first out, so
+//! once the learner acknowledges a round's last transition it has seen every transition first
+//! sent before the round: one of those still unacknowledged was lost, and the next round goes
+//! at once (not after another `resend_after`). A burst the learner could not keep up with
+//! (a stream buffer overwritten while it was busy) is so sent again at the pace of its
+//! acknowledgements.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -27,7 +34,13 @@ pub(crate) struct Outbox {
     learner: Option<u64>,
     /// When the oldest pending transition was last sent (or the last acknowledgement came).
     last_progress: Instant,
+    /// When the last acknowledgement that covered something came (or the outbox filled).
+    last_ack: Instant,
     resend_after: Duration,
+    /// The resend round in flight: its last sequence number and the newest one sent before it.
+    round: Option<(u64, u64)>,
+    /// The last round was acknowledged and older transitions are still missing: send the next.
+    next_round: bool,
     /// Resends so far.
     pub resent: u64,
 }
@@ -44,7 +57,10 @@ impl Outbox {
             acked: 0,
             learner: None,
             last_progress: Instant::now(),
+            last_ack: Instant::now(),
             resend_after,
+            round: None,
+            next_round: false,
             resent: 0,
         }
     }
@@ -61,6 +77,7 @@ impl Outbox {
         }
         if self.pending.is_empty() {
             self.last_progress = Instant::now();
+            self.last_ack = Instant::now();
         }
         self.pending.push_back(p);
         Ok(())
@@ -74,9 +91,16 @@ impl Outbox {
         if upto > self.acked {
             self.acked = upto;
             self.last_progress = Instant::now();
+            self.last_ack = Instant::now();
         }
         while self.pending.front().is_some_and(|p| p.seq <= self.acked) {
             self.pending.pop_front();
+        }
+        if let Some((last, newest)) = self.round
+            && self.acked >= last
+        {
+            self.round = None;
+            self.next_round = self.pending.front().is_some_and(|p| p.seq <= newest);
         }
         new_learner
     }
@@ -89,13 +113,18 @@ impl Outbox {
         new_learner
     }
 
-    /// The transitions to send again now: the oldest [`RESEND_WINDOW`] if `now` is true or no
-    /// acknowledgement has come for `resend_after`.
+    /// The transitions to send again now: the oldest [`RESEND_WINDOW`] if `now` is true, the
+    /// last round was acknowledged with older ones still missing, or no acknowledgement has
+    /// come for `resend_after`.
     pub(crate) fn due(&mut self, now: bool) -> impl Iterator<Item = &Pending> {
         let stalled = self.last_progress.elapsed() >= self.resend_after;
-        let n = if (now || stalled) && !self.pending.is_empty() {
+        let next = std::mem::take(&mut self.next_round);
+        let n = if (now || next || stalled) && !self.pending.is_empty() {
             self.last_progress = Instant::now();
-            self.pending.len().min(RESEND_WINDOW)
+            let n = self.pending.len().min(RESEND_WINDOW);
+            let newest = self.pending.back().map_or(0, |p| p.seq);
+            self.round = Some((self.pending[n - 1].seq, newest));
+            n
         } else {
             0
         };
@@ -111,6 +140,20 @@ impl Outbox {
     /// The highest sequence number acknowledged.
     pub(crate) fn acked(&self) -> u64 {
         self.acked
+    }
+
+    /// Time since the last acknowledgement that covered something (or since the outbox was
+    /// last empty).
+    pub(crate) fn since_ack(&self) -> Duration {
+        self.last_ack.elapsed()
+    }
+
+    /// The end of training: nothing new is sent, so whatever stays unacknowledged for
+    /// `resend_after` (if that is sooner than before) was lost and goes again; the wait for
+    /// acknowledgements ([`Outbox::since_ack`]) starts now.
+    pub(crate) fn finishing(&mut self, resend_after: Duration) {
+        self.resend_after = self.resend_after.min(resend_after);
+        self.last_ack = Instant::now();
     }
 }
 
@@ -146,5 +189,35 @@ mod tests {
         let mut o = Outbox::new(10, Duration::ZERO);
         o.push(pending(1)).unwrap();
         assert_eq!(o.due(false).count(), 1, "stalled: resend");
+    }
+
+    #[test]
+    fn once_a_round_is_acknowledged_the_next_goes_at_once_while_older_ones_are_missing() {
+        let mut o = Outbox::new(10_000, Duration::from_secs(3600));
+        let total = 2 * RESEND_WINDOW as u64 + 10;
+        for s in 1..=total {
+            o.push(pending(s)).unwrap();
+        }
+        // 1 reached the learner, 2.. were overwritten in its buffer
+        o.ack(1, 10);
+        let first: Vec<u64> = o.due(true).map(|p| p.seq).collect();
+        assert_eq!(first.len(), RESEND_WINDOW);
+        assert_eq!(o.due(false).count(), 0, "the round is in flight");
+        o.ack(1 + RESEND_WINDOW as u64, 10);
+        let second: Vec<u64> = o.due(false).map(|p| p.seq).collect();
+        assert_eq!(
+            second[0],
+            2 + RESEND_WINDOW as u64,
+            "the next round, not a stall later"
+        );
+        // a transition sent after the round started is not taken for lost
+        o.push(pending(total + 1)).unwrap();
+        o.ack(total, 10);
+        assert_eq!(o.len(), 1);
+        assert_eq!(
+            o.due(false).count(),
+            0,
+            "only the new one is pending: wait for its ack"
+        );
     }
 }

@@ -63,10 +63,14 @@ pub struct Row {
     pub actors: u32,
     pub actors_done: usize,
     pub env_steps: u64,
+    /// Transition records the actors published (each once; resends not counted).
     pub transitions_sent: u64,
     pub transitions_stored: u64,
     pub transitions_lost: u64,
     pub transitions_duplicated: u64,
+    /// Sent again by the actors because no acknowledgement covered them (the learner dropped
+    /// those it held already).
+    pub transitions_resent: u64,
     /// Transitions stored per second of the actors' collection (first start of training to the
     /// last end; the processes' start and the bridges' connecting are left out).
     pub transitions_per_s: f64,
@@ -367,10 +371,10 @@ fn row(setup: &str, args: &BridgeArgs, out: &Path, mut failed: Vec<String>) -> R
     };
     let worst = |k: &str| actors.iter().map(|a| f(a, k)).fold(f64::NAN, f64::max);
     let Delivery {
+        sent,
         stored,
         lost,
         duplicated,
-        ..
     } = delivery(out, &actors);
     let seconds = f(&summary, "seconds");
     for e in summary["exits"].as_array().into_iter().flatten() {
@@ -389,10 +393,11 @@ fn row(setup: &str, args: &BridgeArgs, out: &Path, mut failed: Vec<String>) -> R
         actors: args.actors,
         actors_done: actors.len(),
         env_steps: u(&summary, "env_steps"),
-        transitions_sent: actors.iter().map(|a| u(a, "transitions_sent")).sum(),
+        transitions_sent: sent,
         transitions_stored: stored,
         transitions_lost: lost,
         transitions_duplicated: duplicated,
+        transitions_resent: actors.iter().map(|a| u(a, "transitions_resent")).sum(),
         transitions_per_s: stored as f64 / crate::bench_scale::collection_seconds(&actors),
         chunk_rtt_ms_p50: median("rtt_ms_p50"),
         chunk_rtt_ms_p99: worst("rtt_ms_p99"),
@@ -451,17 +456,18 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     );
     println!();
     println!(
-        "| setup | stored / sent | lost | duplicated | transitions/s | chunk rtt p50 ms | p99 ms | rtt - model p50 us | p99 us | weights version (min) | update calls | seconds |"
+        "| setup | stored / sent | lost | duplicated | resent | transitions/s | chunk rtt p50 ms | p99 ms | rtt - model p50 us | p99 us | weights version (min) | update calls | seconds |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in &rows {
         println!(
-            "| {} | {} / {} | {} | {} | {:.1} | {:.2} | {:.2} | {:.0} | {:.0} | {} | {} | {:.1} |",
+            "| {} | {} / {} | {} | {} | {} | {:.1} | {:.2} | {:.2} | {:.0} | {:.0} | {} | {} | {:.1} |",
             r.setup,
             r.transitions_stored,
             r.transitions_sent,
             r.transitions_lost,
             r.transitions_duplicated,
+            r.transitions_resent,
             r.transitions_per_s,
             r.chunk_rtt_ms_p50,
             r.chunk_rtt_ms_p99,
