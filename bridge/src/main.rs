@@ -59,7 +59,7 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    rtexpo_process::process_main("rtexpo-bridge", args.output.clone(), || run(args))
+    rtexpo_process::process_main("rtexpo-bridge", args.output, || run(args))
 }
 
 fn run(args: Args) -> Result<()> {

@@ -21,15 +21,14 @@ use serde_json::Value;
 use tracing::{info, warn};
 
 use crate::fault::{Delivery, delivery};
+use crate::train::RunInputs;
 
 #[derive(clap::Args)]
 pub struct BridgeArgs {
     #[command(flatten)]
     task: TaskArgs,
-    #[arg(long)]
-    checkpoint: PathBuf,
-    #[arg(long)]
-    demos: PathBuf,
+    #[command(flatten)]
+    run: RunInputs,
     /// Actor processes in each run.
     #[arg(long, default_value_t = 2)]
     actors: u32,
@@ -137,11 +136,11 @@ impl Netns {
             "netns",
             &ns.names[1],
         ])?;
-        for k in 0..2 {
-            let cidr = format!("{}/24", ns.addrs[k]);
-            ip(&["-n", &ns.names[k], "addr", "add", &cidr, "dev", &veth[k]])?;
-            ip(&["-n", &ns.names[k], "link", "set", &veth[k], "up"])?;
-            ip(&["-n", &ns.names[k], "link", "set", "lo", "up"])?;
+        for ((name, addr), veth) in ns.names.iter().zip(&ns.addrs).zip(&veth) {
+            let cidr = format!("{addr}/24");
+            ip(&["-n", name, "addr", "add", &cidr, "dev", veth])?;
+            ip(&["-n", name, "link", "set", veth, "up"])?;
+            ip(&["-n", name, "link", "set", "lo", "up"])?;
         }
         info!(a = %ns.names[0], b = %ns.names[1], "network namespaces joined by a veth pair");
         Ok(ns)
@@ -216,9 +215,9 @@ impl BridgeArgs {
             "--task".into(),
             self.task.name.clone(),
             "--checkpoint".into(),
-            self.checkpoint.display().to_string(),
+            self.run.checkpoint.display().to_string(),
             "--demos".into(),
-            self.demos.display().to_string(),
+            self.run.demos.display().to_string(),
             "--actors".into(),
             self.actors.to_string(),
             "--env-steps".into(),

@@ -18,16 +18,14 @@ use serde_json::Value;
 use tracing::{info, warn};
 
 use crate::supervise::Supervisor;
-use crate::train::{self, Injector, RunProgress, incarnation_logs};
+use crate::train::{self, Injector, RunInputs, RunProgress, incarnation_logs};
 
 #[derive(clap::Args)]
 pub struct Args {
     #[command(flatten)]
     task: TaskArgs,
-    #[arg(long)]
-    checkpoint: PathBuf,
-    #[arg(long)]
-    demos: PathBuf,
+    #[command(flatten)]
+    run: RunInputs,
     /// Scenarios to run, comma-separated (default: all; `rtexpo fault --list` names them).
     #[arg(long, value_delimiter = ',')]
     scenario: Vec<String>,
@@ -284,9 +282,9 @@ fn run_scenario(args: &Args, fault: Fault, dir: &Path) -> Result<()> {
         "--task",
         &args.task.name,
         "--checkpoint",
-        &args.checkpoint.display().to_string(),
+        &args.run.checkpoint.display().to_string(),
         "--demos",
-        &args.demos.display().to_string(),
+        &args.run.demos.display().to_string(),
         "--env-steps",
         &args.env_steps.to_string(),
         "--final-eval-episodes",

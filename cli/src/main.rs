@@ -35,6 +35,8 @@ struct Cli {
     output: LogArgs,
 }
 
+// parsed once at start: the size of the largest variant's arguments does not matter
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Record scripted demonstrations into an MCAP file.

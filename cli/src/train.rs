@@ -24,14 +24,23 @@ use serde::Serialize;
 use crate::report::{progress, wilson95};
 use crate::supervise::{Exit, Happening, Policy, Restart, Supervisor};
 
+/// What a training run starts from: `make pretrain` makes both.
+#[derive(clap::Args)]
+pub struct RunInputs {
+    /// The pretrained base policy (`pretrain`'s checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The demonstrations the replay buffer starts with (`collect`'s MCAP file).
+    #[arg(long)]
+    pub demos: PathBuf,
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     #[command(flatten)]
     task: TaskArgs,
-    #[arg(long)]
-    checkpoint: PathBuf,
-    #[arg(long)]
-    demos: PathBuf,
+    #[command(flatten)]
+    run: RunInputs,
     /// Number of actor processes.
     #[arg(long, default_value_t = 1)]
     actors: u32,
@@ -225,11 +234,11 @@ pub fn run_with(mut args: Args, injector: &mut dyn Injector) -> Result<()> {
     });
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // Fail early on a bad checkpoint or demo file rather than in a child.
-    checkpoint::load(&args.checkpoint, &device::inference())?;
+    checkpoint::load(&args.run.checkpoint, &device::inference())?;
     ensure!(
-        args.demos.exists(),
+        args.run.demos.exists(),
         "{}: no such file",
-        args.demos.display()
+        args.run.demos.display()
     );
 
     let timing = args
@@ -770,9 +779,9 @@ impl Restart for Launch<'_> {
                 a.extend(self.log("learner", n));
                 a.extend([
                     "--checkpoint".into(),
-                    path(&args.checkpoint),
+                    path(&args.run.checkpoint),
                     "--demos".into(),
-                    path(&args.demos),
+                    path(&args.run.demos),
                     "--seed".into(),
                     args.seed.to_string(),
                     "--out".into(),
@@ -816,7 +825,7 @@ impl Restart for Launch<'_> {
                 a.extend(self.log(server, n));
                 a.extend([
                     "--checkpoint".into(),
-                    path(&args.checkpoint),
+                    path(&args.run.checkpoint),
                     // each server its own noise
                     "--seed".into(),
                     (args.seed + k as u64).to_string(),
@@ -927,7 +936,7 @@ fn evaluate_pretrained(
     mode: ExecMode,
     n: usize,
 ) -> Result<EvalRow> {
-    let (header, policy) = checkpoint::load(&args.checkpoint, &device::inference())?;
+    let (header, policy) = checkpoint::load(&args.run.checkpoint, &device::inference())?;
     let mut task = args.task.make_task()?;
     let mut bar = progress(n as u64, "pretrained");
     let mut k = 0;

@@ -48,6 +48,16 @@ fn u(v: &Value, k: &str) -> u64 {
     v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
 }
 
+/// A row's process exits, `name#incarnation=status` each.
+fn exits(row: &Value) -> Vec<&str> {
+    row["exits"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect()
+}
+
 /// Nothing lost, nothing duplicated, only the killed process exited non-zero.
 fn assert_whole(row: &Value) {
     assert!(row["error"].is_null(), "{row}");
@@ -69,12 +79,7 @@ fn each_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_duplicated() 
     assert_eq!(rows.len(), 2);
     for row in &rows {
         assert_whole(row);
-        let exits: Vec<&str> = row["exits"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|e| e.as_str().unwrap())
-            .collect();
+        let exits = exits(row);
         let killed = if row["scenario"] == "kill-server" {
             "server"
         } else {
@@ -103,12 +108,7 @@ fn a_killed_server_of_two_leaves_its_actor_to_the_other_and_nothing_is_lost() {
     let (rows, _) = fault_rows(&dir, "kill-server-of-2");
     let row = &rows[0];
     assert_whole(row);
-    let exits: Vec<&str> = row["exits"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e.as_str().unwrap())
-        .collect();
+    let exits = exits(row);
     assert!(
         exits.contains(&"server0#0=signal 9 (killed)") && exits.contains(&"server1#0=0"),
         "server 0 killed, server 1 served on: {row}"

@@ -15,6 +15,22 @@ const OBS: usize = 5;
 const H: usize = 8;
 const A: usize = 3;
 
+/// A request for `n` candidates of `obs`: no prefix, no noise, no slack, version 0.
+fn request(obs: &[f32], n: u32) -> ChunkRequest<'_> {
+    ChunkRequest {
+        obs,
+        prefix: &[],
+        d: 0,
+        n,
+        horizon: H as u32,
+        action_dim: A as u32,
+        policy_version: 0,
+        obs_stamp_ns: 0,
+        slack_us: 0,
+        noise: None,
+    }
+}
+
 /// The fake policy: candidate i, step t, action a of the chunk for `obs` is
 /// `obs[0] * 1000 + i * 100 + t * 10 + a`; the noise is its negative.
 fn fake_policy(obs: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
@@ -116,21 +132,7 @@ fn run_client(ns: &str, prefix: &str, actor: u32, rounds: usize) {
     // the blocking convenience path
     let obs = [(actor * 100 + 99) as f32, 0.0, 0.0, 0.0, 0.0];
     let resp = client
-        .call(
-            &ChunkRequest {
-                obs: &obs,
-                prefix: &[],
-                d: 0,
-                n: 1,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
-            },
-            Duration::from_secs(10),
-        )
+        .call(&request(&obs, 1), Duration::from_secs(10))
         .unwrap();
     assert_eq!(resp.chunks(), fake_policy(&obs, 1).0);
 }
@@ -312,20 +314,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
 
         // a well-formed request of the wrong shape
         let obs7 = [0.0f32; 7];
-        client
-            .request(&ChunkRequest {
-                obs: &obs7,
-                prefix: &[],
-                d: 0,
-                n: 2,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
-            })
-            .unwrap();
+        client.request(&request(&obs7, 2)).unwrap();
         assert!(srv.wait(Duration::from_secs(5)).unwrap());
         let err = srv.try_recv().err().expect("shape mismatch");
         assert!(err.to_string().contains("model has (5, 8, 3)"), "{err}");
@@ -341,50 +330,17 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
         // the client checks before sending
         let err = client
             .request(&ChunkRequest {
-                obs: &obs,
                 prefix: &[0.0; 2],
                 d: 1,
-                n: 2,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
+                ..request(&obs, 2)
             })
             .unwrap_err();
         assert!(matches!(err, IpcError::Limit(_)), "{err}");
-        let err = client
-            .request(&ChunkRequest {
-                obs: &obs,
-                prefix: &[],
-                d: 0,
-                n: 1000,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
-            })
-            .unwrap_err();
+        let err = client.request(&request(&obs, 1000)).unwrap_err();
         assert!(err.to_string().contains("n 1000"), "{err}");
 
         // after all that, a good request still works
-        let resp_seq = client
-            .request(&ChunkRequest {
-                obs: &obs,
-                prefix: &[],
-                d: 0,
-                n: 3,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
-            })
-            .unwrap();
+        let resp_seq = client.request(&request(&obs, 3)).unwrap();
         let (served, _) = serve(&mut srv, |s| s >= 1);
         assert_eq!(served, 1);
         let resp = client.wait(Duration::from_secs(5)).unwrap().unwrap();
@@ -392,20 +348,7 @@ fn chunk_malformed_and_mismatched_requests_are_rejected() {
         assert_eq!(resp.chunks(), fake_policy(&obs, 3).0);
 
         // a reply with NaN is not sent; the client learns of a server error
-        client
-            .request(&ChunkRequest {
-                obs: &obs,
-                prefix: &[],
-                d: 0,
-                n: 1,
-                horizon: H as u32,
-                action_dim: A as u32,
-                policy_version: 0,
-                obs_stamp_ns: 0,
-                slack_us: 0,
-                noise: None,
-            })
-            .unwrap();
+        client.request(&request(&obs, 1)).unwrap();
         assert!(srv.wait(Duration::from_secs(5)).unwrap());
         let req = srv.try_recv().unwrap().unwrap();
         let nan = vec![f32::NAN; H * A];
@@ -441,18 +384,7 @@ fn chunk_without_server_fails_fast_and_cancel_skips_work() {
         let ipc = Ipc::new(ns, Some(&prefix)).unwrap();
         let mut client = ipc.chunk_client().unwrap();
         let obs = [0.5f32; OBS];
-        let req = ChunkRequest {
-            obs: &obs,
-            prefix: &[],
-            d: 0,
-            n: 2,
-            horizon: H as u32,
-            action_dim: A as u32,
-            policy_version: 0,
-            obs_stamp_ns: 0,
-            slack_us: 0,
-            noise: None,
-        };
+        let req = request(&obs, 2);
         assert!(matches!(client.request(&req), Err(IpcError::NoServer(_))));
         assert_eq!(client.in_flight(), 0);
 
@@ -526,16 +458,10 @@ fn chunk_requests_carry_the_clients_noise() {
         let pre = [0.25f32; A];
         let noise: Vec<f32> = (0..2 * H * A).map(|i| i as f32 * 0.01).collect();
         let mut req = ChunkRequest {
-            obs: &obs,
             prefix: &pre,
             d: 1,
-            n: 2,
-            horizon: H as u32,
-            action_dim: A as u32,
-            policy_version: 0,
-            obs_stamp_ns: 0,
-            slack_us: 0,
             noise: Some(&noise),
+            ..request(&obs, 2)
         };
         client.request(&req).unwrap();
         assert!(srv.wait(Duration::from_secs(5)).unwrap());
@@ -565,16 +491,8 @@ fn requests_move_to_another_server_while_the_home_one_is_gone_and_come_back() {
         let mut client = ipc.chunk_client_of(2, 1).unwrap();
         let obs = [0.5f32; OBS];
         let req = ChunkRequest {
-            obs: &obs,
-            prefix: &[],
-            d: 0,
-            n: 2,
-            horizon: H as u32,
-            action_dim: A as u32,
-            policy_version: 0,
-            obs_stamp_ns: 0,
             slack_us: 5000,
-            noise: None,
+            ..request(&obs, 2)
         };
         // one round trip; returns the server that answered
         let ask = |client: &mut rtexpo_ipc::ChunkClient, servers: &mut [Option<ChunkServer>]| {
