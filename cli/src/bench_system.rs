@@ -6,13 +6,13 @@
 //! and env steps per second with 1 and 2 actor processes sharing one inference server.
 
 use rtexpo_log::stats::percentile;
-use rtexpo_process::{TaskArgs, spawn_binary};
+use rtexpo_process::{IpcArgs, TaskArgs, spawn_binary};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 use tracing::info;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rtexpo_ipc::{ChunkRequest, ControlCommand, Ipc, Role, SenderId, names, remove_domain};
@@ -50,6 +50,7 @@ pub struct SystemArgs {
 
 #[derive(Serialize)]
 struct Report {
+    /// With the CPU wake-up latency bounded, as the wall-clock actor selects.
     selection_ms_p50: f64,
     selection_ms_p99: f64,
     selection_candidates: usize,
@@ -110,12 +111,37 @@ fn actor_nets(config: &rtexpo_config::TaskConfig, spec: &rtexpo_tasks::TaskSpec)
 
 struct Domain {
     prefix: String,
-    children: Vec<Child>,
+    /// Each child with the file its stderr goes to.
+    children: Vec<(Child, PathBuf)>,
+}
+
+impl Domain {
+    /// Starts `bin` with its stderr in `dir/<bin>-<k>.log`.
+    fn spawn(&mut self, bin: &str, args: &[String], dir: &Path) -> Result<()> {
+        let log = dir.join(format!("{bin}-{}.log", self.children.len()));
+        let file =
+            std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        self.children
+            .push((spawn_binary(bin, args, file.into())?, log));
+        Ok(())
+    }
+
+    /// Fails with the child's last stderr line if a child has exited.
+    fn check(&mut self) -> Result<()> {
+        for (c, log) in &mut self.children {
+            if let Some(status) = c.try_wait()? {
+                let text = std::fs::read_to_string(&*log).unwrap_or_default();
+                let last = text.lines().last().unwrap_or("(no output)");
+                bail!("a child process exited early ({status}): {last}");
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Drop for Domain {
     fn drop(&mut self) {
-        for c in &mut self.children {
+        for (c, _) in &mut self.children {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -123,16 +149,34 @@ impl Drop for Domain {
     }
 }
 
-fn spawn(bin: &str, args: &[String]) -> Result<Child> {
-    spawn_binary(bin, args, Stdio::null())
+/// Most actors a measurement starts: the services are sized for them, in this process and in
+/// its children alike.
+const MAX_ACTORS: usize = 2;
+
+/// This process's node in the measurement's services, sized as its children's.
+fn ipc(ns: &str, domain: &str, sender: SenderId) -> Result<Ipc> {
+    IpcArgs {
+        namespace: ns.into(),
+        ipc_domain: domain.into(),
+        max_actors: MAX_ACTORS,
+    }
+    .ipc(sender)
 }
 
 /// The arguments that make a process join the run's services.
 fn common(ns: &str, domain: &str) -> Vec<String> {
-    ["--namespace", ns, "--ipc-domain", domain]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+    let actors = MAX_ACTORS.to_string();
+    [
+        "--namespace",
+        ns,
+        "--ipc-domain",
+        domain,
+        "--max-actors",
+        &actors,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 /// Round trips against a real server process serving a small model (its model time is
@@ -178,8 +222,8 @@ fn round_trips(
     };
     let mut a = common(&ns, &prefix);
     a.extend(["--checkpoint".into(), ckpt.display().to_string()]);
-    dom.children.push(spawn("rtexpo-inference-server", &a)?);
-    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(1));
+    dom.spawn("rtexpo-inference-server", &a, tmp)?;
+    let ipc = ipc(&ns, &prefix, SenderId::tool(1))?;
     let mut client = ipc.chunk_client()?;
     let obs = vec![0.1f32; spec.policy_obs_dim];
     let d = config.chunk.delay;
@@ -298,6 +342,7 @@ fn env_rate(
     config: &rtexpo_config::TaskConfig,
     spec: &rtexpo_tasks::TaskSpec,
     n: u32,
+    tmp: &Path,
 ) -> Result<f64> {
     let (ns, prefix) = (
         format!("benchenv{}{n}", std::process::id()),
@@ -308,7 +353,7 @@ fn env_rate(
         prefix: prefix.clone(),
         children: Vec::new(),
     };
-    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(2));
+    let ipc = ipc(&ns, &prefix, SenderId::tool(2))?;
     let mut control = ipc.control_subscriber()?;
     let mut shutdown = ipc.control_publisher()?;
     let blob = actor_nets(config, spec).encode()?;
@@ -316,7 +361,7 @@ fn env_rate(
     weights.publish(1, rtexpo_select::actor_nets::WEIGHTS_FORMAT, &blob)?;
     let mut a = common(&ns, &prefix);
     a.extend(["--checkpoint".into(), args.checkpoint.display().to_string()]);
-    dom.children.push(spawn("rtexpo-inference-server", &a)?);
+    dom.spawn("rtexpo-inference-server", &a, tmp)?;
     let start = Instant::now();
     for i in 0..n {
         let mut a = common(&ns, &prefix);
@@ -333,10 +378,14 @@ fn env_rate(
             "--final-eval-episodes".into(),
             "0".into(),
         ]);
-        dom.children.push(spawn("rtexpo-actor", &a)?);
+        if let Some(config) = &args.task.config {
+            a.extend(["--config".into(), config.display().to_string()]);
+        }
+        dom.spawn("rtexpo-actor", &a, tmp)?;
     }
     let (mut done, mut steps) = (0, vec![0u64; n as usize]);
     while done < n {
+        dom.check()?;
         weights.serve()?;
         let _ = control.wait(Duration::from_millis(100));
         while let Ok(Some(m)) = control.try_recv() {
@@ -376,6 +425,8 @@ pub fn run(args: SystemArgs) -> Result<()> {
         2 * n * 2,
         args.selections
     );
+    // As the wall-clock actor runs: no CPU takes longer than the shallowest idle state to wake.
+    let wake = rtexpo_process::realtime::request_wake_latency(0);
     let mut chooser = Chooser::new(actor_nets(&config, &spec), ChaCha8Rng::seed_from_u64(1));
     let chunks: Vec<f32> = (0..n * h * a)
         .map(|_| rng.random_range(-0.3..0.3))
@@ -395,8 +446,6 @@ pub fn run(args: SystemArgs) -> Result<()> {
         .collect::<Result<_>>()?;
 
     info!("{} chunk round trips to a server process", args.round_trips);
-    // As the wall-clock actor runs: no CPU takes longer than the shallowest idle state to wake.
-    let wake = rtexpo_process::realtime::request_wake_latency(0);
     let (net, total) = round_trips(&args, &config, &spec, &tmp)?;
     let wake_latency_refused = wake.err();
     info!(
@@ -449,9 +498,9 @@ pub fn run(args: SystemArgs) -> Result<()> {
     let has_ckpt = args.checkpoint.exists();
     let (r1, r2) = if has_ckpt {
         info!("env steps/s, 1 actor ({} steps)", args.steps);
-        let r1 = env_rate(&args, &config, &spec, 1)?;
+        let r1 = env_rate(&args, &config, &spec, 1, &tmp)?;
         info!("env steps/s, 2 actors ({} steps each)", args.steps);
-        (r1, env_rate(&args, &config, &spec, 2)?)
+        (r1, env_rate(&args, &config, &spec, 2, &tmp)?)
     } else {
         info!(
             "{} missing: env-step rates skipped (make pretrain)",
@@ -489,7 +538,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
     println!("| measurement | p50 | p99 | target |");
     println!("|---|---:|---:|---|");
     println!(
-        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates) | {:.2} ms | {:.2} ms | p99 <= 1 ms |",
+        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates), CPU wake-up latency bounded as in the wall-clock actor | {:.2} ms | {:.2} ms | p99 <= 1 ms |",
         n,
         4 * n,
         2 * n,

@@ -366,3 +366,38 @@ fn train_launcher_runs_wall_clock_mode() {
     }
     assert_clean_exits(&s);
 }
+
+/// `rtexpo bench system` end to end on the tiny config: every measurement comes out, the
+/// env-step rates included (those start an inference server and actors of their own, in
+/// services sized as the bench's own node).
+#[test]
+fn bench_system_measures_every_row() {
+    let dir = Scratch::new("bench-system");
+    let (cfg, _, ckpt, _) = launcher_inputs(&dir);
+    let out = ok(rtexpo(&[
+        "bench",
+        "system",
+        "--config",
+        &cfg,
+        "--checkpoint",
+        &ckpt,
+        "--selections",
+        "20",
+        "--round-trips",
+        "20",
+        "--steps",
+        "48",
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    for k in [
+        "selection_ms_p99",
+        "round_trip_minus_model_us_p99",
+        "update_call_s",
+        "env_steps_per_s_1_actor",
+        "env_steps_per_s_2_actors",
+    ] {
+        let x = v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+        assert!(x.is_finite() && x > 0.0, "{k} = {x}: {v}");
+    }
+}

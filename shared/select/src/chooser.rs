@@ -58,7 +58,8 @@ impl Chooser {
 
     /// New weights (from the learner).
     pub fn set_nets(&mut self, nets: ActorNets) {
-        self.scorer = Scorer::new(Ensemble::from_burn(&nets.critic));
+        // the scorer's buffers stay: no allocation on the first selection after new weights
+        self.scorer.critic = Ensemble::from_burn(&nets.critic);
         self.edit = FusedEdit::from_burn(&nets.edit);
         self.nets = nets;
     }
