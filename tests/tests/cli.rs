@@ -189,3 +189,22 @@ fn rollout_json_reports_rates_and_lengths() {
         + v["timeout_rate"].as_f64().unwrap();
     assert!((rates - 1.0).abs() < 1e-9);
 }
+
+/// More actors than a run's services are sized for: one line naming the limit, before anything
+/// starts (64 actors fit: `shared/ipc/tests/footprint.rs` opens every service for them).
+#[test]
+fn more_actors_than_a_run_holds_is_refused_in_one_line() {
+    let dir = Scratch::new("toomany");
+    let (ckpt, demos) = (dir.path("none.ckpt"), dir.path("none.mcap"));
+    let (ckpt, demos) = (ckpt.to_str().unwrap(), demos.to_str().unwrap());
+    let err = one_line_error(rtexpo(&[
+        "train",
+        "--checkpoint",
+        ckpt,
+        "--demos",
+        demos,
+        "--actors",
+        "65",
+    ]));
+    assert!(err.contains("--actors 65: at most 64"), "{err}");
+}
