@@ -6,7 +6,7 @@
 //! and env steps per second with 1 and 2 actor processes sharing one inference server.
 
 use rtexpo_log::stats::percentile;
-use rtexpo_process::{IpcArgs, TaskArgs, spawn_binary};
+use rtexpo_process::{TaskArgs, spawn_binary};
 use std::path::{Path, PathBuf};
 use std::process::Child;
 use std::time::{Duration, Instant};
@@ -149,34 +149,12 @@ impl Drop for Domain {
     }
 }
 
-/// Most actors a measurement starts: the services are sized for them, in this process and in
-/// its children alike.
-const MAX_ACTORS: usize = 2;
-
-/// This process's node in the measurement's services, sized as its children's.
-fn ipc(ns: &str, domain: &str, sender: SenderId) -> Result<Ipc> {
-    IpcArgs {
-        namespace: ns.into(),
-        ipc_domain: domain.into(),
-        max_actors: MAX_ACTORS,
-    }
-    .ipc(sender)
-}
-
 /// The arguments that make a process join the run's services.
 fn common(ns: &str, domain: &str) -> Vec<String> {
-    let actors = MAX_ACTORS.to_string();
-    [
-        "--namespace",
-        ns,
-        "--ipc-domain",
-        domain,
-        "--max-actors",
-        &actors,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
+    ["--namespace", ns, "--ipc-domain", domain]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
 }
 
 /// Round trips against a real server process serving a small model (its model time is
@@ -223,7 +201,7 @@ fn round_trips(
     let mut a = common(&ns, &prefix);
     a.extend(["--checkpoint".into(), ckpt.display().to_string()]);
     dom.spawn("rtexpo-inference-server", &a, tmp)?;
-    let ipc = ipc(&ns, &prefix, SenderId::tool(1))?;
+    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(1));
     let mut client = ipc.chunk_client()?;
     let obs = vec![0.1f32; spec.policy_obs_dim];
     let d = config.chunk.delay;
@@ -353,7 +331,7 @@ fn env_rate(
         prefix: prefix.clone(),
         children: Vec::new(),
     };
-    let ipc = ipc(&ns, &prefix, SenderId::tool(2))?;
+    let ipc = Ipc::new(&ns, Some(&prefix))?.with_sender(SenderId::tool(2));
     let mut control = ipc.control_subscriber()?;
     let mut shutdown = ipc.control_publisher()?;
     let blob = actor_nets(config, spec).encode()?;

@@ -368,8 +368,8 @@ fn train_launcher_runs_wall_clock_mode() {
 }
 
 /// `rtexpo bench system` end to end on the tiny config: every measurement comes out, the
-/// env-step rates included (those start an inference server and actors of their own, in
-/// services sized as the bench's own node).
+/// env-step rates included (those start an inference server and actors of their own, sized for
+/// the default `--max-actors`, beside the bench's node on the default limits).
 #[test]
 fn bench_system_measures_every_row() {
     let dir = Scratch::new("bench-system");

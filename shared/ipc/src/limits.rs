@@ -36,7 +36,7 @@ pub struct Limits {
     pub weights_max_subscribers: usize,
     /// Weights publishers per channel (2: the learner plus a restarting one).
     pub weights_max_publishers: usize,
-    /// Control publishers and subscribers each (16).
+    /// Control publishers and subscribers each (17).
     pub control_max_ports: usize,
     /// Control messages a subscriber buffers (16).
     pub control_buffer: usize,
@@ -59,7 +59,8 @@ impl Default for Limits {
             weights_max_bytes: 64 << 20,
             weights_max_subscribers: 7,
             weights_max_publishers: 2,
-            control_max_ports: 16,
+            // the 5 actors the defaults hold and the 12 other ports `for_actors` counts beside them
+            control_max_ports: 17,
             control_buffer: 16,
         }
     }
@@ -155,6 +156,10 @@ mod tests {
         assert!(err.contains("weights_max_subscribers"), "{err}");
         let big = Limits::for_actors(64);
         assert_eq!(big.max_actors(), 64);
-        assert_eq!(Limits::for_actors(3), l, "the defaults hold up to 5");
+        // processes sized for the default 5 actors (`--max-actors`) and a node on the defaults
+        // (`Ipc::new`) open the same services
+        for actors in 1..=5 {
+            assert_eq!(Limits::for_actors(actors), l, "the defaults hold up to 5");
+        }
     }
 }
