@@ -103,7 +103,12 @@ fi
   echo "actors used; a wall-clock actor sees an answer at a tick, so an RTT equal to the slack"
   echo "is in time); late: answers the server sent past their deadline; hold ticks: wall-clock"
   echo "ticks without a chunk; learner calls behind: update"
-  echo "calls due by the stored transitions but not run when collection ended."
+  echo "calls due by the stored transitions but not run when collection ended; cores: CPU"
+  echo "seconds per second of collection the actors (together), the server and the learner used"
+  echo "(of the machine's $(nproc)). In the last table, \"the cores allow\" is the 8-actor / 1-actor"
+  echo "ratio this machine can give at the CPU per env step of one actor: its cores over those"
+  echo "the 1-actor run's actors and server kept busy (batching can lower the server's part of"
+  echo "it, nothing else)."
   echo
   echo '```'
   echo "\$ $cmd"

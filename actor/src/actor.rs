@@ -55,8 +55,6 @@ pub struct Actor {
     pub(crate) dims: AgentDims,
     pub(crate) method: Method,
     pub(crate) candidates: usize,
-    /// The control period (a request's slack is the steps to its boundary times this).
-    pub(crate) period: Duration,
     pub(crate) client: ChunkClient,
     pub(crate) weights: WeightsSubscriber,
     pub(crate) control: ControlSubscriber,

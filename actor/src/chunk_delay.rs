@@ -76,6 +76,7 @@ pub(crate) fn train_chunk_delay(
     let mut sent_at_last_end = 0u64;
     let mut successes = 0u64;
     let train_start_ns = rtexpo_ipc::now_ns();
+    let train_start_cpu_ns = rtexpo_ipc::process_cpu_ns();
     while actor.env_steps < budget {
         if actor.stopping() {
             return Err(Stopped.into());
@@ -116,6 +117,7 @@ pub(crate) fn train_chunk_delay(
         }
     }
     let train_end_ns = rtexpo_ipc::now_ns();
+    let train_cpu_s = (rtexpo_ipc::process_cpu_ns() - train_start_cpu_ns) as f64 * 1e-9;
     info!(
         actor = args.index,
         episodes = id,
@@ -136,6 +138,7 @@ pub(crate) fn train_chunk_delay(
     let phase = serde_json::json!({
         "train_start_ns": train_start_ns,
         "train_end_ns": train_end_ns,
+        "train_cpu_s": train_cpu_s,
     });
     write_summary(actor, args, Some(phase))?;
     Ok(())

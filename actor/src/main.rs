@@ -150,7 +150,6 @@ fn run(args: Args) -> Result<()> {
         } else {
             args.candidates.unwrap_or(rl.candidates)
         },
-        period: Duration::from_secs_f64(1.0 / spec.control_hz),
         client: ipc.chunk_client_of(
             args.servers.max(1),
             args.index as usize % args.servers.max(1),

@@ -26,17 +26,20 @@ impl Actor {
         Ok(())
     }
 
-    /// Sends a chunk request (the server answers asynchronously) whose answer is due
-    /// `steps_left` control steps from now (its slack; 0: at once). Methods without prefix
-    /// inpainting send none (d = 0 to the base policy; the window still starts at the
-    /// timeline's d).
+    /// Sends a chunk request (the server answers asynchronously) whose answer is due `slack`
+    /// from now (zero: at once). Methods without prefix inpainting send none (d = 0 to the
+    /// base policy; the window still starts at the timeline's d).
     pub(crate) fn send_request(
         &mut self,
         obs: &[f32],
         prefix: &[f32],
-        steps_left: usize,
+        slack: Duration,
     ) -> Result<u64, IpcError> {
-        let slack_us = (self.period.as_secs_f64() * 1e6 * steps_left as f64) as u32;
+        // at least 1 us: 0 means "at once" on the wire
+        let slack_us = match slack.as_micros() {
+            0 => 0,
+            us => us.clamp(1, u32::MAX as u128) as u32,
+        };
         let prefix = if self.method.prefix() { prefix } else { &[] };
         let req = ChunkRequest {
             obs,
@@ -71,7 +74,7 @@ impl Actor {
             .ok_or_else(|| anyhow!("take() before request()"))?;
         self.degraded.chunk_resends += 1;
         // the boundary it was for has passed: at once
-        match self.send_request(&o, &p, 0) {
+        match self.send_request(&o, &p, Duration::ZERO) {
             Ok(_) => *failures = 0,
             Err(e) => {
                 *failures += 1;
@@ -103,7 +106,7 @@ impl ChunkSource for Actor {
             // No slack: on the chunk-delay timeline the actor waits for the answer (simulated
             // time stands still), so every millisecond a server waits for a bigger batch is
             // lost. A wall-clock actor sends the time to its boundary (`wallclock.rs`).
-            match self.send_request(&next.obs.policy, next.prefix, 0) {
+            match self.send_request(&next.obs.policy, next.prefix, Duration::ZERO) {
                 Ok(_) => return Ok(()),
                 Err(IpcError::NoServer(e)) => {
                     if self.stopping() {

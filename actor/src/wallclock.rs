@@ -80,6 +80,7 @@ pub fn run(
     min_delay: usize,
 ) -> Result<()> {
     let f = task.spec().control_hz;
+    let start_cpu_ns = rtexpo_ipc::process_cpu_ns();
     let clock = Clock {
         period: Duration::from_secs_f64(1.0 / f),
         control_hz: f,
@@ -193,6 +194,7 @@ pub fn run(
         "seconds": started.elapsed().as_secs_f64(),
         "train_start_ns": now_ns - started.elapsed().as_nanos() as u64,
         "train_end_ns": now_ns,
+        "train_cpu_s": (rtexpo_ipc::process_cpu_ns() - start_cpu_ns) as f64 * 1e-9,
         "ticks": st.ticks,
         "episodes": st.episodes,
         "successes": st.successes,
@@ -289,7 +291,13 @@ fn episode(
             }
             if Instant::now() >= retry_at {
                 actor.prepare_request(&obs, &prefix)?;
-                match actor.send_request(&obs.policy, &prefix, window_end.saturating_sub(t)) {
+                // Due when the boundary's tick is scheduled to start (this tick's scheduled
+                // start is `next_tick`): the actor looks for it then, so an answer a moment
+                // later waits a whole period. Counted from the send, so the time this tick
+                // has already taken (its wake-up late, its work) is not given to the server.
+                let boundary = next_tick + period * window_end.saturating_sub(t) as u32;
+                let slack = boundary.saturating_duration_since(Instant::now());
+                match actor.send_request(&obs.policy, &prefix, slack) {
                     Ok(_) => {
                         failures = 0;
                         pending = Some(Pending {

@@ -95,7 +95,18 @@ struct Row {
     update_calls: u64,
     /// Resident shared memory of the run's domain at its peak, per actor.
     shm_mib_per_actor: f64,
+    /// Cores the processes kept busy over the collection (CPU seconds per second): the
+    /// actors together, the servers together, the learner.
+    cores: Cores,
     seconds: f64,
+}
+
+/// CPU seconds per second of collection, by role (`NaN`: not measured).
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Cores {
+    actors: f64,
+    servers: f64,
+    learner: f64,
 }
 
 /// Time per request against batch size, over every batch of a model's runs.
@@ -328,6 +339,15 @@ fn one_run(
         sizes.extend(b);
     }
     let requests: f64 = sizes.iter().sum();
+    let (start_s, end_s) = collection_span_s(&actors);
+    let cores = Cores {
+        actors: actors.iter().map(|a| f(a, "train_cpu_s")).sum::<f64>() / span_s,
+        servers: server_logs(dir)
+            .iter()
+            .map(|log| busy_cores(log, "server", start_s, end_s))
+            .sum(),
+        learner: busy_cores(&dir.join("learner.mcap"), "learner", start_s, end_s),
+    };
     let server_gflops = gflop / (infer_ms * 1e-3);
     let candidates = config.rl.candidates;
     let per_request_gflop = steps * flow_forward_gflop(&flow, candidates, 1);
@@ -378,6 +398,7 @@ fn one_run(
         learner_calls_behind: (stored / config.rl.update_every.max(1) as u64) as i64 - calls as i64,
         update_calls: calls,
         shm_mib_per_actor: f(&s, "shm_peak_mib") / n as f64,
+        cores,
         seconds: f(&s, "seconds"),
     })
 }
@@ -398,6 +419,23 @@ fn server_logs(dir: &Path) -> Vec<PathBuf> {
     logs
 }
 
+/// Cores the process logging to `log` (scope `scope`) kept busy from `start_s` to `end_s`
+/// (monotonic seconds): its `cpu_s` and `clock_s` scalars, logged together, from the first
+/// pair inside the span to the last. `NaN` without two pairs there.
+fn busy_cores(log: &Path, scope: &str, start_s: f64, end_s: f64) -> f64 {
+    let cpu = scalars(log, &format!("/{scope}/cpu_s"));
+    let clock = scalars(log, &format!("/{scope}/clock_s"));
+    let inside: Vec<(f64, f64)> = clock
+        .into_iter()
+        .zip(cpu)
+        .filter(|(t, _)| (start_s..=end_s).contains(t))
+        .collect();
+    match (inside.first(), inside.last()) {
+        (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) / (b.0 - a.0),
+        _ => f64::NAN,
+    }
+}
+
 fn scalars(log: &Path, topic: &str) -> Vec<f64> {
     rtexpo_log::read_messages::<Scalar>(log, topic)
         .unwrap_or_default()
@@ -406,11 +444,11 @@ fn scalars(log: &Path, topic: &str) -> Vec<f64> {
         .collect()
 }
 
-const HEADER: &str = "| model | timeline | actors | servers | env steps/s | FLOP bound | of bound | batch mean / max | server ms/request | server GFLOP/s | chunk RTT p50 / p99 ms | slack ms | late | hold ticks | learner calls behind | shm MiB/actor |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|";
+const HEADER: &str = "| model | timeline | actors | servers | env steps/s | FLOP bound | of bound | batch mean / max | server ms/request | server GFLOP/s | chunk RTT p50 / p99 ms | slack ms | late | hold ticks | learner calls behind | shm MiB/actor | cores: actors / server / learner |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|";
 
 fn row_line(r: &Row) -> String {
     format!(
-        "| {} | {} | {} | {} | {:.1} | {:.1} | {:.0}% | {:.1} / {:.0} | {:.1} | {:.1} | {:.1} / {:.1} | {:.0} | {} | {} | {} | {:.2} |",
+        "| {} | {} | {} | {} | {:.1} | {:.1} | {:.0}% | {:.1} / {:.0} | {:.1} | {:.1} | {:.1} / {:.1} | {:.0} | {} | {} | {} | {:.2} | {} / {} / {} |",
         r.model,
         r.latency,
         r.actors,
@@ -429,8 +467,21 @@ fn row_line(r: &Row) -> String {
         r.hold_fraction
             .map_or("-".to_string(), |h| format!("{:.1}%", 100.0 * h)),
         r.learner_calls_behind,
-        r.shm_mib_per_actor
+        r.shm_mib_per_actor,
+        cores(r.cores.actors),
+        cores(r.cores.servers),
+        cores(r.cores.learner)
     )
+}
+
+/// A cores figure, `-` where not measured (a learner that ran fewer than two update calls in
+/// the span).
+fn cores(c: f64) -> String {
+    if c.is_finite() {
+        format!("{c:.2}")
+    } else {
+        "-".into()
+    }
 }
 
 fn print_batches(batches: &[BatchRow]) {
@@ -449,6 +500,12 @@ fn print_batches(batches: &[BatchRow]) {
 /// `train_start_ns` / `train_end_ns`, one monotonic clock): the span the actors collected in,
 /// without the processes' start and the final evaluation.
 pub fn collection_seconds(actors: &[serde_json::Value]) -> f64 {
+    let (start, end) = collection_span_s(actors);
+    end - start
+}
+
+/// That span's start and end, monotonic seconds.
+fn collection_span_s(actors: &[serde_json::Value]) -> (f64, f64) {
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let start = actors
         .iter()
@@ -458,7 +515,7 @@ pub fn collection_seconds(actors: &[serde_json::Value]) -> f64 {
         .iter()
         .map(|a| f(a, "train_end_ns"))
         .fold(0.0, f64::max);
-    (end - start) * 1e-9
+    (start * 1e-9, end * 1e-9)
 }
 
 /// Per model and timeline: 8 actors against 1, 8 actors against the FLOP bound, and the actor
@@ -466,9 +523,10 @@ pub fn collection_seconds(actors: &[serde_json::Value]) -> f64 {
 fn print_checks(rows: &[Row]) {
     println!();
     println!(
-        "| model | timeline | env steps/s, 8 actors / 1 | 8 actors, of the FLOP bound | RTT p99 within slack at actors |"
+        "| model | timeline | env steps/s, 8 actors / 1 | the cores allow | 8 actors, of the FLOP bound | RTT p99 within slack at actors |"
     );
-    println!("|---|---|---:|---:|---|");
+    println!("|---|---|---:|---:|---:|---|");
+    let machine = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     let mut seen: Vec<(&str, Latency)> = Vec::new();
     for r in rows {
         let key = (r.model.as_str(), r.latency);
@@ -484,6 +542,12 @@ fn print_checks(rows: &[Row]) {
             (Some(a), Some(b)) => format!("{:.2}x", a.env_steps_per_s / b.env_steps_per_s),
             _ => "-".into(),
         };
+        // 8 actors at the CPU per env step of one: the machine's cores over those one actor
+        // and its server kept busy (batching can lower the server's share, nothing else)
+        let cores_allow = of(1)
+            .map(|b| machine / (b.cores.actors + b.cores.servers))
+            .filter(|x| x.is_finite())
+            .map_or("-".into(), |x| format!("{x:.2}x"));
         let bound = of(8).map_or("-".into(), |a| format!("{:.0}%", 100.0 * a.of_bound));
         let within: Vec<String> = rows
             .iter()
@@ -496,7 +560,7 @@ fn print_checks(rows: &[Row]) {
             })
             .collect();
         println!(
-            "| {} | {} | {ratio} | {bound} | {} |",
+            "| {} | {} | {ratio} | {cores_allow} | {bound} | {} |",
             r.model,
             r.latency,
             within.join(", ")

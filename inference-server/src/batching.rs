@@ -44,17 +44,25 @@ pub struct BatchPolicy {
 
 /// The forward pass's predicted time, learned from the batches run: milliseconds per
 /// candidate chunk (the sampling cost grows with the candidates of all requests together),
-/// an exponential average so that it follows new weights and the load of the machine.
+/// an exponential average so that it follows new weights and the load of the machine, times
+/// the worst overrun of recent passes (a pass the actors' control loops preempted, or one after
+/// new weights, took longer than the average said: the gathering must not bet on the average).
 #[derive(Debug, Clone, Copy)]
 pub struct CostModel {
     ms_per_candidate: Option<f64>,
+    /// Measured over predicted of recent passes, at least 1: the worst, decaying toward 1.
+    overrun: f64,
 }
+
+/// How fast a past overrun is forgotten: its excess over 1 shrinks by this factor per pass.
+const OVERRUN_DECAY: f64 = 0.98;
 
 impl CostModel {
     /// Nothing measured yet: the first batch runs at once.
     pub fn new() -> Self {
         Self {
             ms_per_candidate: None,
+            overrun: 1.0,
         }
     }
 
@@ -63,14 +71,19 @@ impl CostModel {
         let per = ms / candidates.max(1) as f64;
         self.ms_per_candidate = Some(match self.ms_per_candidate {
             None => per,
-            Some(old) => 0.8 * old + 0.2 * per,
+            Some(old) => {
+                let decayed = 1.0 + (self.overrun - 1.0) * OVERRUN_DECAY;
+                self.overrun = decayed.max(per / old);
+                0.8 * old + 0.2 * per
+            }
         });
     }
 
-    /// Predicted time of a forward pass over `candidates` candidates; `None` before the first.
+    /// Predicted time of a forward pass over `candidates` candidates (allowing for the recent
+    /// worst overrun); `None` before the first.
     pub fn predict(&self, candidates: usize) -> Option<Duration> {
         self.ms_per_candidate
-            .map(|per| Duration::from_secs_f64(per * candidates as f64 * 1e-3))
+            .map(|per| Duration::from_secs_f64(per * self.overrun * candidates as f64 * 1e-3))
     }
 }
 
@@ -231,8 +244,18 @@ mod tests {
         let mut c = CostModel::new();
         c.observe(10, 20.0);
         assert_eq!(c.predict(5), Some(Duration::from_millis(10)));
+        c.observe(10, 20.0);
+        assert_eq!(c.predict(5), Some(Duration::from_millis(10)));
+        // a pass at twice the average: the average moves to 2.4 ms per candidate and the
+        // prediction allows for the overrun (2x) on top
         c.observe(10, 40.0);
         let ms = c.predict(10).unwrap().as_secs_f64() * 1e3;
-        assert!((ms - 24.0).abs() < 1e-9, "{ms}");
+        assert!((ms - 48.0).abs() < 1e-9, "{ms}");
+        // passes at the average again: the allowance fades toward the average alone
+        for _ in 0..400 {
+            c.observe(10, 24.0);
+        }
+        let ms = c.predict(10).unwrap().as_secs_f64() * 1e3;
+        assert!((ms - 24.0).abs() < 0.1, "{ms}");
     }
 }

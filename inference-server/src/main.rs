@@ -207,6 +207,9 @@ fn run(args: Args) -> Result<()> {
             log.scalar("batch_candidates", candidates as f64, batches)?;
             log.scalar("gather_ms", gathered.as_secs_f64() * 1e3, batches)?;
             log.scalar("late_responses", late as f64, batches)?;
+            // the cores it kept busy between two batches (`rtexpo bench scale`)
+            log.scalar("cpu_s", rtexpo_ipc::process_cpu_ns() as f64 * 1e-9, batches)?;
+            log.scalar("clock_s", rtexpo_ipc::now_ns() as f64 * 1e-9, batches)?;
             if batches % 50 == 0 {
                 log.flush()?;
             }

@@ -629,6 +629,9 @@ fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Re
         ("online_transitions", r.online_len() as f64),
         ("online_reward_windows", r.online_windows() as f64),
         ("episodes", r.online_episodes as f64),
+        // the cores it kept busy between two calls (`rtexpo bench scale`)
+        ("cpu_s", rtexpo_ipc::process_cpu_ns() as f64 * 1e-9),
+        ("clock_s", rtexpo_ipc::now_ns() as f64 * 1e-9),
     ] {
         log.scalar(name, v, step)?;
     }

@@ -127,7 +127,8 @@ pub use chunk::{
 pub use control::{ControlCommand, ControlMsg, ControlPublisher, ControlSubscriber};
 pub use error::IpcError;
 pub use header::{
-    MsgHeader, MsgKind, Role, SCHEMA_VERSION, SenderId, copied_out_bytes, now_ns, thread_cpu_ns,
+    MsgHeader, MsgKind, Role, SCHEMA_VERSION, SenderId, copied_out_bytes, now_ns, process_cpu_ns,
+    thread_cpu_ns,
 };
 pub use ipc::{
     DEFAULT_PREFIX, DomainRemoval, Ipc, SHM_DIR, ShmUsage, Svc, iceoryx2_root_dir,
