@@ -342,6 +342,9 @@ fn run(args: Args) -> Result<()> {
         }
         // An episode end makes update calls due (K transitions each).
         let ended = inbox.drain(&mut store, &mut log, learner.calls())?;
+        if ended && let Some(log) = &mut log {
+            log_cpu(log, store.replay.online_episodes)?;
+        }
         acks.send(store.sync()?)?;
         acks.repeat(&store)?;
         if !(ended || std::mem::take(&mut restored_end)) {
@@ -358,6 +361,7 @@ fn run(args: Args) -> Result<()> {
             // resume is logged twice), and a version once published is never redone.
             if let Some(log) = &mut log {
                 log_update(log, &stats, learner.calls(), &store.replay)?;
+                log_cpu(log, store.replay.online_episodes)?;
                 log.flush()?;
             }
             if let Some(dir) = &args.state_dir {
@@ -609,6 +613,17 @@ impl Inbox {
     }
 }
 
+/// The process's CPU seconds beside the monotonic clock, at each episode end and update call:
+/// the cores the learner kept busy over a span (`rtexpo bench scale`).
+fn log_cpu(log: &mut ScalarLog, episodes: u64) -> Result<()> {
+    log.scalar(
+        "cpu_s",
+        rtexpo_ipc::process_cpu_ns() as f64 * 1e-9,
+        episodes,
+    )?;
+    log.scalar("clock_s", rtexpo_ipc::now_ns() as f64 * 1e-9, episodes)
+}
+
 fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Result<()> {
     for (name, v) in [
         ("critic_loss", s.critic_loss as f64),
@@ -629,9 +644,6 @@ fn log_update(log: &mut ScalarLog, s: &UpdateStats, step: u64, r: &Replay) -> Re
         ("online_transitions", r.online_len() as f64),
         ("online_reward_windows", r.online_windows() as f64),
         ("episodes", r.online_episodes as f64),
-        // the cores it kept busy between two calls (`rtexpo bench scale`)
-        ("cpu_s", rtexpo_ipc::process_cpu_ns() as f64 * 1e-9),
-        ("clock_s", rtexpo_ipc::now_ns() as f64 * 1e-9),
     ] {
         log.scalar(name, v, step)?;
     }
