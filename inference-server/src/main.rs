@@ -97,6 +97,7 @@ fn run(args: Args) -> Result<()> {
     let mut batch: Vec<IncomingChunkRequest> = Vec::new();
     let mut spin_us = 0;
     let (mut batches, mut served, mut swaps, mut late) = (0u64, 0u64, 0u64, 0u64);
+    let mut abandoned = 0u64;
     info!(
         index = args.index,
         max_batch = args.max_batch,
@@ -168,9 +169,18 @@ fn run(args: Args) -> Result<()> {
         let start = Instant::now();
         let result = sample(&policy, &batch, &mut rng);
         let infer_ms = start.elapsed().as_secs_f64() * 1e3;
-        cost.observe(candidates, infer_ms);
         match result {
-            Ok(sampled) => {
+            Ok(None) => {
+                // Nobody waits for it: no answers, and no cost sample (the pass was cut short).
+                abandoned += 1;
+                batch.clear();
+                if let Some(log) = &mut log {
+                    log.scalar("abandoned_passes", abandoned as f64, batches)?;
+                }
+                continue;
+            }
+            Ok(Some(sampled)) => {
+                cost.observe(candidates, infer_ms);
                 // Each request's chunks go from the batch's buffer straight into its loaned
                 // response sample.
                 for (r, (req, queue_ms)) in batch.drain(..).zip(&waited).enumerate() {
@@ -219,6 +229,7 @@ fn run(args: Args) -> Result<()> {
         requests = served,
         batches,
         late,
+        abandoned,
         weights_version = version,
         swaps,
         "stopping"
@@ -299,11 +310,13 @@ fn request_age_ms(req: &IncomingChunkRequest) -> f64 {
     rtexpo_ipc::now_ns().saturating_sub(req.header().msg.stamp_ns) as f64 * 1e-6
 }
 
+/// The batch's chunks; `None` when every request of it was cancelled before the pass ended
+/// (it is given up at the next Euler step: an actor whose episode ended asks anew at once).
 fn sample(
     policy: &BasePolicy,
     batch: &[IncomingChunkRequest],
     rng: &mut ChaCha8Rng,
-) -> Result<SampledBatch> {
+) -> Result<Option<SampledBatch>> {
     let requests: Vec<ChunkRequest> = batch
         .iter()
         .map(|r| ChunkRequest {
@@ -315,5 +328,12 @@ fn sample(
         .collect();
     // One batch over every core: the actors' control loops preempt it (real-time priority),
     // the learner gives way to it (SCHED_IDLE).
-    policy.sample_batch(Forward::Fused, &requests, rng, device::compute_threads())
+    let mut wanted = || batch.iter().any(|r| !r.is_cancelled());
+    policy.sample_batch_while(
+        Forward::Fused,
+        &requests,
+        rng,
+        device::compute_threads(),
+        &mut wanted,
+    )
 }

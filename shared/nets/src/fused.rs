@@ -705,6 +705,35 @@ mod tests {
                 );
             }
         }
+        // A pass nobody wants any more stops at the next Euler step, on every thread; one
+        // still wanted gives the chunks of a plain pass.
+        for threads in [1, 2] {
+            let mut asked = 0;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let given_up = policy
+                .sample_batch_while(Forward::Fused, &requests, &mut rng, threads, &mut || {
+                    asked += 1;
+                    asked <= 3
+                })
+                .unwrap();
+            assert!(given_up.is_none(), "{threads} threads: abandoned");
+            assert_eq!(asked, 4, "asked before each step until it said no");
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let kept = policy
+                .sample_batch_while(Forward::Fused, &requests, &mut rng, threads, &mut || true)
+                .unwrap()
+                .expect("wanted");
+            let worst = kept
+                .actions(0)
+                .iter()
+                .zip(&fused[0].actions)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst < 1e-6,
+                "{threads} threads: max |kept - plain| = {worst}"
+            );
+        }
         // New weights replace the fused copy of the old ones.
         let mut other = policy.clone();
         other.set_model(config_model(&policy));

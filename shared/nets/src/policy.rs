@@ -11,6 +11,7 @@
 //!   pulled toward the previous chunk by a vector-Jacobian product through the model, with
 //!   per-position weights (1 on the prefix, decaying to 0 over the overlap).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use burn::prelude::*;
@@ -282,6 +283,22 @@ impl BasePolicy {
         rng: &mut impl Rng,
         threads: usize,
     ) -> anyhow::Result<SampledBatch> {
+        self.sample_batch_while(forward, requests, rng, threads, &mut || true)
+            .map(|s| s.expect("never abandoned"))
+    }
+
+    /// [`Self::sample_batch`] that asks `wanted` before every Euler step (on the calling
+    /// thread; the fused forward only) and gives the pass up, `Ok(None)`, once it says no:
+    /// the inference server stops a pass whose every request was cancelled (an actor whose
+    /// episode ended), so the next episode's first request does not wait behind it.
+    pub fn sample_batch_while(
+        &self,
+        forward: Forward,
+        requests: &[ChunkRequest],
+        rng: &mut impl Rng,
+        threads: usize,
+        wanted: &mut dyn FnMut() -> bool,
+    ) -> anyhow::Result<Option<SampledBatch>> {
         let (h, a) = (self.config.horizon, self.config.action_dim);
         let mut row_of = Vec::new(); // request index of every candidate row
         let mut prefix = Vec::new(); // [B, H, A] normalized prefix (0 beyond d)
@@ -321,11 +338,11 @@ impl BasePolicy {
             .chain(std::iter::once(b * len))
             .collect();
         if b == 0 {
-            return Ok(SampledBatch {
+            return Ok(Some(SampledBatch {
                 actions: vec![],
                 noise,
                 offsets,
-            });
+            }));
         }
         let mut out = noise.clone();
         match forward {
@@ -350,17 +367,32 @@ impl BasePolicy {
                         Some(r)
                     })
                     .collect();
-                let run = |rows: std::ops::Range<usize>, x: &mut [f32]| {
+                // Set by the calling thread when `wanted` says no; every thread stops at its
+                // next Euler step.
+                let abandoned = AtomicBool::new(false);
+                let run = |rows: std::ops::Range<usize>,
+                           x: &mut [f32],
+                           go_on: &mut dyn FnMut() -> bool| {
                     let mask = &mask[rows.start * h..rows.end * h];
                     let emb = &obs_emb[rows.start * c..rows.end * c];
                     let clean = &prefix[rows.start * h * a..rows.end * h * a];
                     let mut scratch = Scratch::default();
                     self.integrate(x, clean, mask, |x, tau, v| {
+                        if !go_on() {
+                            return Err(Abandoned.into());
+                        }
                         fused.velocity(emb, x, tau, mask, &mut scratch, v);
                         Ok(())
                     })
                 };
-                std::thread::scope(|scope| {
+                let mut asks = || {
+                    let go_on = wanted();
+                    if !go_on {
+                        abandoned.store(true, Ordering::Relaxed);
+                    }
+                    go_on
+                };
+                let done = std::thread::scope(|scope| {
                     let mut rest = out.as_mut_slice();
                     let mut shares = Vec::with_capacity(parts);
                     for rows in &ranges {
@@ -371,14 +403,23 @@ impl BasePolicy {
                     let (first_rows, first) = shares.remove(0);
                     let others: Vec<_> = shares
                         .into_iter()
-                        .map(|(rows, x)| scope.spawn(|| run(rows, x)))
+                        .map(|(rows, x)| {
+                            scope.spawn(|| run(rows, x, &mut || !abandoned.load(Ordering::Relaxed)))
+                        })
                         .collect();
-                    run(first_rows, first)?;
-                    others.into_iter().try_for_each(|t| {
-                        t.join()
-                            .map_err(|_| anyhow::anyhow!("a sampling thread panicked"))?
-                    })
-                })?;
+                    let first = run(first_rows, first, &mut asks);
+                    others
+                        .into_iter()
+                        .try_for_each(|t| {
+                            t.join()
+                                .map_err(|_| anyhow::anyhow!("a sampling thread panicked"))?
+                        })
+                        .and(first)
+                });
+                if abandoned.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                done?;
             }
             Forward::Burn => {
                 let device = self.device();
@@ -408,11 +449,11 @@ impl BasePolicy {
                 cand[..req.prefix.len()].copy_from_slice(req.prefix);
             }
         }
-        Ok(SampledBatch {
+        Ok(Some(SampledBatch {
             actions: out,
             noise,
             offsets,
-        })
+        }))
     }
 
     /// Euler integration of `x` in place from the noise it holds (tau = 0) to tau = 1, the
@@ -503,3 +544,15 @@ impl BasePolicy {
         Ok(Chunks { actions, noise })
     }
 }
+
+/// A sampling pass given up because nobody wanted its answers any more.
+#[derive(Debug)]
+struct Abandoned;
+
+impl std::fmt::Display for Abandoned {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("sampling pass abandoned: every request was cancelled")
+    }
+}
+
+impl std::error::Error for Abandoned {}
