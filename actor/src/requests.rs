@@ -35,11 +35,8 @@ impl Actor {
         prefix: &[f32],
         slack: Duration,
     ) -> Result<u64, IpcError> {
-        // at least 1 us: 0 means "at once" on the wire
-        let slack_us = match slack.as_micros() {
-            0 => 0,
-            us => us.clamp(1, u32::MAX as u128) as u32,
-        };
+        // whole microseconds (0 on the wire: at once)
+        let slack_us = slack.as_micros().min(u32::MAX as u128) as u32;
         let prefix = if self.method.prefix() { prefix } else { &[] };
         let req = ChunkRequest {
             obs,
