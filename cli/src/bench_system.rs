@@ -1,7 +1,8 @@
 //! `rtexpo bench system`: the latencies and rates of the running system, measured on the real
 //! parts in one run: the actor's edit + Q selection, the actor <-> inference-server round trip
-//! (a real server process; the server's model time subtracted; measured with the CPUs' wake-up
-//! latency bounded by a PM QoS request, as the wall-clock actor runs, and again without it),
+//! (a real server process; the server's model time subtracted; measured as the wall-clock
+//! actor runs, its thread at SCHED_FIFO and the CPUs' wake-up latency bounded by a PM QoS
+//! request, and again without the PM QoS request),
 //! the learner's update call,
 //! and env steps per second with 1 and 2 actor processes sharing one inference server.
 
@@ -60,6 +61,9 @@ struct Report {
     round_trip_us_p50: f64,
     /// The wake-up latency request: `None` if granted, else why not.
     wake_latency_refused: Option<String>,
+    /// Real-time priority (SCHED_FIFO) for the selecting and the round-trip client's thread,
+    /// as the wall-clock actor's: `None` if granted, else why not.
+    realtime_refused: Option<String>,
     /// Without the request: idle CPUs may halt between events.
     round_trip_minus_model_idle_us_p50: f64,
     round_trip_minus_model_idle_us_p99: f64,
@@ -67,6 +71,9 @@ struct Report {
     /// as the learner process runs).
     round_trip_minus_model_learning_us_p50: f64,
     round_trip_minus_model_learning_us_p99: f64,
+    /// p99 of the two parts of the time that is not the model's, `[to the pass, back]`, in the
+    /// three rows above (bounded wake-up, idle CPUs free to halt, beside a learner).
+    round_trip_parts_us_p99: [[f64; 2]; 3],
     /// Update calls the background learner finished meanwhile.
     background_update_calls: usize,
     round_trip_payload_floats: usize,
@@ -164,7 +171,7 @@ fn round_trips(
     config: &rtexpo_config::TaskConfig,
     spec: &rtexpo_tasks::TaskSpec,
     tmp: &Path,
-) -> Result<(Vec<f64>, Vec<f64>)> {
+) -> Result<Trips> {
     let mut small = FlowConfig::new(spec.policy_obs_dim, spec.action_dim, config.chunk.horizon);
     (
         small.channel_dim,
@@ -229,16 +236,45 @@ fn round_trips(
             Err(e) => return Err(e).context("the inference server did not answer"),
         }
     }
-    let (mut net, mut total) = (Vec::new(), Vec::new());
+    let mut trips = Trips::default();
+    // The client at the wall-clock actor's priority; the server (started above) as it runs.
+    let _rt = rtexpo_process::realtime::realtime_scope();
+    // Untimed: every response sample of the pool touched once, as in a running system.
+    for _ in 0..WARM_UP_TRIPS {
+        client.call(&req, Duration::from_secs(5))?;
+    }
     for _ in 0..args.round_trips {
         let r = client.call(&req, Duration::from_secs(5))?;
-        total.push(r.rtt_ms * 1e3);
-        net.push((r.rtt_ms - r.header.infer_ms as f64).max(0.0) * 1e3);
+        let h = &r.header;
+        let rtt_us = r.rtt_ms * 1e3;
+        // the response was stamped when its sample was loaned, after the pass
+        let server_us = h.msg.stamp_ns.saturating_sub(h.request_stamp_ns) as f64 * 1e-3;
+        let infer_us = h.infer_ms as f64 * 1e3;
+        trips.total.push(rtt_us);
+        trips.net.push((rtt_us - infer_us).max(0.0));
+        trips.to_pass.push((server_us - infer_us).max(0.0));
+        trips.back.push((rtt_us - server_us).max(0.0));
     }
     drop(client);
     drop(ipc);
     drop(dom);
-    Ok((net, total))
+    Ok(trips)
+}
+
+/// Round trips made before the timed ones.
+const WARM_UP_TRIPS: usize = 50;
+
+/// Round-trip times (us), and the two parts of the time that is not the model's.
+#[derive(Default)]
+struct Trips {
+    total: Vec<f64>,
+    /// `total` less the server's model time.
+    net: Vec<f64>,
+    /// Request written -> response loaned, less the model time: the server waking, taking the
+    /// request and setting up the pass.
+    to_pass: Vec<f64>,
+    /// Response loaned -> response taken: the payload written, sent, the actor woken.
+    back: Vec<f64>,
 }
 
 /// Synthetic transitions of the right sizes (the update call's cost does not depend on values).
@@ -403,7 +439,8 @@ pub fn run(args: SystemArgs) -> Result<()> {
         2 * n * 2,
         args.selections
     );
-    // As the wall-clock actor runs: no CPU takes longer than the shallowest idle state to wake.
+    // As the wall-clock actor runs: no CPU takes longer than the shallowest idle state to wake,
+    // and the selecting thread at real-time priority.
     let wake = rtexpo_process::realtime::request_wake_latency(0);
     let mut chooser = Chooser::new(actor_nets(&config, &spec), ChaCha8Rng::seed_from_u64(1));
     let chunks: Vec<f32> = (0..n * h * a)
@@ -415,6 +452,8 @@ pub fn run(args: SystemArgs) -> Result<()> {
     for _ in 0..10 {
         chooser.choose(&obs, &chunks, n, config.chunk.delay)?;
     }
+    let rt = rtexpo_process::realtime::realtime_scope();
+    let realtime_refused = rt.as_ref().err().cloned();
     let sel: Vec<f64> = (0..args.selections)
         .map(|_| {
             chooser
@@ -422,15 +461,16 @@ pub fn run(args: SystemArgs) -> Result<()> {
                 .map(|c| c.ms)
         })
         .collect::<Result<_>>()?;
+    drop(rt);
 
     info!("{} chunk round trips to a server process", args.round_trips);
-    let (net, total) = round_trips(&args, &config, &spec, &tmp)?;
+    let quiet = round_trips(&args, &config, &spec, &tmp)?;
     let wake_latency_refused = wake.err();
     info!(
         "{} chunk round trips again, idle CPUs free to halt",
         args.round_trips
     );
-    let (net_idle, _) = round_trips(&args, &config, &spec, &tmp)?;
+    let idle = round_trips(&args, &config, &spec, &tmp)?;
 
     info!(
         "{} learner update call(s) (UTD {})",
@@ -450,7 +490,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
     );
     let wake = rtexpo_process::realtime::request_wake_latency(0);
     let stop = std::sync::atomic::AtomicBool::new(false);
-    let (net_learning, background_update_calls) = std::thread::scope(|scope| {
+    let (learning, background_update_calls) = std::thread::scope(|scope| {
         let busy = scope.spawn(|| -> Result<usize> {
             // Per thread on Linux: this thread and the decode threads it starts.
             let _ = rtexpo_process::realtime::background_priority();
@@ -468,7 +508,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
         let calls = busy
             .join()
             .map_err(|_| anyhow::anyhow!("the background learner panicked"))?;
-        anyhow::Ok((trips?.0, calls?))
+        anyhow::Ok((trips?, calls?))
     })?;
     drop(wake);
     drop(learner);
@@ -491,14 +531,17 @@ pub fn run(args: SystemArgs) -> Result<()> {
         selection_ms_p50: percentile(&sel, 0.5),
         selection_ms_p99: percentile(&sel, 0.99),
         selection_candidates: 2 * n,
-        round_trip_minus_model_us_p50: percentile(&net, 0.5),
-        round_trip_minus_model_us_p99: percentile(&net, 0.99),
-        round_trip_us_p50: percentile(&total, 0.5),
+        round_trip_minus_model_us_p50: percentile(&quiet.net, 0.5),
+        round_trip_minus_model_us_p99: percentile(&quiet.net, 0.99),
+        round_trip_us_p50: percentile(&quiet.total, 0.5),
         wake_latency_refused,
-        round_trip_minus_model_idle_us_p50: percentile(&net_idle, 0.5),
-        round_trip_minus_model_idle_us_p99: percentile(&net_idle, 0.99),
-        round_trip_minus_model_learning_us_p50: percentile(&net_learning, 0.5),
-        round_trip_minus_model_learning_us_p99: percentile(&net_learning, 0.99),
+        realtime_refused,
+        round_trip_minus_model_idle_us_p50: percentile(&idle.net, 0.5),
+        round_trip_minus_model_idle_us_p99: percentile(&idle.net, 0.99),
+        round_trip_minus_model_learning_us_p50: percentile(&learning.net, 0.5),
+        round_trip_minus_model_learning_us_p99: percentile(&learning.net, 0.99),
+        round_trip_parts_us_p99: [&quiet, &idle, &learning]
+            .map(|t| [percentile(&t.to_pass, 0.99), percentile(&t.back, 0.99)]),
         background_update_calls,
         round_trip_payload_floats: 2 * n * h * a,
         update_call_s,
@@ -513,35 +556,47 @@ pub fn run(args: SystemArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
     }
-    println!("| measurement | p50 | p99 | target |");
-    println!("|---|---:|---:|---|");
+    println!("| measurement | p50 | p99 | p99 to the pass / back | target |");
+    println!("|---|---:|---:|---:|---|");
+    let parts = |i: usize| {
+        let [to, back] = report.round_trip_parts_us_p99[i];
+        format!("{to:.0} / {back:.0} us")
+    };
     println!(
-        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates), CPU wake-up latency bounded as in the wall-clock actor | {:.2} ms | {:.2} ms | p99 <= 1 ms |",
+        "| actor selection: {} edits + {} Q evaluations (2 critics x {} candidates), {} | {:.2} ms | {:.2} ms | | p99 <= 1 ms |",
         n,
         4 * n,
         2 * n,
+        match &report.realtime_refused {
+            None => "SCHED_FIFO and CPU wake-up latency bounded, as the wall-clock actor runs",
+            Some(_) => "CPU wake-up latency bounded (real-time priority refused)",
+        },
         report.selection_ms_p50,
         report.selection_ms_p99
     );
     let wake = match &report.wake_latency_refused {
-        None => "CPU wake-up latency bounded (PM QoS 0 us, as the wall-clock actor runs)".into(),
+        None => "client at SCHED_FIFO, CPU wake-up latency bounded (PM QoS 0 us), as the wall-clock actor runs".into(),
         Some(e) => format!("PM QoS request refused: {e}"),
     };
     println!(
-        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | p99 <= 100 us |",
+        "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | {} | p99 <= 100 us |",
         report.round_trip_payload_floats,
         report.round_trip_minus_model_us_p50,
-        report.round_trip_minus_model_us_p99
+        report.round_trip_minus_model_us_p99,
+        parts(0)
     );
     println!(
-        "| the same round trip, idle CPUs free to halt (no PM QoS request) | {:.0} us | {:.0} us | |",
-        report.round_trip_minus_model_idle_us_p50, report.round_trip_minus_model_idle_us_p99
+        "| the same round trip, idle CPUs free to halt (no PM QoS request) | {:.0} us | {:.0} us | {} | |",
+        report.round_trip_minus_model_idle_us_p50,
+        report.round_trip_minus_model_idle_us_p99,
+        parts(1)
     );
     println!(
-        "| the same round trip (PM QoS) while a learner runs update calls at SCHED_IDLE on the same cores ({} calls meanwhile) | {:.0} us | {:.0} us | p99 <= 200 us |",
+        "| the same round trip (PM QoS) while a learner runs update calls at SCHED_IDLE on the same cores ({} calls meanwhile) | {:.0} us | {:.0} us | {} | p99 <= 200 us |",
         report.background_update_calls,
         report.round_trip_minus_model_learning_us_p50,
-        report.round_trip_minus_model_learning_us_p99
+        report.round_trip_minus_model_learning_us_p99,
+        parts(2)
     );
     println!();
     println!("| measurement | value |");

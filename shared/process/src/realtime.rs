@@ -19,6 +19,33 @@ pub fn realtime_priority() -> Result<(), String> {
     }
 }
 
+/// The calling thread at [`realtime_priority`] until the guard is dropped, then back at the
+/// policy it had: for a tool that measures what the control loop sees, after it has started
+/// its child processes (they would inherit the policy).
+pub struct RealtimeScope {
+    policy: libc::c_int,
+    param: libc::sched_param,
+}
+
+/// Puts the calling thread at [`realtime_priority`] for the guard's life; returns why not.
+pub fn realtime_scope() -> Result<RealtimeScope, String> {
+    let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscalls on the calling thread with a valid sched_param.
+    let policy = unsafe {
+        libc::sched_getparam(0, &mut param);
+        libc::sched_getscheduler(0)
+    };
+    realtime_priority()?;
+    Ok(RealtimeScope { policy, param })
+}
+
+impl Drop for RealtimeScope {
+    fn drop(&mut self) {
+        // SAFETY: plain syscall on the calling thread with the sched_param it had.
+        unsafe { libc::sched_setscheduler(0, self.policy, &self.param) };
+    }
+}
+
 /// The lowest CPU priority for the calling thread (SCHED_IDLE), for batch work that must give
 /// way to the control loop and the inference server: it runs only on CPU time they leave idle.
 /// Call it first thing in `main`, so every thread started later inherits it. Lowering one's own
@@ -76,4 +103,25 @@ pub fn request_wake_latency(max_us: i32) -> Result<WakeLatency, String> {
         .map_err(err)?;
     file.write_all(&max_us.to_ne_bytes()).map_err(err)?;
     Ok(WakeLatency { _file: file })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_realtime_scope_gives_the_old_policy_back() {
+        // a thread of its own: the policy is per thread
+        std::thread::spawn(|| {
+            let before = scheduling_policy();
+            // without the privilege nothing may have changed either
+            if let Ok(scope) = realtime_scope() {
+                assert_eq!(scheduling_policy(), "SCHED_FIFO");
+                drop(scope);
+            }
+            assert_eq!(scheduling_policy(), before);
+        })
+        .join()
+        .unwrap();
+    }
 }

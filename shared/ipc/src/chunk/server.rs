@@ -357,14 +357,15 @@ impl ChunkServer {
         // the response payload layout (see `wire`): chunks ++ noise
         let resp = match reply {
             Some(r) => {
-                let one = r.chunks.len();
-                resp.write_from_fn(|i| {
-                    if i < one {
-                        r.chunks[i]
-                    } else {
-                        r.noise[i - one]
-                    }
-                })
+                let (chunks, noise) = resp.payload_mut().split_at_mut(r.chunks.len());
+                // two straight copies (a per-element closure with a branch took several us)
+                for (to, from) in [(chunks, r.chunks), (noise, r.noise)] {
+                    to.iter_mut().zip(from).for_each(|(t, &f)| {
+                        t.write(f);
+                    });
+                }
+                // SAFETY: `len` is `chunks.len() + noise.len()`, and both parts were written.
+                unsafe { resp.assume_init() }
             }
             None => resp.write_from_fn(|_| 0.0),
         };
