@@ -56,7 +56,7 @@ struct Args {
     /// Seed of the sampling noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// After a batch, poll for the next request this long (microseconds) before blocking on
+    /// After a batch, spin on the request queue this long (microseconds) before blocking on
     /// the request event: a chunk-delay actor asks again within a few control steps, and a
     /// blocked server takes tens of microseconds to wake. 0: block at once.
     #[arg(long, default_value_t = 2000)]
@@ -240,18 +240,18 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Polls for a waiting request for up to `spin`, every [`POLL`]; true if one came. Between
-/// polls the thread sleeps (with the timer slack set to 1 ns by
-/// `rtexpo_process::realtime::precise_sleeps`), so a process woken onto this CPU, such as the actor
-/// a response just woke, runs at once, and the learner (SCHED_IDLE) gives the CPU back the moment
-/// the poll timer fires.
+/// Spins on the request queue for up to `spin`; true if a request came. A busy loop rather
+/// than short sleeps: a timer wake-up on a virtual CPU alone took longer than the rest of the
+/// way to the pass (`rtexpo bench system` splits it out). It holds a core only right after a
+/// batch and never longer than `--spin-us`; the wall-clock actor (SCHED_FIFO) preempts it, and
+/// the learner (SCHED_IDLE) gets the core back the moment it ends.
 fn poll_requests(server: &rtexpo_ipc::ChunkServer, spin: Duration) -> bool {
     let start = Instant::now();
     while start.elapsed() < spin {
         if server.has_requests() {
             return true;
         }
-        std::thread::sleep(POLL);
+        std::hint::spin_loop();
     }
     false
 }
@@ -301,9 +301,6 @@ fn request_deadline(req: &IncomingChunkRequest) -> Option<u64> {
     let h = req.header();
     batching::deadline_ns(h.msg.stamp_ns, h.slack_us, req.received_ns())
 }
-
-/// How often [`poll_requests`] looks.
-const POLL: Duration = Duration::from_micros(10);
 
 /// Milliseconds between the request's send and now (how long it waited for this batch).
 fn request_age_ms(req: &IncomingChunkRequest) -> f64 {

@@ -62,7 +62,7 @@ pub fn background_priority() -> Result<(), String> {
 }
 
 /// Sleeps of the calling thread end when asked, not up to 50 us later (the default timer
-/// slack): a short sleep used as a poll interval stays short.
+/// slack): a timed wait, such as a batch gathered until a deadline, stays on time.
 pub fn precise_sleeps() {
     // SAFETY: plain prctl on the calling thread.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
