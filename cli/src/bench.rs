@@ -73,35 +73,87 @@ struct Op {
     what: &'static str,
     threads: usize,
     ms: f64,
+    /// Single-thread SGEMM rate measured between its runs.
+    sgemm_gflops: f64,
     /// Matmul work of one run (2 m n k summed), when counted.
     gflop: Option<f64>,
     torch_ms: Option<f64>,
 }
 
-fn median_ms(iters: usize, mut f: impl FnMut()) -> f64 {
+/// An operation's median time, and the machine's single-thread SGEMM rate measured between its
+/// runs: the machine's speed drifts by up to 1.5x within minutes here, so each operation's
+/// fraction of SGEMM compares two rates taken in the same seconds.
+#[derive(Clone, Copy)]
+struct Timing {
+    ms: f64,
+    sgemm_gflops: f64,
+}
+
+impl Timing {
+    /// Not measured (`--only` left it out).
+    const SKIPPED: Timing = Timing {
+        ms: f64::NAN,
+        sgemm_gflops: f64::NAN,
+    };
+}
+
+/// Times `f` `iters` times after 3 warm-up runs, an SGEMM sample after each run.
+fn median_ms(iters: usize, mut f: impl FnMut()) -> Timing {
     for _ in 0..3 {
         f();
     }
-    let mut times: Vec<f64> = (0..iters.max(1))
+    let sgemm = Sgemm::new();
+    let (mut times, mut rates): (Vec<f64>, Vec<f64>) = (0..iters.max(1))
         .map(|_| {
             let t = Instant::now();
             f();
-            t.elapsed().as_secs_f64() * 1e3
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            (ms, sgemm.gflops())
         })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+        .unzip();
+    Timing {
+        ms: median(&mut times),
+        sgemm_gflops: median(&mut rates),
+    }
 }
 
-/// Single-thread SGEMM with the kernel the fused forward uses (`gemm`), in GFLOP/s.
-fn sgemm_gflops(iters: usize) -> f64 {
-    let (m, k, n) = SGEMM;
-    let a = vec![0.5f32; m * k];
-    let b = vec![0.25f32; k * n];
-    let mut c = vec![0f32; m * n];
-    let reps = 10;
-    let ms = median_ms(iters, || {
-        for _ in 0..reps {
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Single-thread SGEMM with the kernel the fused forward uses (`gemm`) on [`SGEMM`]'s shape.
+struct Sgemm {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    c: std::cell::RefCell<Vec<f32>>,
+}
+
+impl Sgemm {
+    /// Products per sample: a few ms, short beside the operations it is interleaved with.
+    const REPS: usize = 4;
+
+    fn new() -> Self {
+        let (m, k, n) = SGEMM;
+        let s = Self {
+            a: vec![0.5f32; m * k],
+            b: vec![0.25f32; k * n],
+            c: std::cell::RefCell::new(vec![0f32; m * n]),
+        };
+        s.gflops();
+        s
+    }
+
+    /// One sample, in GFLOP/s: an untimed product (the operation before it has evicted the
+    /// operands), then [`Self::REPS`] timed ones.
+    fn gflops(&self) -> f64 {
+        let (m, k, n) = SGEMM;
+        let mut c = self.c.borrow_mut();
+        let mut t = Instant::now();
+        for rep in 0..=Self::REPS {
+            if rep == 1 {
+                t = Instant::now();
+            }
             // SAFETY: the three buffers are row-major m x k, k x n and m x n, as described.
             unsafe {
                 gemm::gemm(
@@ -112,10 +164,10 @@ fn sgemm_gflops(iters: usize) -> f64 {
                     1,
                     n as isize,
                     false,
-                    a.as_ptr(),
+                    self.a.as_ptr(),
                     1,
                     k as isize,
-                    b.as_ptr(),
+                    self.b.as_ptr(),
                     1,
                     n as isize,
                     0.0,
@@ -127,8 +179,8 @@ fn sgemm_gflops(iters: usize) -> f64 {
                 );
             }
         }
-    }) / reps as f64;
-    2.0 * (m * k * n) as f64 / (ms * 1e-3) / 1e9
+        2.0 * (m * k * n * Self::REPS) as f64 / t.elapsed().as_secs_f64() / 1e9
+    }
 }
 
 /// Matmul GFLOP of one flow-model forward over `examples` examples (`requests` observations
@@ -165,11 +217,12 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let device = device::inference();
     let train = device::training();
     let mut ops = Vec::new();
-    let op = |key, what, threads, ms, gflop| Op {
+    let op = |key, what, threads, t: Timing, gflop| Op {
         key,
         what,
         threads,
-        ms,
+        ms: t.ms,
+        sgemm_gflops: t.sgemm_gflops,
         gflop,
         torch_ms: None,
     };
@@ -202,7 +255,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     } {
         let mut trainer = ensemble::Trainer::new(&plain).with_threads(t);
         let ms = if !want("critic_step") {
-            f64::NAN
+            Timing::SKIPPED
         } else {
             median_ms(iters, || {
                 trainer.step(&mut plain, &x, &y, 3e-4);
@@ -223,7 +276,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let xt = Tensor::<2>::from_data(TensorData::new(x, [BATCH, CRITIC_IN]), &train);
     let yt = Tensor::<1>::from_data(TensorData::new(y, [BATCH]), &train);
     let ms = if !want("critic_step_burn") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             // The learner's loss: sum_j mean_b (Q_j - y)^2.
@@ -249,7 +302,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let mut q = vec![0.0; rows];
     let mut scratch = plain.scratch(rows);
     let ms = if !want("select_q") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             plain.min_pair(&sel_x, rows, (0, 1), &mut q, &mut scratch);
@@ -276,7 +329,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let edit_gflop =
         2.0 * edit_rows as f64 * (CRITIC_IN * 256 + 2 * 256 * 256 + 256 * 2 * window) as f64 / 1e9;
     let ms = if !want("select_edit") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             fused_edit.sample(&edit_x, edit_rows, &edit_noise, 0.1);
@@ -299,7 +352,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         t2(&edit_noise, window),
     );
     let ms = if !want("select_edit_burn") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             let e = edit_policy
@@ -340,7 +393,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let mut sample_rng = ChaCha8Rng::seed_from_u64(2);
     let mut time_sample = |key: &str, forward, requests: &[ChunkRequest], threads| {
         if !want(key) {
-            return f64::NAN;
+            return Timing::SKIPPED;
         }
         median_ms(iters, || {
             policy
@@ -427,7 +480,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let mut step_rng = ChaCha8Rng::seed_from_u64(1);
     let mut fast = FlowTrainer::new(&config.init(&device), BcConfig::default());
     let ms = if !want("bc_step") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             fast.step(&bc_batch, H, ACT, &mut step_rng);
@@ -443,7 +496,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     let mut model = config.init(&train);
     let mut trainer = BcTrainer::new(BcConfig::default());
     let ms = if !want("bc_step_burn") {
-        f64::NAN
+        Timing::SKIPPED
     } else {
         median_ms(iters, || {
             let m = model.clone();
@@ -469,7 +522,6 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::Bridge(args) => return crate::bench_bridge::run(args),
     };
     let torch = torch_times(&args.torch);
-    let sgemm = sgemm_gflops(args.iters);
     let mut ops = bench(args.iters, &args.only)?;
     if let Ok((_, t)) = &torch {
         for op in &mut ops {
@@ -489,7 +541,6 @@ pub fn run(cmd: Command) -> Result<()> {
             "{}",
             serde_json::to_string(&serde_json::json!({
                 "iters": args.iters,
-                "sgemm_gflops": sgemm,
                 "sgemm_shape": [SGEMM.0, SGEMM.1, SGEMM.2],
                 "compute_threads": device::compute_threads(),
                 "torch": torch_label,
@@ -516,12 +567,14 @@ pub fn run(cmd: Command) -> Result<()> {
             rate.map_or("–".into(), |r| format!("{r:.0}")),
             rate.map_or("–".into(), |r| format!(
                 "{:.0}%",
-                100.0 * r / (sgemm * op.threads as f64)
+                100.0 * r / (op.sgemm_gflops * op.threads as f64)
             )),
         );
     }
+    let rates = ops.iter().map(|op| op.sgemm_gflops);
+    let (lo, hi) = rates.fold((f64::INFINITY, 0f64), |(lo, hi), r| (lo.min(r), hi.max(r)));
     println!(
-        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), same run: {sgemm:.1} GFLOP/s; GFLOP counts matmuls only (2mnk); threads > 1 split the batch, and their SGEMM fraction is of threads x the one-thread rate",
+        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), sampled after each timed run of each operation and compared with that operation: {lo:.1}-{hi:.1} GFLOP/s over the operations; GFLOP counts matmuls only (2mnk); threads > 1 split the batch, and their SGEMM fraction is of threads x the one-thread rate",
         args.iters, SGEMM.0, SGEMM.1, SGEMM.2
     );
     Ok(())
