@@ -130,15 +130,29 @@ enum Bias<'a> {
     Rows(&'a [f32], usize),
 }
 
-/// Exact GELU of `x + bias`, `v (1 + erf(v / sqrt 2)) / 2`, in place; 8 lanes wide with fused
-/// multiply-adds where the CPU has AVX2 and FMA.
+/// Exact GELU of `x + bias`, `v (1 + erf(v / sqrt 2)) / 2`, in place; 16 lanes wide where the
+/// CPU has AVX-512, 8 where it has AVX2, with fused multiply-adds on both (the same value in
+/// every lane either way: the arithmetic per element does not change).
 fn bias_gelu(x: &mut [f32], bias: Bias) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA.
-        return unsafe { bias_gelu_avx2(x, bias) };
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f") && has!("avx2") && has!("fma") {
+            // SAFETY: the CPU supports AVX-512F, AVX2 and FMA.
+            return unsafe { bias_gelu_avx512(x, bias) };
+        }
+        if has!("avx2") && has!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA.
+            return unsafe { bias_gelu_avx2(x, bias) };
+        }
     }
     bias_gelu_with::<false>(x, bias)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn bias_gelu_avx512(x: &mut [f32], bias: Bias) {
+    bias_gelu_with::<true>(x, bias)
 }
 
 #[cfg(target_arch = "x86_64")]
