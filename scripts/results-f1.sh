@@ -11,7 +11,7 @@ OUT=$(mktemp)
 RESULTS=docs/RESULTS.md
 make build >/dev/null
 commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo " (with uncommitted changes)" || true)
 {
   echo "## [F1] Ball balancing: demonstrator, pretrained policy, delay"
   echo

@@ -39,7 +39,7 @@ DIR=runs/ball_balance
 RESULTS=docs/RESULTS.md
 OUT=$(mktemp)
 commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo " (with uncommitted changes)" || true)
 stamp="Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores."
 make build >/dev/null
 make pretrain >/dev/null

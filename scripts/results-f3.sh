@@ -24,7 +24,7 @@ LEVELS_ALL="car_launch cartpole_thrust catapult catcher_v3 h17_unicycle hard_lun
 # Nested calls (pipeline) inherit the binary and commit of the outermost one.
 if [ -z "${F3_BIN:-}" ]; then
   commit=$(git rev-parse --short HEAD)
-  dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
+  dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
   F3_COMMIT=$commit$dirty
   F3_BIN=runs/f3/bin-$F3_COMMIT/rtexpo
   if [ ! -x "$F3_BIN" ]; then

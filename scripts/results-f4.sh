@@ -13,7 +13,7 @@ LOGS=runs/f4
 make build >/dev/null
 make pretrain >/dev/null
 commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo " (with uncommitted changes)" || true)
 rm -rf "$LOGS"; mkdir -p "$LOGS"
 load=$(cut -d' ' -f1 /proc/loadavg)
 prefix="rtxf4$$_"; ns="f4$$"

@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 grid=${1:-quick}
 jobs=${2:-2}
 commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo "+dirty" || true)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
 bin=runs/f5/bin-$commit$dirty
 if [ ! -x "$bin/rtexpo" ]; then
   make build >/dev/null

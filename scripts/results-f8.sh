@@ -17,7 +17,7 @@ if [ "${1:-}" = bridge ]; then
   STEPS=${2:-2000}
   OUT=$(mktemp)
   commit=$(git rev-parse --short HEAD)
-  dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+  dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo " (with uncommitted changes)" || true)
   cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
   {
     echo "## [F8] Two hosts over the bridge: \`rtexpo bench bridge --netns\`"
@@ -68,7 +68,7 @@ SECONDS_PER_RUN=${1:-20}
 ACTORS=${2:-1,2,4,8,16}
 OUT=$(mktemp)
 commit=$(git rev-parse --short HEAD)
-dirty=$(git status --porcelain --untracked-files=no | grep -q . && echo " (with uncommitted changes)" || true)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo " (with uncommitted changes)" || true)
 cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
 stamp="Commit \`$commit\`$dirty, $(date -u +%Y-%m-%d), $(nproc) cores ($cpu)."
 make pretrain >/dev/null

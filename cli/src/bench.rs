@@ -73,15 +73,15 @@ struct Op {
     what: &'static str,
     threads: usize,
     ms: f64,
-    /// Single-thread SGEMM rate measured between its runs.
+    /// SGEMM rate on as many threads, measured between its runs.
     sgemm_gflops: f64,
     /// Matmul work of one run (2 m n k summed), when counted.
     gflop: Option<f64>,
     torch_ms: Option<f64>,
 }
 
-/// An operation's median time, and the machine's single-thread SGEMM rate measured between its
-/// runs: the machine's speed drifts by up to 1.5x within minutes here, so each operation's
+/// An operation's median time, and the machine's SGEMM rate on as many threads measured between
+/// its runs: the machine's speed drifts by up to 2x within a minute here, so each operation's
 /// fraction of SGEMM compares two rates taken in the same seconds.
 #[derive(Clone, Copy)]
 struct Timing {
@@ -97,24 +97,36 @@ impl Timing {
     };
 }
 
-/// Times `f` `iters` times after 3 warm-up runs, an SGEMM sample after each run.
+/// Times `f` `iters` times after 3 warm-up runs, a one-thread SGEMM sample after each run.
 fn median_ms(iters: usize, mut f: impl FnMut()) -> Timing {
+    median_ms_each(iters, &[1], |_| f())[0]
+}
+
+/// [`median_ms`] of variants of one operation on `threads[v]` threads each (`f(v)` runs
+/// variant `v`), run in turn within each repetition, so that their ratio (e.g. two threads
+/// against one) is taken over the same seconds; each run is followed by an SGEMM sample on as
+/// many threads.
+fn median_ms_each(iters: usize, threads: &[usize], mut f: impl FnMut(usize)) -> Vec<Timing> {
     for _ in 0..3 {
-        f();
+        (0..threads.len()).for_each(&mut f);
     }
-    let sgemm = Sgemm::new();
-    let (mut times, mut rates): (Vec<f64>, Vec<f64>) = (0..iters.max(1))
-        .map(|_| {
+    let mut sgemm = Sgemm::new(threads.iter().copied().max().unwrap_or(1));
+    let mut samples = vec![(Vec::new(), Vec::new()); threads.len()];
+    for _ in 0..iters.max(1) {
+        for (v, (times, rates)) in samples.iter_mut().enumerate() {
             let t = Instant::now();
-            f();
-            let ms = t.elapsed().as_secs_f64() * 1e3;
-            (ms, sgemm.gflops())
-        })
-        .unzip();
-    Timing {
-        ms: median(&mut times),
-        sgemm_gflops: median(&mut rates),
+            f(v);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            rates.push(sgemm.gflops(threads[v]));
+        }
     }
+    samples
+        .iter_mut()
+        .map(|(times, rates)| Timing {
+            ms: median(times),
+            sgemm_gflops: median(rates),
+        })
+        .collect()
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -122,64 +134,108 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Single-thread SGEMM with the kernel the fused forward uses (`gemm`) on [`SGEMM`]'s shape.
+/// SGEMM with the kernel the fused forward uses (`gemm`) on [`SGEMM`]'s shape, one product per
+/// thread at once (each thread its own operands).
 struct Sgemm {
+    products: Vec<Product>,
+}
+
+struct Product {
     a: Vec<f32>,
     b: Vec<f32>,
-    c: std::cell::RefCell<Vec<f32>>,
+    c: Vec<f32>,
+}
+
+impl Product {
+    fn new() -> Self {
+        let (m, k, n) = SGEMM;
+        Self {
+            a: vec![0.5f32; m * k],
+            b: vec![0.25f32; k * n],
+            c: vec![0f32; m * n],
+        }
+    }
+
+    /// An untimed product (the operation before has evicted the operands), then
+    /// [`Sgemm::REPS`] timed ones after `start` lets every thread go; GFLOP/s.
+    fn gflops(&mut self, start: &std::sync::Barrier) -> f64 {
+        let (m, k, n) = SGEMM;
+        self.multiply();
+        start.wait();
+        let t = Instant::now();
+        for _ in 0..Sgemm::REPS {
+            self.multiply();
+        }
+        2.0 * (m * k * n * Sgemm::REPS) as f64 / t.elapsed().as_secs_f64() / 1e9
+    }
+
+    fn multiply(&mut self) {
+        let (m, k, n) = SGEMM;
+        // SAFETY: the three buffers are row-major m x k, k x n and m x n, as described.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                self.c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                self.a.as_ptr(),
+                1,
+                k as isize,
+                self.b.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
 }
 
 impl Sgemm {
-    /// Products per sample: a few ms, short beside the operations it is interleaved with.
+    /// Products per thread and sample: a few ms, short beside the operations it is
+    /// interleaved with.
     const REPS: usize = 4;
 
-    fn new() -> Self {
-        let (m, k, n) = SGEMM;
-        let s = Self {
-            a: vec![0.5f32; m * k],
-            b: vec![0.25f32; k * n],
-            c: std::cell::RefCell::new(vec![0f32; m * n]),
-        };
-        s.gflops();
-        s
+    fn new(threads: usize) -> Self {
+        Self {
+            products: (0..threads.max(1)).map(|_| Product::new()).collect(),
+        }
     }
 
-    /// One sample, in GFLOP/s: an untimed product (the operation before it has evicted the
-    /// operands), then [`Self::REPS`] timed ones.
-    fn gflops(&self) -> f64 {
-        let (m, k, n) = SGEMM;
-        let mut c = self.c.borrow_mut();
-        let mut t = Instant::now();
-        for rep in 0..=Self::REPS {
-            if rep == 1 {
-                t = Instant::now();
-            }
-            // SAFETY: the three buffers are row-major m x k, k x n and m x n, as described.
-            unsafe {
-                gemm::gemm(
-                    m,
-                    n,
-                    k,
-                    c.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    self.a.as_ptr(),
-                    1,
-                    k as isize,
-                    self.b.as_ptr(),
-                    1,
-                    n as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
-        }
-        2.0 * (m * k * n * Self::REPS) as f64 / t.elapsed().as_secs_f64() / 1e9
+    /// One sample over `threads` threads at once, in GFLOP/s summed over them: what that many
+    /// cores give right now (a virtual machine's second core is not always a whole core).
+    fn gflops(&mut self, threads: usize) -> f64 {
+        let (first, rest) = self.products[..threads]
+            .split_first_mut()
+            .expect("a product");
+        let start = std::sync::Barrier::new(threads);
+        std::thread::scope(|scope| {
+            let others: Vec<_> = rest
+                .iter_mut()
+                .map(|p| scope.spawn(|| p.gflops(&start)))
+                .collect();
+            first.gflops(&start)
+                + others
+                    .into_iter()
+                    .map(|h| h.join().expect("SGEMM thread"))
+                    .sum::<f64>()
+        })
+    }
+}
+
+/// One thread, and every core when there are more.
+fn thread_counts(threads: usize) -> Vec<usize> {
+    if threads > 1 {
+        vec![1, threads]
+    } else {
+        vec![1]
     }
 }
 
@@ -248,19 +304,19 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
     // What the learner runs: the plain ensemble with the hand-written backward.
     let threads = device::compute_threads();
     let mut plain = Ensemble::from_burn(&critics);
-    for t in if threads > 1 {
-        vec![1, threads]
+    let counts = thread_counts(threads);
+    let mut trainers: Vec<_> = counts
+        .iter()
+        .map(|&t| ensemble::Trainer::new(&plain).with_threads(t))
+        .collect();
+    let times = if !want("critic_step") {
+        vec![Timing::SKIPPED; counts.len()]
     } else {
-        vec![1]
-    } {
-        let mut trainer = ensemble::Trainer::new(&plain).with_threads(t);
-        let ms = if !want("critic_step") {
-            Timing::SKIPPED
-        } else {
-            median_ms(iters, || {
-                trainer.step(&mut plain, &x, &y, 3e-4);
-            })
-        };
+        median_ms_each(iters, &counts, |v| {
+            trainers[v].step(&mut plain, &x, &y, 3e-4);
+        })
+    };
+    for (&t, ms) in counts.iter().zip(times) {
         ops.push(op(
             "critic_step",
             if t == 1 {
@@ -391,36 +447,34 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         noise: None,
     };
     let mut sample_rng = ChaCha8Rng::seed_from_u64(2);
-    let mut time_sample = |key: &str, forward, requests: &[ChunkRequest], threads| {
+    // One timing per thread count, the counts run in turn.
+    let mut time_sample = |key: &str, forward, requests: &[ChunkRequest], counts: &[usize]| {
         if !want(key) {
-            return Timing::SKIPPED;
+            return vec![Timing::SKIPPED; counts.len()];
         }
-        median_ms(iters, || {
+        median_ms_each(iters, counts, |v| {
             policy
-                .sample_on(forward, requests, &mut sample_rng, threads)
+                .sample_on(forward, requests, &mut sample_rng, counts[v])
                 .expect("sampling");
         })
     };
     let g32 = steps * flow_forward_gflop(&config, 32, 1);
-    let s32 = time_sample("sample32", Forward::Fused, &[one(32)], 1);
-    ops.push(op(
-        "sample32",
-        "sample 32 x 10 Euler, H=16, mixer 256/512/64 x 4 (fused)",
-        1,
-        s32,
-        Some(g32),
-    ));
-    if threads > 1 {
-        let ms = time_sample("sample32", Forward::Fused, &[one(32)], threads);
+    let counts = thread_counts(threads);
+    let s32 = time_sample("sample32", Forward::Fused, &[one(32)], &counts);
+    for (&t, ms) in counts.iter().zip(s32) {
         ops.push(op(
             "sample32",
-            "the same, batch split over the threads",
-            threads,
+            if t == 1 {
+                "sample 32 x 10 Euler, H=16, mixer 256/512/64 x 4 (fused)"
+            } else {
+                "the same, batch split over the threads"
+            },
+            t,
             ms,
             Some(g32),
         ));
     }
-    let ms = time_sample("sample32_burn", Forward::Burn, &[one(32)], 1);
+    let ms = time_sample("sample32_burn", Forward::Burn, &[one(32)], &[1])[0];
     ops.push(op(
         "sample32_burn",
         "the same through the burn model's forward",
@@ -428,7 +482,7 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         ms,
         Some(g32),
     ));
-    let ms = time_sample("sample1", Forward::Fused, &[one(1)], 1);
+    let ms = time_sample("sample1", Forward::Fused, &[one(1)], &[1])[0];
     ops.push(op(
         "sample1",
         "sample 1 x 10 Euler (fused)",
@@ -450,12 +504,8 @@ fn bench(iters: usize, only: &[String]) -> Result<Vec<Op>> {
         })
         .collect();
     let g64 = steps * flow_forward_gflop(&config, BATCH, BATCH);
-    for t in if threads > 1 {
-        vec![1, threads]
-    } else {
-        vec![1]
-    } {
-        let ms = time_sample("decode64", Forward::Fused, &decode, t);
+    let times = time_sample("decode64", Forward::Fused, &decode, &counts);
+    for (&t, ms) in counts.iter().zip(times) {
         ops.push(op(
             "decode64",
             "backup decode: 64 transitions x 1 survivor x 10 Euler (fused)",
@@ -567,14 +617,35 @@ pub fn run(cmd: Command) -> Result<()> {
             rate.map_or("–".into(), |r| format!("{r:.0}")),
             rate.map_or("–".into(), |r| format!(
                 "{:.0}%",
-                100.0 * r / (op.sgemm_gflops * op.threads as f64)
+                100.0 * r / op.sgemm_gflops
             )),
+        );
+    }
+    // every core against one, the two run in turn
+    let split: Vec<String> = ops
+        .iter()
+        .filter(|op| op.threads > 1)
+        .filter_map(|many| {
+            let one = ops.iter().find(|o| o.key == many.key && o.threads == 1)?;
+            Some(format!(
+                "{} {:.2}x (SGEMM meanwhile {:.2}x)",
+                many.key,
+                many.ms / one.ms,
+                one.sgemm_gflops / many.sgemm_gflops
+            ))
+        })
+        .collect();
+    if !split.is_empty() {
+        println!(
+            "{} threads against 1, timed in turn in each repetition: {}",
+            device::compute_threads(),
+            split.join(", ")
         );
     }
     let rates = ops.iter().map(|op| op.sgemm_gflops);
     let (lo, hi) = rates.fold((f64::INFINITY, 0f64), |(lo, hi), r| (lo.min(r), hi.max(r)));
     println!(
-        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} single-thread with gemm (the fused forward's kernel), sampled after each timed run of each operation and compared with that operation: {lo:.1}-{hi:.1} GFLOP/s over the operations; GFLOP counts matmuls only (2mnk); threads > 1 split the batch, and their SGEMM fraction is of threads x the one-thread rate",
+        "rtexpo: this build, medians of {} runs; SGEMM {}x{}x{} with gemm (the fused forward's kernel, one thread per product), sampled after each timed run of each operation on as many threads at once and compared with that operation: {lo:.1}-{hi:.1} GFLOP/s over the rows; GFLOP counts matmuls only (2mnk); threads > 1 split the batch",
         args.iters, SGEMM.0, SGEMM.1, SGEMM.2
     );
     Ok(())
