@@ -574,9 +574,16 @@ pub fn run(args: SystemArgs) -> Result<()> {
         report.selection_ms_p50,
         report.selection_ms_p99
     );
+    // the same privilege as the selection's: the round trips' scope got what it got
+    let client = match &report.realtime_refused {
+        None => "client at SCHED_FIFO",
+        Some(_) => "client at normal priority (real-time refused)",
+    };
     let wake = match &report.wake_latency_refused {
-        None => "client at SCHED_FIFO, CPU wake-up latency bounded (PM QoS 0 us), as the wall-clock actor runs".into(),
-        Some(e) => format!("PM QoS request refused: {e}"),
+        None => format!(
+            "{client}, CPU wake-up latency bounded (PM QoS 0 us), as the wall-clock actor runs"
+        ),
+        Some(e) => format!("{client}, PM QoS request refused: {e}"),
     };
     println!(
         "| actor <-> server chunk round trip minus model time (N={n}, {} floats back), {wake} | {:.0} us | {:.0} us | {} | p99 <= 100 us |",
