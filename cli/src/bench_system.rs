@@ -5,6 +5,9 @@
 //! request, and again without the PM QoS request),
 //! the learner's update call,
 //! and env steps per second with 1 and 2 actor processes sharing one inference server.
+//! Beside them, the machine's own stalls (a thread per CPU reading the clock in a loop): on a
+//! virtual machine the host takes the CPUs away for tens to hundreds of microseconds many times
+//! a second, which sets a floor under every tail here.
 
 use rtexpo_log::stats::percentile;
 use rtexpo_process::{TaskArgs, spawn_binary};
@@ -34,10 +37,11 @@ pub struct SystemArgs {
     #[arg(long, default_value = "runs/ball_balance/pretrained.ckpt")]
     checkpoint: PathBuf,
     /// Timed selections.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 1000)]
     selections: usize,
-    /// Timed chunk round trips.
-    #[arg(long, default_value_t = 300)]
+    /// Timed chunk round trips (each of the three rows); a p99 is their 10th-longest at the
+    /// default.
+    #[arg(long, default_value_t = 1000)]
     round_trips: usize,
     /// Timed update calls.
     #[arg(long, default_value_t = 1)]
@@ -84,6 +88,83 @@ struct Report {
     env_steps_per_s_2_actors: f64,
     candidates: usize,
     rayon_threads: Option<String>,
+    /// The machine's stalls, measured before the selections and after the quiet round trips.
+    stalls: Stalls,
+}
+
+/// What a thread spinning on each CPU saw of the machine: every gap between two consecutive
+/// clock readings longer than [`Stalls::GAP_US`] is time the thread did not run (the host, an
+/// interrupt or another task had the CPU).
+#[derive(Serialize, Default)]
+struct Stalls {
+    seconds_per_cpu: f64,
+    cpus: usize,
+    /// Gaps over 50 us, per second and CPU.
+    over_50us_per_s: f64,
+    /// Gaps over 200 us, per second and CPU.
+    over_200us_per_s: f64,
+    longest_us: f64,
+    /// The share of the time lost in gaps over [`Stalls::GAP_US`].
+    lost_fraction: f64,
+}
+
+impl Stalls {
+    const GAP_US: f64 = 10.0;
+
+    /// One thread pinned to each CPU, each spinning for `time` at normal priority (a
+    /// real-time spinner would be throttled by the kernel), at once.
+    fn measure(time: Duration) -> Vec<f64> {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::thread::scope(|scope| {
+            let threads: Vec<_> = (0..cpus)
+                .map(|cpu| scope.spawn(move || spin_gaps(cpu, time)))
+                .collect();
+            threads
+                .into_iter()
+                .flat_map(|t| t.join().expect("stall thread"))
+                .collect()
+        })
+    }
+
+    /// The summary of gaps `gaps_us` seen over `seconds_per_cpu` on each of `cpus`.
+    fn of(gaps_us: &[f64], seconds_per_cpu: f64, cpus: usize) -> Self {
+        let cpu_s = seconds_per_cpu * cpus as f64;
+        let per_s = |over: f64| gaps_us.iter().filter(|&&g| g > over).count() as f64 / cpu_s;
+        Self {
+            seconds_per_cpu,
+            cpus,
+            over_50us_per_s: per_s(50.0),
+            over_200us_per_s: per_s(200.0),
+            longest_us: gaps_us.iter().copied().fold(0.0, f64::max),
+            lost_fraction: gaps_us.iter().sum::<f64>() * 1e-6 / cpu_s,
+        }
+    }
+}
+
+/// The gaps (us) over [`Stalls::GAP_US`] between consecutive clock readings of a thread
+/// spinning on `cpu` for `time`.
+fn spin_gaps(cpu: usize, time: Duration) -> Vec<f64> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET stays inside it for cpu < 1024, and
+    // sched_setaffinity(0, ..) pins the calling thread. Unpinned (the error ignored), the
+    // spinner still sees the stalls of whichever CPU it is on.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if cpu < 1024 {
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+    let start = Instant::now();
+    let (mut last, mut gaps) = (start, Vec::new());
+    while last - start < time {
+        let now = Instant::now();
+        let gap_us = (now - last).as_secs_f64() * 1e6;
+        if gap_us > Stalls::GAP_US {
+            gaps.push(gap_us);
+        }
+        last = now;
+    }
+    gaps
 }
 
 fn dims(config: &rtexpo_config::TaskConfig, spec: &rtexpo_tasks::TaskSpec) -> AgentDims {
@@ -261,6 +342,9 @@ fn round_trips(
     Ok(trips)
 }
 
+/// How long each stall measurement spins on every CPU.
+const STALL_TIME: Duration = Duration::from_secs(1);
+
 /// Round trips made before the timed ones.
 const WARM_UP_TRIPS: usize = 50;
 
@@ -434,6 +518,8 @@ pub fn run(args: SystemArgs) -> Result<()> {
     let (h, a) = (config.chunk.horizon, spec.action_dim);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
 
+    info!("the machine's stalls, a spinning thread per CPU for 1 s");
+    let mut stall_gaps = Stalls::measure(STALL_TIME);
     info!(
         "selection ({n} edits + {} Q evaluations) x {}",
         2 * n * 2,
@@ -465,6 +551,10 @@ pub fn run(args: SystemArgs) -> Result<()> {
 
     info!("{} chunk round trips to a server process", args.round_trips);
     let quiet = round_trips(&args, &config, &spec, &tmp)?;
+    info!("the machine's stalls again");
+    stall_gaps.extend(Stalls::measure(STALL_TIME));
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let stalls = Stalls::of(&stall_gaps, 2.0 * STALL_TIME.as_secs_f64(), cpus);
     let wake_latency_refused = wake.err();
     info!(
         "{} chunk round trips again, idle CPUs free to halt",
@@ -551,6 +641,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
         env_steps_per_s_2_actors: r2,
         candidates: n,
         rayon_threads: std::env::var("RAYON_NUM_THREADS").ok(),
+        stalls,
     };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
@@ -618,6 +709,16 @@ pub fn run(args: SystemArgs) -> Result<()> {
     );
     println!("| env steps/s, 1 actor (chunk-delay, N={n}) | {:.1} |", r1);
     println!("| env steps/s, 2 actors sharing one server | {:.1} |", r2);
+    let st = &report.stalls;
+    println!(
+        "| the machine's stalls (a thread spinning on each of {} CPUs, {:.0} s each, before the selections and after the quiet round trips): gaps over 50 us / over 200 us per second and CPU; longest; time lost | {:.0} / {:.1} per s; {:.0} us; {:.2}% |",
+        st.cpus,
+        st.seconds_per_cpu,
+        st.over_50us_per_s,
+        st.over_200us_per_s,
+        st.longest_us,
+        100.0 * st.lost_fraction
+    );
     println!(
         "RAYON_NUM_THREADS={}; {} selections, {} round trips, {} update call(s), {} env steps per actor",
         report.rayon_threads.as_deref().unwrap_or("unset"),
@@ -627,4 +728,25 @@ pub fn run(args: SystemArgs) -> Result<()> {
         args.steps
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stalls_count_gaps_per_second_and_cpu() {
+        // 2 CPUs for 1 s each: 4 gaps, two over 50 us and one over 200 us.
+        let s = Stalls::of(&[20.0, 60.0, 300.0, 20.0], 1.0, 2);
+        assert_eq!(s.over_50us_per_s, 1.0);
+        assert_eq!(s.over_200us_per_s, 0.5);
+        assert_eq!(s.longest_us, 300.0);
+        assert!((s.lost_fraction - 400e-6 / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_spinning_thread_sees_its_gaps() {
+        let gaps = spin_gaps(0, Duration::from_millis(20));
+        assert!(gaps.iter().all(|&g| g > Stalls::GAP_US));
+    }
 }

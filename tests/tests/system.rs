@@ -400,4 +400,10 @@ fn bench_system_measures_every_row() {
         let x = v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
         assert!(x.is_finite() && x > 0.0, "{k} = {x}: {v}");
     }
+    // The machine's stalls: measured on every CPU for 2 s, a fraction of that time lost.
+    let stalls = &v["stalls"];
+    assert_eq!(stalls["seconds_per_cpu"].as_f64(), Some(2.0), "{v}");
+    assert!(stalls["cpus"].as_u64().is_some_and(|c| c >= 1), "{v}");
+    let lost = stalls["lost_fraction"].as_f64().expect("lost_fraction");
+    assert!((0.0..1.0).contains(&lost), "lost fraction {lost}: {v}");
 }
