@@ -27,8 +27,11 @@ macro_rules! clone_physics_world {
 }
 
 pub mod ball_balance;
+mod common;
+pub mod evaluation;
 pub mod kinetix;
 pub mod scene;
+pub mod soccer_kick;
 
 use anyhow::{Result, bail};
 
@@ -147,6 +150,14 @@ pub const FAMILIES: &[TaskFamily] = &[
         config: include_str!("../../../deploy/config/ball_balance.toml"),
     },
     TaskFamily {
+        name: soccer_kick::NAME,
+        contains: |t| t == soccer_kick::NAME,
+        names: || vec![soccer_kick::NAME.to_string()],
+        make_task: |_| Ok(Box::new(soccer_kick::SoccerKick::new())),
+        make_demonstrator: |_| Ok(Box::new(soccer_kick::SoccerKickDemonstrator::default())),
+        config: include_str!("../../../deploy/config/soccer_kick.toml"),
+    },
+    TaskFamily {
         name: "kinetix",
         contains: |t| t.starts_with(kinetix::PREFIX),
         names: kinetix::task_names,
@@ -165,7 +176,8 @@ fn kinetix_level(task: &str) -> &str {
     task.strip_prefix(kinetix::PREFIX).unwrap_or(task)
 }
 
-/// Names accepted by `--task`: `ball_balance` and `kinetix/<level>` for the 10 Kinetix levels.
+/// Names accepted by `--task`: `ball_balance`, `soccer_kick` and `kinetix/<level>` for the 10
+/// Kinetix levels.
 pub fn task_names() -> Vec<String> {
     FAMILIES.iter().flat_map(|f| (f.names)()).collect()
 }

@@ -100,6 +100,7 @@ pub use task::{BallRegion, classify_ball};
 use rapier3d::prelude::{PhysicsWorld, RigidBodyHandle};
 
 use crate::TaskSpec;
+use crate::common::sanitize;
 
 /// Name of the task on the command line.
 pub const NAME: &str = "ball_balance";
@@ -311,9 +312,4 @@ impl Default for BallBalance {
     fn default() -> Self {
         Self::new()
     }
-}
-
-/// NaN and infinities count as 0.
-fn sanitize(x: f32) -> f32 {
-    if x.is_finite() { x } else { 0.0 }
 }

@@ -6,13 +6,14 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::math::{Rotation, Vector};
 use rapier3d::prelude::{PhysicsWorld, RigidBodyHandle};
 
-use super::world::{limit_velocity, rotation_vector};
+use super::world::rotation_vector;
 use super::{
     ACTION_DIM, ACTION_MASK, BALL_RADIUS, BALL_REST_HEIGHT, BallBalance, BallBalanceConfig,
     CENTER_TOLERANCE, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, HISTORY_LEN, HISTORY_STRIDE, MAX_HOP,
     MAX_LINEAR_SPEED, MAX_TILT_RATE, NAME, PLATE_HALF_THICKNESS, PLATE_HOME, PLATE_RADIUS,
     POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS, TILT_LIMIT, sanitize,
 };
+use crate::common::{limit_velocity, uniform};
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -311,13 +312,5 @@ impl Task for BallBalance {
             truncated,
             success,
         }
-    }
-}
-
-fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f32, f32)) -> f32 {
-    if hi > lo {
-        rng.random_range(lo..hi)
-    } else {
-        lo
     }
 }

@@ -1,6 +1,6 @@
 //! The rapier world of the task: building the plate and the ball ([`BallBalance`]'s
 //! `build_world`), driving the kinematic plate through the physics substeps of one control step,
-//! and the rotation and velocity helpers they use.
+//! and the rotation helper they use.
 
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::{ColliderBuilder, MassProperties, PhysicsWorld, RigidBodyBuilder};
@@ -117,10 +117,4 @@ impl BallBalance {
 pub(super) fn rotation_vector(q: Rotation) -> Vector {
     let q = if q.w < 0.0 { -q } else { q };
     q.to_scaled_axis()
-}
-
-/// Limits a velocity `v` so that `p + v dt` stays within `[-limit, limit]` (a position
-/// already outside may only move back).
-pub(super) fn limit_velocity(v: f32, p: f32, limit: f32, dt: f32) -> f32 {
-    v.clamp(((-limit - p) / dt).min(0.0), ((limit - p) / dt).max(0.0))
 }
