@@ -186,17 +186,23 @@ impl KeeperModel {
     }
 }
 
-/// Scripted controller: picks the goal corner the keeper will be away from, sets the paddle up
-/// behind the ball facing that corner (P control on position and yaw), waits there while the
-/// keeper's predicted position when the ball would reach the keeper's line comes closer to the
-/// far end, and kicks (the paddle at [`KickGains::kick_speed`] along the aim) at the moment that
-/// predicted gap peaks. It learns the keeper's speed (or, for a sinusoid, its frequency) from
-/// consecutive observations.
+/// Scripted controller. It learns the keeper's motion from consecutive observations (a
+/// sweep's speed and its pause at the ends, timed from when it stopped and left; or a
+/// sinusoid's frequency) and kicks only once it knows it. Where: of the two corners of the goal
+/// (inset by the ball's radius and [`KickGains::aim_inset`]) it aims at the one whose first
+/// on-time kick after the set-up comes soonest (until the motion is known, at the corner on the
+/// ball's side). It sets the paddle up behind the ball facing the aim (P control on position
+/// and yaw), and waits. When: it kicks (the paddle at [`KickGains::kick_speed`] along the aim)
+/// once the predicted gap between ball and keeper when the ball reaches the keeper's line is at
+/// least [`KickGains::clearance`] and would not grow by waiting a step, i.e. the ball arrives
+/// as the keeper reaches the far end.
 ///
 /// Why delay hurts it: it times the kick for the ball to meet the keeper's line when the keeper
 /// is at the far end; acting on an observation d steps old, the ball arrives d steps later, when
-/// a keeper faster than about 0.1 m / (d x 33 ms) is already back in the way. Its set-up loop
-/// (gain 8/s) also overshoots with 167 ms of delay.
+/// a fast keeper is already back in the way (at d = 5, 167 ms, every sweep faster than about
+/// 0.4 m/s). Its set-up loop (gain 4/s) stays stable under that delay, so the delayed failures
+/// are the kick's timing. Measured (seeds 0..1000): 100 % success at delay 0, 28.2 % at
+/// delay 5; with `lead_steps` 5, 94 % at delay 5.
 #[derive(Debug, Clone)]
 pub struct SoccerKickDemonstrator {
     /// Gains and settings (`Default` is the tuned set).

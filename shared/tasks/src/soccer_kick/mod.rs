@@ -46,7 +46,8 @@
 //! | `14` | the displacement before that | m |
 //!
 //! At the start of an episode the history frames are where ball and keeper were before it (the
-//! ball lay still; the keeper was already moving, the camera was watching).
+//! camera was watching): the keeper on its motion, the ball extrapolated backwards along its
+//! initial velocity (it lies still after `reset`).
 //!
 //! # Critic observation (23 values, [`CRITIC_OBS_DIM`])
 //!
@@ -85,9 +86,15 @@
 //! # Delay
 //!
 //! The task is tuned so that observation delay matters: the scripted [`SoccerKickDemonstrator`]
-//! times its kick so the ball reaches the goal line when the keeper is at the far end, and a kick
-//! started on an observation 5 control steps (167 ms) old arrives when a fast keeper is already
-//! on its way back (see [`run_demonstrator`]): DELAY_NUMBERS.
+//! times its kick so the ball meets the keeper's line when the keeper is at the far end of its
+//! sweep. Acting on observations 5 control steps (167 ms) old it kicks that much late, and a
+//! keeper faster than about 0.4 m/s is back in the way when the ball arrives (see
+//! [`run_demonstrator`]): on seeds 0..100, 100 successes at delay 0 and 29 at delay 5 (seeds
+//! 0..1000: 100 % at delay 0, 55.5 % at delay 3, 28.2 % at delay 5; at delay 5 the pausing
+//! sweep, which stands at the far end long enough, still scores 75 %, the sweep 8 % and the
+//! sinusoid 6 %). Every delayed failure is a blocked ball. The same demonstrator predicting the
+//! keeper 5 steps further ahead ([`KickGains::lead_steps`], what a delay-aware policy has to
+//! learn) succeeds in 94 % at delay 5 (seeds 0..1000), so the delayed task remains solvable.
 //!
 //! # Modules
 //!
