@@ -1,9 +1,13 @@
-//! Small helpers shared by the rapier3d tasks (`ball_balance`, `soccer_kick`): sanitizing
-//! actions, the workspace limits of their velocity-controlled end effectors, and the uniform
-//! draws of their initial states.
+//! Small helpers shared by the rapier3d tasks (`ball_balance`, `soccer_kick`,
+//! `object_passing`): sanitizing actions, the workspace limits of their velocity-controlled end
+//! effectors, the uniform draws of their initial states, and whether two colliders touch.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::{ColliderHandle, PhysicsWorld};
+
+/// Two colliders whose contacts are closer than this touch [m].
+pub(crate) const TOUCH_DISTANCE: f32 = 1e-3;
 
 /// NaN and infinities count as 0.
 pub(crate) fn sanitize(x: f32) -> f32 {
@@ -23,4 +27,13 @@ pub(crate) fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f32, f32)) -> f32 {
     } else {
         lo
     }
+}
+
+/// Whether the two colliders touch (a contact point closer than [`TOUCH_DISTANCE`]).
+pub(crate) fn touching(world: &PhysicsWorld, a: ColliderHandle, b: ColliderHandle) -> bool {
+    world.contact_pair(a, b).is_some_and(|pair| {
+        pair.manifolds()
+            .iter()
+            .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
+    })
 }

@@ -30,6 +30,7 @@ pub mod ball_balance;
 mod common;
 pub mod evaluation;
 pub mod kinetix;
+pub mod object_passing;
 pub mod scene;
 pub mod soccer_kick;
 
@@ -120,6 +121,11 @@ pub trait Demonstrator: Send {
     /// Called at the start of every episode.
     fn reset(&mut self);
     fn act(&mut self, obs: &Observation) -> Vec<f32>;
+    /// The chunk (`[steps, action_dim]`, from the next step on) that a policy being relabelled
+    /// would execute, given before [`Self::act`]: a planner may keep it as its plan where it
+    /// is as good as its own (a labeller whose targets follow the policy wherever it does well
+    /// is easier to imitate). The default ignores it.
+    fn propose(&mut self, _chunk: &[f32]) {}
 }
 
 /// A family of tasks, defined once: the names it answers to, how to build its task and its
@@ -158,6 +164,18 @@ pub const FAMILIES: &[TaskFamily] = &[
         config: include_str!("../../../deploy/config/soccer_kick.toml"),
     },
     TaskFamily {
+        name: object_passing::NAME,
+        contains: |t| t == object_passing::NAME,
+        names: || vec![object_passing::NAME.to_string()],
+        make_task: |_| Ok(Box::new(object_passing::ObjectPassing::new())),
+        make_demonstrator: |_| {
+            Ok(Box::new(
+                object_passing::ObjectPassingDemonstrator::default(),
+            ))
+        },
+        config: include_str!("../../../deploy/config/object_passing.toml"),
+    },
+    TaskFamily {
         name: "kinetix",
         contains: |t| t.starts_with(kinetix::PREFIX),
         names: kinetix::task_names,
@@ -176,8 +194,8 @@ fn kinetix_level(task: &str) -> &str {
     task.strip_prefix(kinetix::PREFIX).unwrap_or(task)
 }
 
-/// Names accepted by `--task`: `ball_balance`, `soccer_kick` and `kinetix/<level>` for the 10
-/// Kinetix levels.
+/// Names accepted by `--task`: `ball_balance`, `soccer_kick`, `object_passing` and
+/// `kinetix/<level>` for the 10 Kinetix levels.
 pub fn task_names() -> Vec<String> {
     FAMILIES.iter().flat_map(|f| (f.names)()).collect()
 }

@@ -3,9 +3,7 @@
 //! physics substeps of one control step.
 
 use rapier3d::math::{Pose, Rotation, Vector};
-use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, MassProperties, PhysicsWorld, RigidBodyBuilder,
-};
+use rapier3d::prelude::{ColliderBuilder, MassProperties, PhysicsWorld, RigidBodyBuilder};
 
 use super::{
     BALL_ANGULAR_DAMPING, BALL_FRICTION, BALL_INERTIA_FACTOR, BALL_LINEAR_DAMPING, BALL_MASS,
@@ -14,9 +12,7 @@ use super::{
     POST_RADIUS, RESTITUTION, SUBSTEPS, SoccerKick, TABLE_FRICTION, TABLE_HALF_THICKNESS,
     TABLE_HALF_WIDTH, TABLE_X,
 };
-
-/// A kinematic body whose contacts count as a touch when closer than this [m].
-const TOUCH_DISTANCE: f32 = 1e-3;
+use crate::common::touching;
 
 impl SoccerKick {
     /// Builds a fresh world: the ball on the table at `ball_xy` [m], rolling without slipping at
@@ -199,13 +195,4 @@ impl SoccerKick {
 pub(super) fn yaw_of(q: Rotation) -> f32 {
     let q = if q.w < 0.0 { -q } else { q };
     2.0 * q.z.atan2(q.w)
-}
-
-/// Whether the two colliders touch (a contact point closer than [`TOUCH_DISTANCE`]).
-fn touching(world: &PhysicsWorld, a: ColliderHandle, b: ColliderHandle) -> bool {
-    world.contact_pair(a, b).is_some_and(|pair| {
-        pair.manifolds()
-            .iter()
-            .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
-    })
 }

@@ -1,0 +1,249 @@
+//! The rapier world of the task: building holder, block, palm and fingers
+//! ([`ObjectPassing`]'s `build_world`), the grasp rule, and driving the kinematic bodies
+//! through the physics substeps of one control step.
+
+use rapier3d::math::Vector;
+use rapier3d::parry::query;
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, FixedJointBuilder, InteractionGroups, PhysicsWorld,
+    RigidBodyBuilder, RigidBodyHandle,
+};
+
+use super::{
+    FINGER_HALF_EXTENTS, FINGER_SPEED, GRASP_REACH, GRAVITY, GRIP_CLEARANCE, HAND_HALF_EXTENTS,
+    HISTORY_LEN, HolderMotion, OBJECT_HALF_EXTENTS, OBJECT_MASS, ObjectPassing, PALM_HALF_EXTENTS,
+    PHYSICS_DT, RELEASE_MARGIN, SUBSTEPS,
+};
+use crate::common::TOUCH_DISTANCE;
+
+/// From the block's centre to the holder's hand centre [m]: the hand sits on the block.
+const HAND_OFFSET: f32 = OBJECT_HALF_EXTENTS[2] + HAND_HALF_EXTENTS[2];
+
+/// The block's width between the fingers [m].
+pub(super) const OBJECT_WIDTH: f32 = 2.0 * OBJECT_HALF_EXTENTS[1];
+
+/// The aperture of a gripper holding the block [m].
+pub(super) const HOLD_APERTURE: f32 = OBJECT_WIDTH + 2.0 * GRIP_CLEARANCE;
+
+/// Centre of the finger on `side` (+1: +y, -1: -y) for the palm at `palm` with `aperture`.
+fn finger_centre(palm: [f32; 3], aperture: f32, side: f32) -> Vector {
+    Vector::new(
+        palm[0] + GRASP_REACH,
+        palm[1] + side * (0.5 * aperture + FINGER_HALF_EXTENTS[1]),
+        palm[2],
+    )
+}
+
+impl ObjectPassing {
+    /// Builds a fresh world: the palm at rest at `palm` [m] with the fingers open, the holder
+    /// holding the block where `motion` puts it at time 0. Restarts the episode clock, the
+    /// detectors and the camera history.
+    pub(super) fn build_world(&mut self, palm: [f32; 3], motion: HolderMotion) {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
+        world.integration_parameters.dt = PHYSICS_DT;
+        // Contact tolerances scale with the length unit: 0.1 m gives 0.5 mm allowed penetration.
+        world.integration_parameters.length_unit = 0.1;
+
+        let (start, _) = motion.state(0.0);
+        // The holder's hand: a kinematic body (drawn, no collider) on top of the block.
+        let holder = world.insert_body(
+            RigidBodyBuilder::kinematic_position_based()
+                .translation(Vector::new(start[0], start[1], start[2] + HAND_OFFSET))
+                .build(),
+        );
+        // The block, hanging from the hand by a fixed joint.
+        let object = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::from(start))
+                .can_sleep(false)
+                .build(),
+        );
+        let [ox, oy, oz] = OBJECT_HALF_EXTENTS;
+        let object_collider = world.insert_collider(
+            ColliderBuilder::cuboid(ox, oy, oz).mass(OBJECT_MASS),
+            Some(object),
+        );
+        let holder_joint = world.insert_impulse_joint(
+            holder,
+            object,
+            FixedJointBuilder::new().local_anchor1(Vector::new(0.0, 0.0, -HAND_OFFSET)),
+        );
+
+        // Our gripper: palm and two fingers, kinematic, moved to their commanded poses. Their
+        // contacts with the block are detected but exert no force (no solver groups): the
+        // grasp is the rule of `step_physics`.
+        let kinematic = |world: &mut PhysicsWorld, at: Vector, half: [f32; 3]| {
+            let body = world.insert_body(
+                RigidBodyBuilder::kinematic_position_based()
+                    .translation(at)
+                    .build(),
+            );
+            let collider = world.insert_collider(
+                ColliderBuilder::cuboid(half[0], half[1], half[2])
+                    .solver_groups(InteractionGroups::none()),
+                Some(body),
+            );
+            (body, collider)
+        };
+        let (palm_body, _) = kinematic(&mut world, Vector::from(palm), PALM_HALF_EXTENTS);
+        let aperture = super::MAX_APERTURE;
+        let fingers = [1.0, -1.0].map(|side| {
+            kinematic(
+                &mut world,
+                finger_centre(palm, aperture, side),
+                FINGER_HALF_EXTENTS,
+            )
+        });
+
+        self.world = world;
+        self.palm = palm_body;
+        self.fingers = fingers.map(|(b, _)| b);
+        self.finger_colliders = fingers.map(|(_, c)| c);
+        self.object = object;
+        self.object_collider = object_collider;
+        self.holder = holder;
+        self.holder_joint = Some(holder_joint);
+        self.grasp_joint = None;
+        self.holder_motion = motion;
+        self.released_at = None;
+        self.palm_pos = palm;
+        self.palm_vel = [0.0; 3];
+        self.aperture = aperture;
+        self.dropped = false;
+        self.held_steps = 0;
+        self.physics_steps = 0;
+        self.steps = 0;
+        // The camera watched before the episode began: the block on the holder's path, the
+        // gripper at rest.
+        self.history = std::array::from_fn(|i| {
+            let (p, _) = self.holder_motion.state(-(i as f32) * super::CONTROL_DT);
+            std::array::from_fn(|k| p[k] - self.grasp_point()[k])
+        });
+        debug_assert_eq!(self.history.len(), HISTORY_LEN);
+    }
+
+    /// Advances the physics by one control step ([`SUBSTEPS`] physics steps) with the palm
+    /// commanded at velocity `v` [m/s] (already limited to the workspace) and the fingers
+    /// towards `aperture_target` [m]; the holder on its path until it releases the block.
+    /// Applies the grasp rule and the release of the block by an opening gripper.
+    pub(super) fn step_physics(&mut self, v: [f32; 3], aperture_target: f32) {
+        for _ in 0..SUBSTEPS {
+            for (p, v) in self.palm_pos.iter_mut().zip(v) {
+                *p += v * PHYSICS_DT;
+            }
+            let before = self.aperture;
+            if self.grasp_joint.is_some() {
+                if aperture_target > OBJECT_WIDTH + RELEASE_MARGIN {
+                    // The gripper opens: it lets the block go.
+                    if let Some(j) = self.grasp_joint.take() {
+                        self.world.remove_impulse_joint(j);
+                    }
+                    self.dropped = true;
+                } else {
+                    self.aperture = HOLD_APERTURE;
+                }
+            }
+            if self.grasp_joint.is_none() {
+                let step = FINGER_SPEED * PHYSICS_DT;
+                self.aperture += (aperture_target - self.aperture).clamp(-step, step);
+            }
+            let closing = self.aperture < before;
+
+            let palm = self.palm_pos;
+            move_to(&mut self.world, self.palm, Vector::from(palm));
+            for (body, side) in self.fingers.into_iter().zip([1.0, -1.0]) {
+                move_to(
+                    &mut self.world,
+                    body,
+                    finger_centre(palm, self.aperture, side),
+                );
+            }
+            self.physics_steps += 1;
+            let (p, _) = self.holder_state();
+            move_to(
+                &mut self.world,
+                self.holder,
+                Vector::new(p[0], p[1], p[2] + HAND_OFFSET),
+            );
+            self.world.step();
+
+            // The grasp rule: a closing finger touches the block and the block's centre is
+            // between the fingers (they will squeeze it).
+            let between = (self.object_position()[1] - palm[1]).abs() < 0.5 * self.aperture;
+            if closing
+                && between
+                && self.holder_joint.is_some()
+                && self
+                    .finger_colliders
+                    .iter()
+                    .any(|&f| touching_now(&self.world, f, self.object_collider))
+            {
+                self.grasp();
+            }
+        }
+    }
+
+    /// The grasp rule: the block is attached to the palm centred between the fingers and
+    /// aligned with the gripper, the fingers stop on it, and the holder lets go.
+    fn grasp(&mut self) {
+        let g = self.grasp_point();
+        let o = self.object_position();
+        let anchor = Vector::new(GRASP_REACH + (o[0] - g[0]), 0.0, o[2] - g[2]);
+        let joint = FixedJointBuilder::new()
+            .local_anchor1(anchor)
+            .contacts_enabled(false);
+        self.grasp_joint = Some(
+            self.world
+                .insert_impulse_joint(self.palm, self.object, joint),
+        );
+        if let Some(j) = self.holder_joint.take() {
+            self.world.remove_impulse_joint(j);
+        }
+        self.released_at = Some(self.physics_steps as f32 * PHYSICS_DT);
+        self.aperture = HOLD_APERTURE;
+    }
+
+    /// Where the holder's path holds the block's centre now [m] and its velocity [m/s] (the
+    /// hand sits on the block's top); it stands still once it has released the block.
+    pub fn holder_state(&self) -> ([f32; 3], [f32; 3]) {
+        match self.released_at {
+            Some(t) => (self.holder_motion.state(t).0, [0.0; 3]),
+            None => self
+                .holder_motion
+                .state(self.physics_steps as f32 * PHYSICS_DT),
+        }
+    }
+
+    /// The holder's hand centre (world) [m] and velocity [m/s].
+    pub fn holder_hand(&self) -> ([f32; 3], [f32; 3]) {
+        let (p, v) = self.holder_state();
+        ([p[0], p[1], p[2] + HAND_OFFSET], v)
+    }
+
+    /// The grasp point between the fingers (world) [m].
+    pub fn grasp_point(&self) -> [f32; 3] {
+        let p = self.palm_pos;
+        [p[0] + GRASP_REACH, p[1], p[2]]
+    }
+
+    pub(super) fn body_pose(&self, h: RigidBodyHandle) -> ([f32; 3], [f32; 4]) {
+        let b = &self.world.bodies[h];
+        let (p, q) = (b.translation(), b.rotation());
+        ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+    }
+}
+
+/// Whether two colliders touch or overlap where they are now (closer than
+/// [`TOUCH_DISTANCE`]); unlike the narrow phase's contacts, which are those at the start of the
+/// physics step, this sees a finger that moved into the block within the step.
+fn touching_now(world: &PhysicsWorld, a: ColliderHandle, b: ColliderHandle) -> bool {
+    let (a, b) = (&world.colliders[a], &world.colliders[b]);
+    query::distance(a.position(), a.shape(), b.position(), b.shape())
+        .is_ok_and(|d| d.distance <= TOUCH_DISTANCE)
+}
+
+/// Drives a kinematic position-based body onto `target` at the end of the physics step.
+fn move_to(world: &mut PhysicsWorld, body: RigidBodyHandle, target: Vector) {
+    world.bodies[body].set_next_kinematic_translation(target);
+}

@@ -1,0 +1,369 @@
+//! Tests of the simulated Object Passing task and its scripted demonstrator.
+
+use rtexpo_tasks::object_passing::{
+    self, ACTION_DIM, ACTION_MASK, CRITIC_OBS_DIM, GRASP_REACH, Grip, HOLD_STEPS, HolderMotion,
+    MAX_APERTURE, ObjectPassing, ObjectPassingConfig, ObjectPassingDemonstrator, POLICY_OBS_DIM,
+    PassGains, WORKSPACE_CENTRE, WORKSPACE_HALF, critic_idx, policy_idx, run_demonstrator,
+    run_demonstrator_with,
+};
+use rtexpo_tasks::{Demonstrator, Step, Task, make_demonstrator, make_task};
+
+/// A fixed, seed-independent action sequence that exercises every used dimension.
+fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
+    let t = t as f32 * 0.21;
+    [
+        0.3 * t.sin() + 0.1,
+        -0.3 * (1.3 * t).cos(),
+        0.2 * (0.7 * t).sin(),
+        0.0,
+        0.0,
+        0.0,
+        (0.5 * t).sin(),
+    ]
+}
+
+/// Runs `steps` scripted actions (stopping early at the end of the episode); `masked` replaces
+/// the masked dimensions.
+fn rollout(task: &mut ObjectPassing, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
+    task.reset(seed);
+    let mut out = Vec::new();
+    for t in 0..steps {
+        let mut a = scripted_action(t);
+        if let Some(v) = masked {
+            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
+                if m == 0.0 {
+                    *x = v;
+                }
+            }
+        }
+        let s = task.step(&a);
+        let done = s.done();
+        out.push(s);
+        if done {
+            break;
+        }
+    }
+    out
+}
+
+/// The block held still at `p`, the palm `offset` from where the grasp point is on it.
+fn still_block(task: &mut ObjectPassing, p: [f32; 3], offset: [f32; 3]) {
+    let palm = [
+        p[0] - GRASP_REACH + offset[0],
+        p[1] + offset[1],
+        p[2] + offset[2],
+    ];
+    task.set_state(palm, HolderMotion::still(p));
+}
+
+/// Steps with the gripper still and the fingers commanded to `gripper` until the episode ends
+/// (at most `max` steps).
+fn run_gripper(task: &mut ObjectPassing, gripper: f32, max: usize) -> Option<(usize, Step)> {
+    for t in 0..max {
+        let s = task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper]);
+        if s.done() {
+            return Some((t, s));
+        }
+    }
+    None
+}
+
+#[test]
+fn sizes_match_the_spec_and_the_registry_builds_it() {
+    let mut task = ObjectPassing::new();
+    let spec = task.spec().clone();
+    assert_eq!(spec.name, object_passing::NAME);
+    assert_eq!(spec.action_dim, 7);
+    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
+    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
+    assert_eq!(spec.action_mask, vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    let obs = task.reset(3);
+    assert_eq!(obs.policy.len(), POLICY_OBS_DIM);
+    assert_eq!(obs.critic.len(), CRITIC_OBS_DIM);
+    assert_eq!(&obs.critic[critic_idx::POLICY], &obs.policy[..]);
+    assert_eq!(obs.policy[policy_idx::APERTURE], MAX_APERTURE);
+    assert_eq!(obs.policy[policy_idx::HOLDING], 0.0);
+    let hand = &obs.critic[critic_idx::HOLDER_POS];
+    let block = task.object_position();
+    assert!(hand[2] > block[2] && (hand[0] - block[0]).abs() < 1e-3);
+
+    let mut t = make_task(object_passing::NAME).unwrap();
+    assert_eq!(t.spec().name, object_passing::NAME);
+    let mut d = make_demonstrator(object_passing::NAME).unwrap();
+    let o = t.reset(0);
+    assert_eq!(d.act(&o).len(), ACTION_DIM);
+}
+
+#[test]
+fn the_camera_history_is_the_newest_frame_and_two_displacements() {
+    let mut task = ObjectPassing::new();
+    let obs = task.reset(5);
+    let h = &obs.policy[policy_idx::OBJECT_HISTORY];
+    assert!(h[3..].iter().all(|x| *x == 0.0), "the path starts at rest");
+    let mut frames = vec![[h[0], h[1], h[2]]];
+    for _ in 0..8 {
+        let s = task.step(&[0.0; ACTION_DIM]);
+        let h = &s.obs.policy[policy_idx::OBJECT_HISTORY];
+        frames.push([h[0], h[1], h[2]]);
+        let t = frames.len() - 1;
+        if t >= 4 {
+            for i in 0..3 {
+                assert_eq!(h[3 + i], frames[t][i] - frames[t - 2][i]);
+                assert_eq!(h[6 + i], frames[t - 2][i] - frames[t - 4][i]);
+            }
+        }
+        // The newest frame is the block relative to the grasp point.
+        let (o, g) = (task.object_position(), task.grasp_point());
+        assert!((0..3).all(|i| (h[i] - (o[i] - g[i])).abs() < 1e-6));
+    }
+    assert_ne!(frames[0], frames[8], "the holder should be moving");
+}
+
+#[test]
+fn the_block_follows_the_holders_random_path() {
+    let mut task = ObjectPassing::new();
+    task.reset(11);
+    let motion = task.holder_motion().clone();
+    let mut far = 0.0f32;
+    for _ in 0..60 {
+        task.step(&[0.0; ACTION_DIM]);
+        let (p, _) = task.holder_state();
+        let o = task.object_position();
+        // The fixed joint holds the block on the path (within a millimetre).
+        assert!((0..3).all(|i| (o[i] - p[i]).abs() < 1e-3), "{o:?} vs {p:?}");
+        far = far.max((p[1] - motion.state(0.0).0[1]).abs());
+    }
+    assert!(far > 0.02, "the holder should move the block around");
+    // Different seeds draw different paths.
+    let mut other = ObjectPassing::new();
+    other.reset(12);
+    assert_ne!(other.holder_motion(), &motion);
+}
+
+#[test]
+fn same_seed_same_trajectory_different_seed_differs() {
+    let mut a = ObjectPassing::new();
+    let mut b = ObjectPassing::new();
+    let ra = rollout(&mut a, 42, 80, None);
+    // `b` first plays a different episode: reset must fully rebuild the world.
+    rollout(&mut b, 7, 30, None);
+    let rb = rollout(&mut b, 42, 80, None);
+    assert_eq!(ra, rb);
+    assert!(ra.len() > 5);
+    assert_ne!(a.reset(1), b.reset(2));
+    assert_ne!(ra, rollout(&mut b, 43, 80, None));
+
+    // The demonstrator's episodes too, and a clone continues the same episode.
+    assert_eq!(run_demonstrator(0, 10..20), run_demonstrator(0, 10..20));
+    a.reset(3);
+    for t in 0..10 {
+        a.step(&scripted_action(t));
+    }
+    let mut c = a.clone();
+    for t in 10..40 {
+        assert_eq!(a.step(&scripted_action(t)), c.step(&scripted_action(t)));
+    }
+}
+
+#[test]
+fn masked_dimensions_and_nan_have_no_effect() {
+    let mut a = ObjectPassing::new();
+    let mut b = ObjectPassing::new();
+    let ra = rollout(&mut a, 9, 50, None);
+    for v in [1.0, -1.0, 37.0, f32::NAN] {
+        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
+    }
+    a.reset(4);
+    b.reset(4);
+    for _ in 0..10 {
+        let sa = a.step(&[0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0]);
+        let sb = b.step(&[f32::NAN, 5.0, -9.0, 0.0, 0.0, 0.0, -5.0]);
+        assert_eq!(sa, sb);
+    }
+}
+
+#[test]
+#[should_panic(expected = "expected 7")]
+fn wrong_action_length_panics_clearly() {
+    ObjectPassing::new().step(&[0.0; 3]);
+}
+
+#[test]
+fn gripper_stays_in_its_workspace_and_the_fingers_move_at_a_bounded_rate() {
+    let mut task = ObjectPassing::new();
+    task.reset(1);
+    let mut last = task.aperture();
+    for t in 0..40 {
+        let sign = if t < 20 { 1.0 } else { -1.0 };
+        // Fingers open all the way: they never close on anything.
+        let s = task.step(&[sign, -sign, sign, 0.0, 0.0, 0.0, -1.0]);
+        assert!(!s.terminated);
+        let p = task.palm_position();
+        for i in 0..3 {
+            assert!((p[i] - WORKSPACE_CENTRE[i]).abs() <= WORKSPACE_HALF[i] + 1e-5);
+        }
+        assert_eq!(task.aperture(), last);
+        last = task.aperture();
+    }
+    // Closing from open takes several steps.
+    let mut task = ObjectPassing::new();
+    task.set_state([0.0, 0.0, 0.3], HolderMotion::still([0.3, 0.2, 0.3]));
+    let a0 = task.aperture();
+    task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    let step = a0 - task.aperture();
+    assert!((step - object_passing::FINGER_SPEED * object_passing::CONTROL_DT).abs() < 1e-5);
+}
+
+#[test]
+fn success_fires_after_holding_the_block_for_hold_steps() {
+    let mut task = ObjectPassing::new();
+    // Off-centre by 8 mm: the closing fingers still take it.
+    still_block(&mut task, [0.2, 0.0, 0.3], [0.0, 0.008, 0.0]);
+    let mut grasped_at = None;
+    for t in 0..30 {
+        let s = task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        if task.grip() == Grip::Gripper && grasped_at.is_none() {
+            grasped_at = Some(t);
+            assert_eq!(s.obs.policy[policy_idx::HOLDING], 1.0);
+            // The holder let go.
+            assert_eq!(&s.obs.critic[critic_idx::HOLDER_VEL], &[0.0; 3]);
+        }
+        if s.done() {
+            let g = grasped_at.expect("grasped before the end");
+            assert!(s.success && s.terminated && !s.truncated, "{s:?}");
+            assert_eq!(s.reward, 1.0);
+            assert!(
+                t >= g + HOLD_STEPS - 1 && t <= g + HOLD_STEPS + 1,
+                "{t} vs {g}"
+            );
+            return;
+        }
+        assert_eq!(s.reward, 0.0);
+    }
+    panic!("no success");
+}
+
+#[test]
+fn the_held_block_moves_with_the_gripper_and_falls_when_it_opens() {
+    let mut task = ObjectPassing::new();
+    still_block(&mut task, [0.2, 0.0, 0.3], [0.0; 3]);
+    while task.grip() != Grip::Gripper {
+        assert!(!task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]).done());
+    }
+    // Carry it: it follows the grasp point.
+    task.step(&[-0.3, 0.2, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    let (o, g) = (task.object_position(), task.grasp_point());
+    assert!((0..3).all(|i| (o[i] - g[i]).abs() < 5e-3), "{o:?} vs {g:?}");
+    // Opening lets it go: dropped, a failure.
+    let s = task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]);
+    assert!(s.terminated && !s.success, "{s:?}");
+    assert_eq!(task.grip(), Grip::Dropped);
+    let z = task.object_position()[2];
+    task.step(&[0.0; ACTION_DIM]);
+    assert!(task.object_position()[2] < z, "the block falls");
+}
+
+#[test]
+fn closing_beside_the_block_misses() {
+    // The block 5 cm to the side: outside the fingers (the finger on its side runs into it).
+    let mut task = ObjectPassing::new();
+    still_block(&mut task, [0.2, 0.0, 0.3], [0.0, 0.05, 0.0]);
+    let (t, s) = run_gripper(&mut task, 1.0, 30).expect("episode should end");
+    assert!(s.terminated && !s.success, "{s:?}");
+    assert_eq!(task.grip(), Grip::Missed);
+    assert!(t < 10, "took {t} steps");
+    // Above the fingers.
+    let mut task = ObjectPassing::new();
+    still_block(&mut task, [0.2, 0.0, 0.3], [0.0, 0.0, -0.05]);
+    run_gripper(&mut task, 1.0, 30).expect("episode should end");
+    assert_eq!(task.grip(), Grip::Missed);
+}
+
+#[test]
+fn timeout_truncates() {
+    let mut task = ObjectPassing::new();
+    let max = task.spec().max_episode_steps;
+    task.reset(2);
+    let (t, s) = run_gripper(&mut task, -1.0, max + 5).expect("episode should end");
+    assert_eq!(t + 1, max);
+    assert!(s.truncated && !s.terminated && !s.success);
+}
+
+#[test]
+fn scene_shows_every_body() {
+    let mut task = ObjectPassing::new();
+    task.reset(1);
+    task.step(&scripted_action(0));
+    let scene = task.scene();
+    let ids: Vec<&str> = scene.iter().map(|p| p.id.as_str()).collect();
+    for id in [
+        "holder_arm",
+        "holder_hand",
+        "object",
+        "palm",
+        "finger_left",
+        "finger_right",
+    ] {
+        assert!(ids.contains(&id), "{id} missing from {ids:?}");
+    }
+    let block = scene.iter().find(|p| p.id == "object").unwrap();
+    assert_eq!(block.position, task.object_position());
+    let palm = scene.iter().find(|p| p.id == "palm").unwrap();
+    let p = task.palm_position();
+    assert!((0..3).all(|i| (palm.position[i] - p[i]).abs() < 1e-5));
+    for prim in &scene {
+        let q = prim.orientation;
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
+    }
+}
+
+#[test]
+fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
+    let d0 = run_demonstrator(0, 0..50);
+    let d5 = run_demonstrator(5, 0..50);
+    println!("delay 0: {d0:?}\ndelay 5: {d5:?}");
+    assert_eq!(d0.episodes, 50);
+    assert!(d0.successes >= 45, "delay 0: {d0:?}");
+    assert!(
+        d5.successes + 20 <= d0.successes,
+        "delay 5: {d5:?}, delay 0: {d0:?}"
+    );
+    // Episodes are short: track, close, hold.
+    assert!(d0.mean_length < 60.0, "{d0:?}");
+}
+
+#[test]
+fn rolling_the_observation_forward_recovers_part_of_the_delayed_task() {
+    let ahead = PassGains {
+        lead_steps: 5,
+        ..PassGains::default()
+    };
+    let d5 = run_demonstrator_with(&ObjectPassingConfig::default(), &ahead, 5, 0..50);
+    let plain = run_demonstrator(5, 0..50);
+    println!("lead 5, delay 5: {d5:?}");
+    assert!(d5.successes >= plain.successes + 10, "{d5:?} vs {plain:?}");
+}
+
+#[test]
+fn demonstrator_is_deterministic_and_resets() {
+    let mut task = ObjectPassing::new();
+    let mut demo = ObjectPassingDemonstrator::default();
+    let mut actions = Vec::new();
+    for _ in 0..2 {
+        let mut obs = task.reset(17);
+        demo.reset();
+        let mut run = Vec::new();
+        loop {
+            let a = demo.act(&obs);
+            let s = task.step(&a);
+            run.push(a);
+            obs = s.obs.clone();
+            if s.done() {
+                break;
+            }
+        }
+        actions.push(run);
+    }
+    assert_eq!(actions[0], actions[1]);
+}
