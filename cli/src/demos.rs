@@ -1,14 +1,20 @@
-//! `rtexpo demos`: scripted demonstrations recorded at the control rate.
+//! `rtexpo demos`: scripted demonstrations recorded at the control rate, or (`--relabel`) the
+//! data of one DAgger round: a pretrained base policy acts and the demonstrator, planning
+//! alongside from every state the policy visits, records what it would do there.
 
 use rtexpo_process::TaskArgs;
 use std::path::PathBuf;
 use tracing::warn;
 
-use anyhow::Result;
-use rand::SeedableRng;
+use anyhow::{Result, ensure};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use rtexpo_log::RunInfo;
+use rtexpo_nets::{BasePolicy, ChunkRequest, checkpoint, device};
 use rtexpo_rollout::episodes::{Episode, EpisodeWriter};
-use rtexpo_rollout::stepwise::{ActionNoise, run_stepwise};
+use rtexpo_rollout::schedule::EpisodeOutcome;
+use rtexpo_rollout::stepwise::{ActionNoise, run_relabelled, run_stepwise};
+use rtexpo_tasks::{Demonstrator, Observation, Task};
 
 use crate::report::{progress, wilson95};
 
@@ -24,6 +30,93 @@ pub struct Args {
     seed: Option<u64>,
     #[arg(long)]
     out: PathBuf,
+    /// A pretrained checkpoint: it acts (a chunk from the latest observation every C steps,
+    /// C from the task config) and the demonstrator's action at every visited state is
+    /// recorded as the target (one DAgger round).
+    #[arg(long)]
+    relabel: Option<PathBuf>,
+    /// With `--relabel`: the probability that a chunk's C steps are the demonstrator's own
+    /// actions instead of the policy's (DAgger's mixing), so the expert's states stay covered.
+    #[arg(long, default_value_t = 0.5)]
+    expert_share: f64,
+    /// With `--relabel`: show the demonstrator the policy's chunk at every chunk boundary, which
+    /// a planner keeps as its label unless its own plan scores clearly better.
+    #[arg(long)]
+    propose: bool,
+}
+
+/// One DAgger round's actor: the base policy's chunk from the latest observation, executed
+/// `exec` steps, or with probability `expert_share` the labeller's own actions for those steps.
+struct MixedActor<'p> {
+    policy: &'p BasePolicy,
+    exec: usize,
+    expert_share: f64,
+    /// Whether the labeller is shown the policy's chunk ([`Demonstrator::propose`]).
+    propose: bool,
+    rng: ChaCha8Rng,
+    chunk: Vec<f32>,
+    expert: bool,
+    step: usize,
+}
+
+impl MixedActor<'_> {
+    /// The label and the executed action at `obs`.
+    fn step(&mut self, obs: &Observation, demo: &mut dyn Demonstrator) -> Result<(Vec<f32>, Vec<f32>)> {
+        let boundary = self.step.is_multiple_of(self.exec);
+        if boundary {
+            self.expert = self.rng.random_bool(self.expert_share);
+            let req = ChunkRequest {
+                obs: &obs.policy,
+                prefix: &[],
+                n: 1,
+                noise: None,
+            };
+            self.chunk = self.policy.sample(&[req], &mut self.rng)?.remove(0).actions;
+            if self.propose {
+                demo.propose(&self.chunk);
+            }
+        }
+        let label = demo.act(obs);
+        let i = self.step % self.exec;
+        self.step += 1;
+        let a = self.policy.action_dim();
+        let act = if self.expert {
+            label.clone()
+        } else {
+            self.chunk[i * a..(i + 1) * a].to_vec()
+        };
+        Ok((label, act))
+    }
+}
+
+/// Runs one episode of `demo` (or of `actor`, `demo` labelling), recorded into `episode`.
+fn record_episode(
+    task: &mut dyn Task,
+    demo: &mut dyn Demonstrator,
+    actor: Option<&mut MixedActor>,
+    noise: Option<&mut ActionNoise>,
+    episode: &mut Episode,
+) -> Result<EpisodeOutcome> {
+    demo.reset();
+    let Some(actor) = actor else {
+        let mut act = |obs: &Observation| demo.act(obs);
+        return Ok(run_stepwise(task, &mut act, 0, episode.seed, noise, Some(episode)));
+    };
+    actor.step = 0;
+    let mut failed = None;
+    let mut choose = |obs: &Observation| match actor.step(obs, demo) {
+        Ok(pair) => pair,
+        Err(e) => {
+            let label = demo.act(obs);
+            failed.get_or_insert(e);
+            (label.clone(), label)
+        }
+    };
+    let outcome = run_relabelled(task, &mut choose, episode.seed, noise, Some(episode));
+    match failed {
+        Some(e) => Err(e.context("sampling the policy to relabel")),
+        None => Ok(outcome),
+    }
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -40,6 +133,35 @@ pub fn run(args: Args) -> Result<()> {
             .unwrap_or("unknown")
             .to_string(),
     };
+    ensure!(
+        (0.0..=1.0).contains(&args.expert_share),
+        "--expert-share {} is not a probability",
+        args.expert_share
+    );
+    let policy = match &args.relabel {
+        Some(path) => {
+            let (header, policy) = checkpoint::load(path, &device::inference())?;
+            ensure!(
+                header.task == args.task.name,
+                "{}: a checkpoint of task {}, not {}",
+                path.display(),
+                header.task,
+                args.task.name
+            );
+            Some(policy)
+        }
+        None => None,
+    };
+    let mut actor = policy.as_ref().map(|policy| MixedActor {
+        policy,
+        exec: config.chunk.exec_horizon,
+        expert_share: args.expert_share,
+        propose: args.propose,
+        rng: ChaCha8Rng::seed_from_u64(seed0 ^ 0x5eed_da99),
+        chunk: Vec::new(),
+        expert: false,
+        step: 0,
+    });
     let mut writer = EpisodeWriter::create(&args.out, info)?;
     // SIGINT/SIGTERM: stop after the episode in progress and finish the file.
     let stop = rtexpo_process::shutdown_flag()?;
@@ -56,20 +178,18 @@ pub fn run(args: Args) -> Result<()> {
             seed,
             ..Default::default()
         };
-        demo.reset();
         let mut noise = ActionNoise {
             std: config.demos.action_noise,
-            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+            rng: ChaCha8Rng::seed_from_u64(seed),
         };
         let noise = (noise.std > 0.0).then_some(&mut noise);
-        let outcome = run_stepwise(
+        let outcome = record_episode(
             task.as_mut(),
-            &mut |obs| demo.act(obs),
-            0,
-            seed,
+            demo.as_mut(),
+            actor.as_mut(),
             noise,
-            Some(&mut episode),
-        );
+            &mut episode,
+        )?;
         successes += outcome.success as usize;
         steps += outcome.length;
         writer.write(&episode)?;
@@ -80,8 +200,13 @@ pub fn run(args: Args) -> Result<()> {
     bar.finish();
     let path = writer.finish()?;
     let (lo, hi) = wilson95(successes, recorded);
+    let who = if args.relabel.is_some() {
+        "relabelled (policy acting)"
+    } else {
+        "demonstrator"
+    };
     println!(
-        "{}: {recorded} episodes, {steps} steps, action noise std {}, demonstrator success {successes}/{recorded} = {:.1}% [95% CI {:.1}-{:.1}%]",
+        "{}: {recorded} episodes, {steps} steps, action noise std {}, {who} success {successes}/{recorded} = {:.1}% [95% CI {:.1}-{:.1}%]",
         path.display(),
         config.demos.action_noise,
         100.0 * successes as f64 / recorded.max(1) as f64,

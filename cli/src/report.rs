@@ -51,6 +51,12 @@ impl Progress {
         }
     }
 
+    /// Starts the count at `pos` (work resumed part-way).
+    pub fn set_position(&mut self, pos: u64) {
+        self.pos = pos;
+        self.bar.set_position(pos);
+    }
+
     /// Prints a line above the bar (or just the line without a terminal).
     pub fn println(&self, line: &str) {
         if self.plain {

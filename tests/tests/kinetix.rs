@@ -159,3 +159,109 @@ fn a_level_file_with_a_bad_field_is_one_line_naming_file_and_field() {
         "{err}"
     );
 }
+
+/// A chunk sampled from the checkpoint at `path` from fixed noise, for comparing weights.
+fn chunk_of(path: &str) -> Vec<f32> {
+    use rand::SeedableRng;
+    let (_, policy) =
+        rtexpo_nets::checkpoint::load(path.as_ref(), &rtexpo_nets::device::inference()).unwrap();
+    let obs = vec![0.1; policy.config.obs_dim];
+    let noise = vec![0.5; policy.horizon() * policy.action_dim()];
+    let req = rtexpo_nets::ChunkRequest {
+        obs: &obs,
+        prefix: &[],
+        n: 1,
+        noise: Some(&noise),
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    policy.sample(&[req], &mut rng).unwrap().remove(0).actions
+}
+
+#[test]
+fn dagger_round_relabels_and_pretraining_resumes_exactly() {
+    let dir = Scratch::new("kinetix-dagger");
+    let cfg = dir.path("small.toml");
+    std::fs::write(&cfg, SMALL_KINETIX).unwrap();
+    let cfg = cfg.to_str().unwrap();
+    let p = |name: &str| dir.path(name).to_str().unwrap().to_string();
+    let (demos, ckpt, relabelled) = (p("d.mcap"), p("p.ckpt"), p("r.mcap"));
+    let task = "kinetix/hard_lunar_lander";
+    ok(rtexpo(&[
+        "demos", "--task", task, "--out", &demos, "--config", cfg,
+    ]));
+    ok(rtexpo(&[
+        "pretrain", "--task", task, "--demos", &demos, "--out", &ckpt, "--config", cfg,
+    ]));
+
+    // One DAgger round: the policy acts (no expert chunks), the planner labels every step.
+    let out = ok(rtexpo(&[
+        "demos",
+        "--task",
+        task,
+        "--relabel",
+        &ckpt,
+        "--propose",
+        "--expert-share",
+        "0",
+        "--episodes",
+        "2",
+        "--out",
+        &relabelled,
+        "--config",
+        cfg,
+    ]));
+    assert!(out.contains("2 episodes") && out.contains("relabelled"), "{out}");
+    let (_, episodes) = rtexpo_rollout::episodes::read_episodes(relabelled.as_ref()).unwrap();
+    let steps: usize = episodes.iter().map(|e| e.len()).sum();
+    let differ = episodes
+        .iter()
+        .flat_map(|e| e.intended.iter().zip(&e.actions))
+        .filter(|(label, executed)| label != executed)
+        .count();
+    assert!(
+        differ * 2 > steps,
+        "the policy's actions are executed, the planner's recorded: {differ} of {steps} differ"
+    );
+
+    // BC on demos and relabelled data from the policy, 20 steps straight or 10 and then
+    // resumed to 20: the same weights.
+    let run = |out: &str, steps: &str, resume: bool| {
+        let mut args = vec![
+            "pretrain",
+            "--task",
+            task,
+            "--demos",
+            &demos,
+            "--relabelled",
+            &relabelled,
+            "--init",
+            &ckpt,
+            "--out",
+            out,
+            "--steps",
+            steps,
+            "--save-every",
+            "4",
+            "--config",
+            cfg,
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        ok(rtexpo(&args))
+    };
+    let (straight, split) = (p("straight.ckpt"), p("split.ckpt"));
+    run(&straight, "20", false);
+    run(&split, "10", true);
+    let out = run(&split, "20", true);
+    assert!(out.contains("20 steps"), "{out}");
+    assert_eq!(chunk_of(&straight), chunk_of(&split));
+    assert_ne!(chunk_of(&straight), chunk_of(&ckpt), "the round trained");
+
+    // A state saved for other data is refused in one line.
+    let err = one_line_error(rtexpo(&[
+        "pretrain", "--task", task, "--demos", &demos, "--out", &split, "--config", cfg,
+        "--resume",
+    ]));
+    assert!(err.contains("split.ckpt.state") && err.contains("other data"), "{err}");
+}

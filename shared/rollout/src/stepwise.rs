@@ -42,6 +42,37 @@ pub fn run_stepwise(
     policy: &mut dyn FnMut(&Observation) -> Vec<f32>,
     obs_delay: usize,
     seed: u64,
+    noise: Option<&mut ActionNoise>,
+    record: Option<&mut Episode>,
+) -> EpisodeOutcome {
+    let mut choose = |obs: &Observation| {
+        let a = policy(obs);
+        (a.clone(), a)
+    };
+    run_steps(task, &mut choose, obs_delay, seed, noise, record)
+}
+
+/// DAgger's data collection (Ross et al. 2011): `choose` gives, for every observation, the
+/// imitation target recorded as `Episode::intended` (an expert's action at the state the actor
+/// is in) and the action that is executed (the actor's); execution noise, if given, is added to
+/// the second.
+pub fn run_relabelled(
+    task: &mut dyn Task,
+    choose: &mut dyn FnMut(&Observation) -> (Vec<f32>, Vec<f32>),
+    seed: u64,
+    noise: Option<&mut ActionNoise>,
+    record: Option<&mut Episode>,
+) -> EpisodeOutcome {
+    run_steps(task, choose, 0, seed, noise, record)
+}
+
+/// The step loop both share: `choose` gives (intended, to execute) for the observation
+/// `obs_delay` steps old; execution noise, if given, is added to the second.
+fn run_steps(
+    task: &mut dyn Task,
+    choose: &mut dyn FnMut(&Observation) -> (Vec<f32>, Vec<f32>),
+    obs_delay: usize,
+    seed: u64,
     mut noise: Option<&mut ActionNoise>,
     mut record: Option<&mut Episode>,
 ) -> EpisodeOutcome {
@@ -53,10 +84,10 @@ pub fn run_stepwise(
         if history.len() > obs_delay + 1 {
             history.pop_front();
         }
-        let intended = policy(&history[0]);
+        let (intended, chosen) = choose(&history[0]);
         let executed = match noise.as_deref_mut() {
-            Some(noise) => noise.apply(&intended, task.spec()),
-            None => intended.clone(),
+            Some(noise) => noise.apply(&chosen, task.spec()),
+            None => chosen,
         };
         if let Some(ep) = record.as_deref_mut() {
             ep.scenes.push(task.scene());

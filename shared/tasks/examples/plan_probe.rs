@@ -1,5 +1,6 @@
 //! Tunes the Kinetix planner: `cargo run --release -p rtexpo-tasks --example plan_probe --
-//! LEVEL EPISODES KNOT KNOTS CANDIDATES [ROLLOUTS]` prints the success rate and the time per episode.
+//! LEVEL EPISODES KNOT KNOTS CANDIDATES [ROLLOUTS]` prints the success rate and the time per episode
+//! (`MARGIN=M` sets the planner's margin).
 
 use std::time::Instant;
 
@@ -18,7 +19,11 @@ fn main() {
             knots: a[4].parse().unwrap(),
             candidates: a[5].parse().unwrap(),
             rollouts: a.get(6).map_or(1, |r| r.parse().unwrap()),
+            margin: 0.0,
         };
+    }
+    if let Ok(m) = std::env::var("MARGIN") {
+        params.margin = m.parse().expect("MARGIN");
     }
     let mut task = KinetixTask::from_level(level.clone());
     if let Ok(std) = std::env::var("NOISE") {

@@ -37,6 +37,14 @@ pub struct PlannerParams {
     /// many rollouts with the task's action noise (the same noise draws for every plan of a
     /// replan), which prefers plans that survive the noise over ones that work only exactly.
     pub rollouts: usize,
+    /// How much better than the plan it warm-starts from (the previous best, shifted) a
+    /// candidate must score to replace it. 0 takes any better candidate; a margin keeps the
+    /// plan unless the change pays, so the action changes less from one replan to the next and
+    /// less with the search's chance draws, which a policy imitating it cannot see.
+    pub margin: f32,
+    /// The same for a chunk proposed by a policy being relabelled ([`Demonstrator::propose`]):
+    /// how much better than the proposal the planner's best must score to be the label.
+    pub proposal_margin: f32,
 }
 
 impl PlannerParams {
@@ -47,6 +55,8 @@ impl PlannerParams {
             knots: 12,
             candidates: 32,
             rollouts: 1,
+            margin: 0.0,
+            proposal_margin: 0.1,
         };
         match level {
             // The ball is thrown once: see its whole flight and the plank's fall.
@@ -55,6 +65,7 @@ impl PlannerParams {
                 knots: 20,
                 candidates: 48,
                 rollouts: 1,
+                ..default
             },
             // The box must be dribbled far on the car's bouncy top, and a plan that works only
             // without the action noise drops it: a long horizon, each plan scored over three
@@ -65,6 +76,7 @@ impl PlannerParams {
                 knots: 40,
                 candidates: 32,
                 rollouts: 3,
+                ..default
             },
             // Catching and grasping need quicker corrections.
             "catcher_v3" => Self {
@@ -72,12 +84,14 @@ impl PlannerParams {
                 knots: 24,
                 candidates: 48,
                 rollouts: 1,
+                ..default
             },
             "grasp_easy" => Self {
                 knot: 2,
                 knots: 16,
                 candidates: 32,
                 rollouts: 1,
+                ..default
             },
             _ => default,
         }
@@ -86,6 +100,7 @@ impl PlannerParams {
 
 type Plan = Vec<[f32; ACTION_DIM]>;
 
+#[derive(Clone)]
 pub struct Planner {
     params: PlannerParams,
     initial: KinetixWorld,
@@ -95,6 +110,8 @@ pub struct Planner {
     step: usize,
     episode: u64,
     rng: ChaCha8Rng,
+    /// A policy's chunk given for the next replan, as a plan.
+    proposal: Option<Plan>,
 }
 
 impl Planner {
@@ -119,7 +136,32 @@ impl Planner {
             step: 0,
             episode: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
+            proposal: None,
         }
+    }
+
+    /// Gives the planner's random search another stream (the plan it warm-starts from is kept):
+    /// how much its next action changes measures how much of it is chance.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// Forgets the plan it would warm-start from (the next replan starts from zero actions).
+    pub fn forget_plan(&mut self) {
+        self.best = vec![[0.0; ACTION_DIM]; self.params.knots];
+    }
+
+    /// The current plan's actions from the start of the current knot, a control step each.
+    pub fn plan_actions(&self) -> Vec<[f32; ACTION_DIM]> {
+        self.best
+            .iter()
+            .flat_map(|a| std::iter::repeat_n(*a, self.params.knot))
+            .collect()
+    }
+
+    /// Control steps per knot: the planner replans when an episode's step count is a multiple.
+    pub fn knot(&self) -> usize {
+        self.params.knot
     }
 
     fn clip(&self, a: &mut [f32; ACTION_DIM]) {
@@ -200,7 +242,11 @@ impl Planner {
         let n = self.params.knots;
         shifted[n - 1] = shifted[n - 2];
         let mut candidates: Vec<Plan> = vec![shifted.clone()];
-        for c in 1..self.params.candidates {
+        // A proposal, if any, is candidate 1 and takes the place of a random one.
+        let proposed = self.proposal.take();
+        let first_random = 1 + proposed.is_some() as usize;
+        candidates.extend(proposed);
+        for c in first_random..self.params.candidates {
             let plan: Plan = match c % 4 {
                 0 => {
                     let a = self.random_action();
@@ -233,6 +279,13 @@ impl Planner {
                 .map(|n| self.score(&start, t, plan, n))
                 .sum::<f32>()
                 / noise.len() as f32;
+            // Candidate 0 is the shifted plan, 1 a proposal: the others must beat them by their
+            // margins.
+            let s = match i {
+                0 => s + self.params.margin,
+                1 if first_random == 2 => s + self.params.proposal_margin,
+                _ => s,
+            };
             if s > best.0 {
                 best = (s, i);
             }
@@ -241,12 +294,51 @@ impl Planner {
     }
 }
 
+impl Planner {
+    /// `chunk` (`[steps, ACTION_DIM]`) as a plan of this planner's knots: each knot the mean of
+    /// its steps, knots past the chunk from the plan it would warm-start from.
+    fn plan_of_chunk(&self, chunk: &[f32]) -> Plan {
+        let (knot, n) = (self.params.knot, self.params.knots);
+        let steps = chunk.len() / ACTION_DIM;
+        let mut shifted = self.best.clone();
+        shifted.rotate_left(1);
+        shifted[n - 1] = shifted[n - 2];
+        (0..n)
+            .map(|k| {
+                let range = k * knot..((k + 1) * knot).min(steps);
+                if range.is_empty() {
+                    return shifted[k];
+                }
+                let mut a = [0.0; ACTION_DIM];
+                for t in range.clone() {
+                    for (x, v) in a
+                        .iter_mut()
+                        .zip(&chunk[t * ACTION_DIM..(t + 1) * ACTION_DIM])
+                    {
+                        *x += v / range.len() as f32;
+                    }
+                }
+                self.clip(&mut a);
+                a
+            })
+            .collect()
+    }
+}
+
 impl Demonstrator for Planner {
+    fn propose(&mut self, chunk: &[f32]) {
+        // Taken at the next replan; a chunk given between replans replaces an older one.
+        if chunk.len() >= ACTION_DIM {
+            self.proposal = Some(self.plan_of_chunk(chunk));
+        }
+    }
+
     fn reset(&mut self) {
         self.episode += 1;
         self.rng = ChaCha8Rng::seed_from_u64(self.episode);
         self.best = vec![[0.0; ACTION_DIM]; self.params.knots];
         self.step = 0;
+        self.proposal = None;
     }
 
     fn act(&mut self, obs: &Observation) -> Vec<f32> {

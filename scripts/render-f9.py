@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""render-f9.py DIR SECTION: the F9-PROBE or F9-BASE table (markdown) from DIR/{probe,base}."""
+import glob
+import json
+import os
+import re
+import sys
+
+d, section = sys.argv[1], sys.argv[2]
+levels = ["car_launch", "cartpole_thrust", "catapult", "catcher_v3", "h17_unicycle",
+          "hard_lunar_lander", "mjc_half_cheetah", "trampoline", "chain_lander", "grasp_easy"]
+
+
+def read(path):
+    try:
+        return open(path).read()
+    except OSError:
+        return None
+
+
+def cells(path):
+    """The JSON lines of an `rtexpo eval --json` file, by mode."""
+    text = read(path)
+    if not text:
+        return {}
+    return {c["mode"]: c for c in map(json.loads, filter(None, text.splitlines()))}
+
+
+def pct(k, n):
+    return f"{100 * k / n:.0f}% ({k}/{n})"
+
+
+def probe():
+    print("How much the planner's action depends on chance rather than on the state "
+          "(`scripts/results-f9.sh probe`: `cargo run --release -p rtexpo-tasks --example "
+          "labeller_probe -- LEVEL 10`). At every replan of 10 planner episodes (seeds 0..9), two "
+          "copies of the planner with other random streams are asked about the same state; the "
+          "mean absolute difference of their first actions and of their first 8 actions (the "
+          "chunk), as a fraction of each active dimension's range. Warm: the copies keep the plan "
+          "the planner warm-starts from (the labeller of a DAgger round); cold: they forget it. Two "
+          "independent uniform random actions differ by 0.333.\n")
+    print("| level | planner success | states | warm: first action | warm: chunk | cold: first action | cold: chunk | commit |")
+    print("|---|---|---|---|---|---|---|---|")
+    for l in levels:
+        text = read(f"{d}/probe/{l}.txt")
+        if not text:
+            print(f"| {l} | – | – | – | – | – | – | – |")
+            continue
+        m = re.search(r"planner success (\d+)/(\d+); (\d+) states; .*?warm ([\d.]+) / ([\d.]+), "
+                      r"cold ([\d.]+) / ([\d.]+)", text)
+        k, n, states, w1, w8, c1, c8 = m.groups()
+        c = (read(f"{d}/probe/{l}.commit") or "?").strip()
+        print(f"| {l} | {k}/{n} | {states} | {w1} | {w8} | {c1} | {c8} | {c} |")
+
+
+def base():
+    print("Kinetix base policies from the planner's demonstrations and DAgger rounds "
+          "(`scripts/results-f9.sh base LEVEL`): 100 planner episodes (seeds 0..99; the expert "
+          "column is their success), BC on them (not delay-conditioned, flow times tau ~ U(0, 1), "
+          "the steps of `deploy/config/kinetix.toml`), then per round 100 episodes in which the "
+          "last policy acts (half of its chunks replaced by the planner's, DAgger's mixing) while "
+          "the planner, planning alongside, labels every visited state, and BC from the last policy "
+          "on all data. Rounds: d = 0, 50 episodes each (seeds 1000000..). Final: the last round's "
+          "policy, 100 episodes a cell, d = 4 with C = 4. Success with Wilson 95% intervals in the "
+          "JSON files under runs/f9/base/.\n")
+    rounds = 0
+    for l in levels:
+        rounds = max(rounds, len(glob.glob(f"{d}/base/{l}/eval-bc*.jsonl")))
+    head = ["level", "expert d=0"] + [f"BC round {r} d=0" for r in range(rounds)] + \
+        ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4", "commit"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for l in levels:
+        b = f"{d}/base/{l}"
+        if not os.path.isdir(b):
+            continue
+        row = [l]
+        log = read(f"{b}/demos.log") or ""
+        m = re.search(r"demonstrator success (\d+)/(\d+)", log)
+        row.append(pct(int(m[1]), int(m[2])) if m else "–")
+        for r in range(rounds):
+            c = cells(f"{b}/eval-bc{r}.jsonl").get("naive")
+            row.append(pct(c["successes"], c["episodes"]) if c else "–")
+        c = cells(f"{b}/eval-final-d0.jsonl").get("naive")
+        row.append(pct(c["successes"], c["episodes"]) if c else "–")
+        d4 = cells(f"{b}/eval-final-d4.jsonl")
+        for mode in ["naive", "rtc-guided", "rtc-prefix"]:
+            c = d4.get(mode)
+            row.append(pct(c["successes"], c["episodes"]) if c else "–")
+        run = read(f"{b}/run.json")
+        row.append(json.loads(run)["commit"] if run else "running")
+        print("| " + " | ".join(row) + " |")
+    pad = ["–"] * (rounds - 1)
+    print("| paper (average of 10 levels) | – | 90.7% (BC d=0) | " + " | ".join(pad + ["90.7%", "55.2% (BC)", "80.0% (RTC)", "–", ""]) + " |")
+
+
+{"F9-PROBE": probe, "F9-BASE": base}[section]()

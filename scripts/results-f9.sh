@@ -1,0 +1,106 @@
+#!/usr/bin/env bash
+# Regenerates the Kinetix base-policy sections of docs/RESULTS.md (F9-PROBE, F9-BASE) from
+# commands run here. Every stage skips what it already made, so a stopped run goes on where it
+# stopped (pretraining itself resumes from its saved state: `rtexpo pretrain --resume`).
+# Usage:
+#   scripts/results-f9.sh probe [LEVELS...]  how imitable the planner is (examples/labeller_probe,
+#                                          F9_PROBE_EPISODES episodes a level, default 10)
+#   scripts/results-f9.sh base [LEVELS...]   per level: planner demos -> BC -> F9_ROUNDS DAgger
+#                                          rounds (default 2: `rtexpo demos --relabel`, then BC
+#                                          from the previous policy on all data), each policy
+#                                          evaluated at d = 0 (50 episodes); the last one at
+#                                          d = 0 and at d = 4 in every mode (100 episodes a cell)
+#   scripts/results-f9.sh render           the tables from runs/f9/
+# F9_PROPOSE=1 shows the planner the policy's chunk when relabelling (`--propose`).
+# F9_STEPS overrides the config's pretraining steps (each round trains that many).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RESULTS=docs/RESULTS.md
+LEVELS_ALL="car_launch cartpole_thrust catapult catcher_v3 h17_unicycle hard_lunar_lander mjc_half_cheetah trampoline chain_lander grasp_easy"
+if [ -z "${F9_BIN:-}" ]; then
+  commit=$(git rev-parse --short HEAD)
+  dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
+  F9_COMMIT=$commit$dirty
+  F9_BIN=runs/f9/bin-$F9_COMMIT
+  if [ ! -x "$F9_BIN/rtexpo" ]; then
+    flock /work/cpu.lock make build >/dev/null 2>&1 || make build >/dev/null
+    cargo build --release -p rtexpo-tasks --example labeller_probe >/dev/null 2>&1
+    mkdir -p "$F9_BIN"
+    cp target/release/rtexpo "$F9_BIN/rtexpo.tmp" && mv "$F9_BIN/rtexpo.tmp" "$F9_BIN/rtexpo"
+    cp target/release/examples/labeller_probe "$F9_BIN/labeller_probe"
+  fi
+  export F9_BIN F9_COMMIT
+fi
+BIN=$F9_BIN/rtexpo
+commit=$F9_COMMIT
+cmd=${1:-render}
+shift || true
+levels=${*:-$LEVELS_ALL}
+rounds=${F9_ROUNDS:-2}
+steps=${F9_STEPS:+--steps $F9_STEPS}
+propose=${F9_PROPOSE:+--propose}
+mkdir -p runs/f9/probe runs/f9/base
+
+render() {
+  for section in F9-PROBE F9-BASE; do
+    out=$(mktemp)
+    python3 scripts/render-f9.py runs/f9 "$section" > "$out"
+    python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
+  done
+}
+
+# eval NAME CKPT DELAY MODES EPISODES: one JSON line per cell into runs/f9/base/L/eval-NAME.jsonl
+evaluate() {
+  local out=$dir/eval-$1.jsonl
+  [ -s "$out" ] && return 0
+  $BIN eval --task kinetix/"$l" --checkpoint "$2" --delay "$3" --exec-horizon 4 --mode "$4" \
+    --episodes "$5" --json 2>/dev/null > "$out.tmp"
+  mv "$out.tmp" "$out"
+}
+
+case "$cmd" in
+  probe)
+    for l in $levels; do
+      out=runs/f9/probe/$l.txt
+      [ -s "$out" ] && continue
+      "$F9_BIN"/labeller_probe "$l" "${F9_PROBE_EPISODES:-10}" > "$out.tmp"
+      mv "$out.tmp" "$out"
+      echo "$commit" > runs/f9/probe/"$l".commit
+      cat "$out"
+    done
+    render
+    ;;
+  base)
+    for l in $levels; do
+      dir=runs/f9/base/$l
+      mkdir -p "$dir"
+      task=(--task kinetix/"$l")
+      [ -f "$dir"/demos.mcap ] ||
+        $BIN demos "${task[@]}" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
+      [ -f "$dir"/bc0.ckpt ] ||
+        $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc0.ckpt $steps --resume \
+          > "$dir"/bc0.log 2>&1
+      evaluate bc0 "$dir"/bc0.ckpt 0 naive 50
+      relabelled=()
+      for r in $(seq 1 "$rounds"); do
+        prev=$dir/bc$((r - 1)).ckpt
+        [ -f "$dir"/relabel$r.mcap ] ||
+          $BIN demos "${task[@]}" --relabel "$prev" $propose --seed $((1000 * r)) \
+            --out "$dir"/relabel$r.mcap > "$dir"/relabel$r.log 2>&1
+        relabelled+=(--relabelled "$dir"/relabel$r.mcap)
+        [ -f "$dir"/bc$r.ckpt ] ||
+          $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap "${relabelled[@]}" --init "$prev" \
+            --out "$dir"/bc$r.ckpt $steps --resume > "$dir"/bc$r.log 2>&1
+        evaluate bc$r "$dir"/bc$r.ckpt 0 naive 50
+      done
+      evaluate final-d0 "$dir"/bc"$rounds".ckpt 0 naive 100
+      evaluate final-d4 "$dir"/bc"$rounds".ckpt 4 naive,rtc-guided,rtc-prefix 100
+      echo "{\"rounds\": $rounds, \"propose\": ${F9_PROPOSE:-0}, \"steps\": \"${F9_STEPS:-config}\", \"commit\": \"$commit\"}" \
+        > "$dir"/run.json
+      cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
+    done
+    render
+    ;;
+  render) render ;;
+  *) echo "unknown subcommand '$cmd'" >&2; exit 2 ;;
+esac
