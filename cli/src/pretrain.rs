@@ -216,14 +216,6 @@ pub fn run(args: Args) -> Result<()> {
     let flow = config.flow(spec.policy_obs_dim, spec.action_dim);
     let data = ChunkDataset::new(&episodes, &norm, flow.horizon);
     let steps = args.steps.unwrap_or(config.pretrain.steps);
-    info!(
-        "{}: {} episodes ({} of {total} in {sources} file(s) kept), {} chunks, {steps} steps of batch {}",
-        args.task.name,
-        episodes.len(),
-        episodes.len(),
-        data.len(),
-        config.pretrain.batch_size
-    );
     let infer = device::inference();
     infer.seed(config.pretrain.seed);
     // BC with the hand-written backward (`rtexpo_nets::flow_train`, pinned to burn's gradients).
@@ -253,6 +245,16 @@ pub fn run(args: Args) -> Result<()> {
         );
         trainer.restore(&r, "trainer")?;
         rng = r.rng("rng")?;
+    }
+    info!(
+        "{}: {} episodes ({} of {total} in {sources} file(s) kept), {} chunks, {steps} steps of batch {}",
+        args.task.name,
+        episodes.len(),
+        episodes.len(),
+        data.len(),
+        config.pretrain.batch_size
+    );
+    if trainer.steps > 0 {
         info!("resuming at step {} of {steps}", trainer.steps);
     }
     let save = |trainer: &FlowTrainer, rng: &ChaCha8Rng| -> Result<()> {
