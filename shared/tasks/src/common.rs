@@ -6,6 +6,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::{ColliderHandle, PhysicsWorld};
 
+use crate::TaskSpec;
+
 /// Two colliders whose contacts are closer than this touch [m].
 pub(crate) const TOUCH_DISTANCE: f32 = 1e-3;
 
@@ -36,4 +38,26 @@ pub(crate) fn touching(world: &PhysicsWorld, a: ColliderHandle, b: ColliderHandl
             .iter()
             .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
     })
+}
+
+/// The spec of a rapier3d end-effector task: the paper's 7-D action, every entry in [-1, 1],
+/// `mask` marking the dimensions it uses, at `control_hz`.
+pub(crate) fn end_effector_spec(
+    name: &str,
+    mask: [f32; 7],
+    (policy_obs_dim, critic_obs_dim): (usize, usize),
+    max_episode_steps: usize,
+    control_hz: f64,
+) -> TaskSpec {
+    TaskSpec {
+        name: name.to_string(),
+        action_dim: mask.len(),
+        policy_obs_dim,
+        critic_obs_dim,
+        action_mask: mask.to_vec(),
+        action_low: vec![-1.0; mask.len()],
+        action_high: vec![1.0; mask.len()],
+        max_episode_steps,
+        control_hz,
+    }
 }

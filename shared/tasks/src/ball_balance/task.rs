@@ -13,7 +13,7 @@ use super::{
     MAX_LINEAR_SPEED, MAX_TILT_RATE, NAME, PLATE_HALF_THICKNESS, PLATE_HOME, PLATE_RADIUS,
     POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS, TILT_LIMIT, sanitize,
 };
-use crate::common::{limit_velocity, uniform};
+use crate::common::{end_effector_spec, limit_velocity, uniform};
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -56,17 +56,13 @@ impl BallBalance {
 
     /// The task with a custom initial-state randomization, reset with seed 0.
     pub fn with_config(config: BallBalanceConfig) -> Self {
-        let spec = TaskSpec {
-            name: NAME.to_string(),
-            action_dim: ACTION_DIM,
-            policy_obs_dim: POLICY_OBS_DIM,
-            critic_obs_dim: CRITIC_OBS_DIM,
-            action_mask: ACTION_MASK.to_vec(),
-            action_low: vec![-1.0; ACTION_DIM],
-            action_high: vec![1.0; ACTION_DIM],
-            max_episode_steps: config.max_episode_steps,
-            control_hz: CONTROL_HZ,
-        };
+        let spec = end_effector_spec(
+            NAME,
+            ACTION_MASK,
+            (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+            config.max_episode_steps,
+            CONTROL_HZ,
+        );
         let mut task = Self {
             spec,
             config,

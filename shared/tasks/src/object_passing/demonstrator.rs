@@ -62,6 +62,8 @@ enum Phase {
 /// the fingers by then. Its tracking loop (gain 6/s) stays stable under that delay, so the
 /// delayed failures are misses. With [`PassGains::lead_steps`] = d it rolls the stale
 /// observation forward (what a delay-aware policy has to learn), which recovers part of it.
+/// Measured (seeds 0..1000): 100 % success at delay 0, 6.0 % at delay 5; with `lead_steps` 5,
+/// 33.9 % at delay 5.
 #[derive(Debug, Clone)]
 pub struct ObjectPassingDemonstrator {
     /// Gains and settings (`Default` is the tuned set).

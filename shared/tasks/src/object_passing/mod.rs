@@ -14,15 +14,17 @@
 //!
 //! # Grasping
 //!
-//! Palm and fingers collide with the block (it is pushed when they run into it; the holder's
-//! joint holds it against them). The grasp is a rule, not friction: when both fingers touch the
-//! block (a contact closer than `TOUCH_DISTANCE`, 1 mm) in a physics step in which they were
-//! closing, the block is attached to the palm by a fixed joint, centred between the fingers and
-//! aligned with the gripper, the fingers stop at the block's width plus [`GRIP_CLEARANCE`], and
-//! the holder releases the block (its joint is removed) and stops where it is. Fingers that
-//! close to [`MISS_APERTURE`] without a grasp have closed on nothing. A gripper that opens
-//! (commands an aperture wider than the block plus [`RELEASE_MARGIN`]) while holding the block
-//! lets it go: nobody holds it and it falls.
+//! The grasp is a rule on rapier's geometry, not friction (squeezing a jointed block between
+//! kinematic fingers made rapier eject it). The palm and fingers' contacts with the block are
+//! detected but exert no force (they have no solver groups). When a closing finger touches the
+//! block (closer than 1 mm where both are after the physics step) while the block's centre lies
+//! between the fingers' inner faces, the block is attached to the palm by a fixed joint,
+//! centred between the fingers (as the first finger's push would centre it) and aligned with
+//! the gripper; the fingers stop at the block's width plus [`GRIP_CLEARANCE`] on each side, and
+//! the holder releases the block (its joint is removed) and stands still. Fingers that close to
+//! [`MISS_APERTURE`] without a grasp have closed on nothing (beside, above, below or in front
+//! of the block). A gripper that opens (commands an aperture wider than the block plus
+//! [`RELEASE_MARGIN`]) while holding the block lets it go: nobody holds it and it falls.
 //!
 //! # Action (7-D, every entry in [-1, 1])
 //!
@@ -98,13 +100,16 @@
 //! The holder changes speed and direction at every waypoint, so the block's position 5 control
 //! steps (167 ms) from now is not where an observation 5 steps old says it is going. The
 //! scripted [`ObjectPassingDemonstrator`] tracks the block (velocity feed-forward plus P on the
-//! position error) and closes once the block is centred between its fingers and moving with
-//! them; acting on observations 5 steps old it closes where the block was and misses it:
-//! on seeds 0..100, 100 successes at delay 0 and 16 at delay 5 (seeds 0..1000: 99.9 % at
-//! delay 0, 46.8 % at delay 3, 17.0 % at delay 5; every delayed failure a miss). The same
-//! demonstrator rolling its stale observation forward by [`PassGains::lead_steps`] steps (its
-//! own last commands for the gripper, the block's velocity for the block: what a delay-aware
-//! policy has to learn) succeeds in 72.2 % at delay 5 (seeds 0..1000).
+//! position error) and closes once the block is centred between its fingers and the holder
+//! slows down at a waypoint; acting on observations 5 steps old it closes where the block was
+//! and misses it (see [`run_demonstrator`]): on seeds 0..100, 100 successes at delay 0 and 4
+//! at delay 5 (seeds 0..1000: 100 % at delay 0, 20.3 % at delay 3, 6.0 % at delay 5). At
+//! delay 5, 61 % of the episodes fail by a miss (the script never opens, so none by a drop)
+//! and 33 % time out (the stale tracking loop seldom settles within its closing distance). The
+//! same demonstrator rolling its stale observation forward by [`PassGains::lead_steps`] = 5
+//! steps (its own last commands for the gripper, the block's velocity for the block: what a
+//! delay-aware policy has to learn) succeeds in 33.9 % at delay 5 (seeds 0..1000); the rest
+//! needs predicting the holder's turns.
 //!
 //! # Modules
 //!
@@ -161,7 +166,7 @@ pub const OBJECT_HALF_EXTENTS: [f32; 3] = [0.015, 0.015, 0.02];
 /// Block mass [kg].
 pub const OBJECT_MASS: f32 = 0.05;
 /// Half extents of the holder's hand (x, y, z) [m]; it sits on top of the block (drawn only:
-/// it has no collider, and neither it nor our gripper could push the other, both kinematic).
+/// it has no collider; it and our gripper are both kinematic and pass through each other).
 pub const HAND_HALF_EXTENTS: [f32; 3] = [0.025, 0.025, 0.015];
 /// Half extents of the palm (x, y, z) [m].
 pub const PALM_HALF_EXTENTS: [f32; 3] = [0.015, 0.06, 0.02];

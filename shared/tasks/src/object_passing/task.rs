@@ -13,7 +13,7 @@ use super::{
     ObjectPassing, ObjectPassingConfig, PALM_HALF_EXTENTS, POLICY_OBS_DIM, WORKSPACE_CENTRE,
     WORKSPACE_HALF,
 };
-use crate::common::{limit_velocity, sanitize, uniform};
+use crate::common::{end_effector_spec, limit_velocity, sanitize, uniform};
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -38,17 +38,13 @@ impl ObjectPassing {
 
     /// The task with a custom randomization, reset with seed 0.
     pub fn with_config(config: ObjectPassingConfig) -> Self {
-        let spec = TaskSpec {
-            name: NAME.to_string(),
-            action_dim: ACTION_DIM,
-            policy_obs_dim: POLICY_OBS_DIM,
-            critic_obs_dim: CRITIC_OBS_DIM,
-            action_mask: ACTION_MASK.to_vec(),
-            action_low: vec![-1.0; ACTION_DIM],
-            action_high: vec![1.0; ACTION_DIM],
-            max_episode_steps: config.max_episode_steps,
-            control_hz: CONTROL_HZ,
-        };
+        let spec = end_effector_spec(
+            NAME,
+            ACTION_MASK,
+            (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+            config.max_episode_steps,
+            CONTROL_HZ,
+        );
         let mut task = Self {
             spec,
             config,
