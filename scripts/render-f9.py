@@ -1,6 +1,5 @@
 #!/usr/bin/env python3
 """render-f9.py DIR SECTION: the F9-PROBE or F9-BASE table (markdown) from DIR/{probe,base}."""
-import glob
 import json
 import os
 import re
@@ -65,11 +64,13 @@ def base():
           "JSON files under runs/f9/base/.\n")
     rounds = 0
     for l in levels:
-        rounds = max(rounds, len(glob.glob(f"{d}/base/{l}/eval-bc*.jsonl")))
+        run = read(f"{d}/base/{l}/run.json")
+        rounds = max(rounds, json.loads(run)["rounds"] if run else 0)
     head = ["level", "expert d=0"] + [f"BC round {r} d=0" for r in range(rounds)] + \
         ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4", "commit"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
+    sums = {}  # column -> success rates of the levels that have it
     for l in levels:
         b = f"{d}/base/{l}"
         if not os.path.isdir(b):
@@ -81,17 +82,26 @@ def base():
         for r in range(rounds):
             c = cells(f"{b}/eval-bc{r}.jsonl").get("naive")
             row.append(pct(c["successes"], c["episodes"]) if c else "–")
-        c = cells(f"{b}/eval-final-d0.jsonl").get("naive")
-        row.append(pct(c["successes"], c["episodes"]) if c else "–")
+        final = [("final d=0", cells(f"{b}/eval-final-d0.jsonl").get("naive"))]
         d4 = cells(f"{b}/eval-final-d4.jsonl")
-        for mode in ["naive", "rtc-guided", "rtc-prefix"]:
-            c = d4.get(mode)
+        final += [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
+        for column, c in final:
             row.append(pct(c["successes"], c["episodes"]) if c else "–")
+            if c:
+                sums.setdefault(column, []).append(c["success_rate"])
         run = read(f"{b}/run.json")
         row.append(json.loads(run)["commit"] if run else "running")
         print("| " + " | ".join(row) + " |")
-    pad = ["–"] * (rounds - 1)
-    print("| paper (average of 10 levels) | – | 90.7% (BC d=0) | " + " | ".join(pad + ["90.7%", "55.2% (BC)", "80.0% (RTC)", "–", ""]) + " |")
+    if sums:
+        n = len(sums.get("rtc-prefix d=4", []))
+        avg = ["average (the levels with every cell)" if n else "average", "–"] + ["–"] * rounds
+        for column in ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
+            v = sums.get(column, [])
+            avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
+        print("| " + " | ".join(avg + [""]) + " |")
+    paper = ["paper (average of 10 levels)", "–"] + ["–"] * rounds + \
+        ["90.7% (BC d=0)", "55.2% (BC d=4)", "80.0% (RTC d=4)", "–", ""]
+    print("| " + " | ".join(paper) + " |")
 
 
 {"F9-PROBE": probe, "F9-BASE": base}[section]()

@@ -6,10 +6,11 @@
 #   scripts/results-f9.sh probe [LEVELS...]  how imitable the planner is (examples/labeller_probe,
 #                                          F9_PROBE_EPISODES episodes a level, default 10)
 #   scripts/results-f9.sh base [LEVELS...]   per level: planner demos -> BC -> F9_ROUNDS DAgger
-#                                          rounds (default 2: `rtexpo demos --relabel`, then BC
-#                                          from the previous policy on all data), each policy
-#                                          evaluated at d = 0 (50 episodes); the last one at
-#                                          d = 0 and at d = 4 in every mode (100 episodes a cell)
+#                                          rounds (default 0; each `rtexpo demos --relabel`, then
+#                                          BC from the previous policy on all data), each round's
+#                                          input policy evaluated at d = 0 (50 episodes); the last
+#                                          one at d = 0 and at d = 4 in every mode (100 episodes a
+#                                          cell)
 #   scripts/results-f9.sh render           the tables from runs/f9/
 # F9_PROPOSE=1 shows the planner the policy's chunk when relabelling (`--propose`).
 # F9_STEPS overrides the config's pretraining steps (each round trains that many).
@@ -36,7 +37,7 @@ commit=$F9_COMMIT
 cmd=${1:-render}
 shift || true
 levels=${*:-$LEVELS_ALL}
-rounds=${F9_ROUNDS:-2}
+rounds=${F9_ROUNDS:-0}
 steps=${F9_STEPS:+--steps $F9_STEPS}
 propose=${F9_PROPOSE:+--propose}
 mkdir -p runs/f9/probe runs/f9/base
@@ -80,7 +81,8 @@ case "$cmd" in
       [ -f "$dir"/bc0.ckpt ] ||
         $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc0.ckpt $steps --resume \
           > "$dir"/bc0.log 2>&1
-      evaluate bc0 "$dir"/bc0.ckpt 0 naive 50
+      # Each round's policy at d = 0 (the last one's is the final table's).
+      [ "$rounds" -gt 0 ] && evaluate bc0 "$dir"/bc0.ckpt 0 naive 50
       relabelled=()
       for r in $(seq 1 "$rounds"); do
         prev=$dir/bc$((r - 1)).ckpt
@@ -91,7 +93,7 @@ case "$cmd" in
         [ -f "$dir"/bc$r.ckpt ] ||
           $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap "${relabelled[@]}" --init "$prev" \
             --out "$dir"/bc$r.ckpt $steps --resume > "$dir"/bc$r.log 2>&1
-        evaluate bc$r "$dir"/bc$r.ckpt 0 naive 50
+        [ "$r" -lt "$rounds" ] && evaluate bc$r "$dir"/bc$r.ckpt 0 naive 50
       done
       evaluate final-d0 "$dir"/bc"$rounds".ckpt 0 naive 100
       evaluate final-d4 "$dir"/bc"$rounds".ckpt 4 naive,rtc-guided,rtc-prefix 100

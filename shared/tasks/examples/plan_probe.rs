@@ -19,7 +19,7 @@ fn main() {
             knots: a[4].parse().unwrap(),
             candidates: a[5].parse().unwrap(),
             rollouts: a.get(6).map_or(1, |r| r.parse().unwrap()),
-            margin: 0.0,
+            ..params
         };
     }
     if let Ok(m) = std::env::var("MARGIN") {
