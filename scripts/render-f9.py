@@ -52,7 +52,12 @@ def probe():
         print(f"| {l} | {k}/{n} | {states} | {w1} | {w8} | {c1} | {c8} | {c} |")
 
 
-def base():
+def base(kind="base"):
+    if kind == "dagger":
+        print("The same levels with DAgger rounds (`F9_ROUNDS=2 scripts/results-f9.sh dagger "
+              "LEVEL`): the first policy and the demos are the table above's; each round's policy "
+              "at d = 0 (50 episodes), the last one's in the final columns.\n")
+        return table(kind)
     print("Kinetix base policies from the planner's demonstrations and DAgger rounds "
           "(`scripts/results-f9.sh base LEVEL`): 100 planner episodes (seeds 0..99; the expert "
           "column is their success), BC on them (not delay-conditioned, flow times tau ~ U(0, 1), "
@@ -62,9 +67,13 @@ def base():
           "on all data. Rounds: d = 0, 50 episodes each (seeds 1000000..). Final: the last round's "
           "policy, 100 episodes a cell, d = 4 with C = 4. Success with Wilson 95% intervals in the "
           "JSON files under runs/f9/base/.\n")
+    table(kind)
+
+
+def table(kind):
     rounds = 0
     for l in levels:
-        run = read(f"{d}/base/{l}/run.json")
+        run = read(f"{d}/{kind}/{l}/run.json")
         rounds = max(rounds, json.loads(run)["rounds"] if run else 0)
     head = ["level", "expert d=0"] + [f"BC round {r} d=0" for r in range(rounds)] + \
         ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4", "commit"]
@@ -72,7 +81,7 @@ def base():
     print("|" + "---|" * len(head))
     sums = {}  # column -> success rates of the levels that have it
     for l in levels:
-        b = f"{d}/base/{l}"
+        b = f"{d}/{kind}/{l}"
         if not os.path.isdir(b):
             continue
         row = [l]
@@ -104,4 +113,4 @@ def base():
     print("| " + " | ".join(paper) + " |")
 
 
-{"F9-PROBE": probe, "F9-BASE": base}[section]()
+{"F9-PROBE": probe, "F9-BASE": base, "F9-DAGGER": lambda: base("dagger")}[section]()

@@ -11,6 +11,9 @@
 #                                          input policy evaluated at d = 0 (50 episodes); the last
 #                                          one at d = 0 and at d = 4 in every mode (100 episodes a
 #                                          cell)
+#   scripts/results-f9.sh dagger [LEVELS...] the same with F9_ROUNDS (default 2) DAgger rounds, in
+#                                          runs/f9/dagger/ (its demos and first policy those of
+#                                          runs/f9/base/ when they exist)
 #   scripts/results-f9.sh render           the tables from runs/f9/
 # F9_PROPOSE=1 shows the planner the policy's chunk when relabelling (`--propose`).
 # F9_STEPS overrides the config's pretraining steps (each round trains that many).
@@ -37,13 +40,16 @@ commit=$F9_COMMIT
 cmd=${1:-render}
 shift || true
 levels=${*:-$LEVELS_ALL}
-rounds=${F9_ROUNDS:-0}
+case "$cmd" in
+  dagger) rounds=${F9_ROUNDS:-2}; kind=dagger ;;
+  *) rounds=${F9_ROUNDS:-0}; kind=base ;;
+esac
 steps=${F9_STEPS:+--steps $F9_STEPS}
 propose=${F9_PROPOSE:+--propose}
-mkdir -p runs/f9/probe runs/f9/base
+mkdir -p runs/f9/probe runs/f9/base runs/f9/dagger
 
 render() {
-  for section in F9-PROBE F9-BASE; do
+  for section in F9-PROBE F9-BASE F9-DAGGER; do
     out=$(mktemp)
     python3 scripts/render-f9.py runs/f9 "$section" > "$out"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
@@ -71,10 +77,15 @@ case "$cmd" in
     done
     render
     ;;
-  base)
+  base | dagger)
     for l in $levels; do
-      dir=runs/f9/base/$l
+      dir=runs/f9/$kind/$l
       mkdir -p "$dir"
+      if [ "$kind" = dagger ]; then
+        for f in demos.mcap demos.log bc0.ckpt; do
+          [ -f runs/f9/base/"$l"/$f ] && [ ! -f "$dir"/$f ] && cp runs/f9/base/"$l"/$f "$dir"/$f
+        done
+      fi
       task=(--task kinetix/"$l")
       [ -f "$dir"/demos.mcap ] ||
         $BIN demos "${task[@]}" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1

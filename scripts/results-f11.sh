@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# Regenerates the F11-TASKS section of docs/RESULTS.md: the simulated robot tasks' scripted
+# demonstrators at d = 0 and at the task's delay, and their pretrained base policies under the
+# chunk-delay condition. Every stage skips what it already made.
+# Usage:
+#   scripts/results-f11.sh demonstrator [TASKS...]  rtexpo rollout --policy demo, 100 episodes,
+#                                                 obs delay 0 and the config's d
+#   scripts/results-f11.sh base [TASKS...]          demos + pretraining (make demos pretrain),
+#                                                 then rtexpo eval at d = 0 and the config's d,
+#                                                 naive, rtc-guided, rtc-prefix, 100 episodes
+#   scripts/results-f11.sh render
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RESULTS=docs/RESULTS.md
+TASKS_ALL="ball_balance soccer_kick object_passing dynamic_picking"
+commit=$(git rev-parse --short HEAD)
+dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
+commit=$commit$dirty
+BIN=runs/f11/bin-$commit/rtexpo
+if [ ! -x "$BIN" ]; then
+  flock /work/cpu.lock make build >/dev/null 2>&1 || make build >/dev/null
+  mkdir -p "$(dirname "$BIN")"
+  cp target/release/rtexpo "$BIN.tmp" && mv "$BIN.tmp" "$BIN"
+fi
+cmd=${1:-render}
+shift || true
+tasks=${*:-$TASKS_ALL}
+mkdir -p runs/f11/demonstrator runs/f11/base
+
+# The task's deployment delay d from its embedded config.
+delay_of() { sed -n 's/^delay *= *\([0-9]*\).*/\1/p' deploy/config/"$1".toml | head -1; }
+
+render() {
+  out=$(mktemp)
+  python3 scripts/render-f11.py runs/f11 > "$out"
+  python3 scripts/replace-section.py "$RESULTS" F11-TASKS "$out"
+}
+
+case "$cmd" in
+  demonstrator)
+    for t in $tasks; do
+      [ -f deploy/config/"$t".toml ] || { echo "no task $t yet" >&2; continue; }
+      out=runs/f11/demonstrator/$t.jsonl
+      [ -s "$out" ] && continue
+      for d in 0 "$(delay_of "$t")"; do
+        $BIN rollout --task "$t" --policy demo --obs-delay "$d" --episodes 100 --seed 0 --json 2>/dev/null
+      done > "$out.tmp"
+      mv "$out.tmp" "$out"
+      echo "$commit" > runs/f11/demonstrator/"$t".commit
+      cat "$out"
+    done
+    render
+    ;;
+  base)
+    for t in $tasks; do
+      [ -f deploy/config/"$t".toml ] || { echo "no task $t yet" >&2; continue; }
+      dir=runs/f11/base/$t
+      mkdir -p "$dir"
+      [ -f "$dir"/demos.mcap ] || $BIN demos --task "$t" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
+      [ -f "$dir"/pretrained.ckpt ] ||
+        $BIN pretrain --task "$t" --demos "$dir"/demos.mcap --out "$dir"/pretrained.ckpt --resume \
+          > "$dir"/pretrain.log 2>&1
+      out=$dir/eval.jsonl
+      if [ ! -s "$out" ]; then
+        $BIN eval --task "$t" --checkpoint "$dir"/pretrained.ckpt --delay 0,config \
+          --mode naive,rtc-guided,rtc-prefix --episodes 100 --json 2>/dev/null > "$out.tmp"
+        mv "$out.tmp" "$out"
+        echo "$commit" > "$dir"/commit
+      fi
+      cat "$out"
+    done
+    render
+    ;;
+  render) render ;;
+  *) echo "unknown subcommand '$cmd'" >&2; exit 2 ;;
+esac
