@@ -24,6 +24,7 @@ def pct(c):
     return f"{100 * c['success_rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}]"
 
 
+print("### Scripted demonstrators at zero delay and at the task's delay\n")
 print("The simulated robot tasks (`scripts/results-f11.sh demonstrator`: `rtexpo rollout --task T "
       "--policy demo --obs-delay D --episodes 100 --seed 0 --json`; seeds 0..99). The scripted "
       "demonstrator acting on the latest observation, and on observations as old as the task's "
@@ -53,7 +54,8 @@ for t in tasks:
     row += [str(delay), commit(f"{d}/base/{t}/commit")]
     rows.append(row)
 if rows:
-    print("\nPretrained base policies (`scripts/results-f11.sh base`: `rtexpo demos`, `rtexpo "
+    print("\n### Pretrained base policies under the chunk-delay condition\n")
+    print("Pretrained base policies (`scripts/results-f11.sh base`: `rtexpo demos`, `rtexpo "
           "pretrain` with each task's config, then `rtexpo eval --delay 0,config --mode "
           "naive,rtc-guided,rtc-prefix --episodes 100`; seeds 1000000..1000099; C from the "
           "config).\n")

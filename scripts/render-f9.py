@@ -30,6 +30,7 @@ def pct(k, n):
 
 
 def probe():
+    print("### How much of the planner's action is chance\n")
     print("How much the planner's action depends on chance rather than on the state "
           "(`scripts/results-f9.sh probe`: `cargo run --release -p rtexpo-tasks --example "
           "labeller_probe -- LEVEL 10`). At every replan of 10 planner episodes (seeds 0..9), two "
@@ -54,10 +55,12 @@ def probe():
 
 def base(kind="base"):
     if kind == "dagger":
+        print("### With DAgger rounds\n")
         print("The same levels with DAgger rounds (`F9_ROUNDS=2 scripts/results-f9.sh dagger "
               "LEVEL`): the first policy and the demos are the table above's; each round's policy "
               "at d = 0 (50 episodes), the last one's in the final columns.\n")
         return table(kind)
+    print("### Base policies on the 10 levels\n")
     print("Kinetix base policies from the planner's demonstrations and DAgger rounds "
           "(`scripts/results-f9.sh base LEVEL`): 100 planner episodes (seeds 0..99; the expert "
           "column is their success), BC on them (not delay-conditioned, flow times tau ~ U(0, 1), "
