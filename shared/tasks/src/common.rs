@@ -1,5 +1,5 @@
 //! Small helpers shared by the rapier3d tasks (`ball_balance`, `soccer_kick`,
-//! `object_passing`): sanitizing actions, the workspace limits of their velocity-controlled end
+//! `object_passing`, `dynamic_picking`): sanitizing actions, the workspace limits of their velocity-controlled end
 //! effectors, the uniform draws of their initial states, and whether two colliders touch.
 
 use rand::Rng;

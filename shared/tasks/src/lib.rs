@@ -28,7 +28,9 @@ macro_rules! clone_physics_world {
 
 pub mod ball_balance;
 mod common;
+pub mod dynamic_picking;
 pub mod evaluation;
+mod gripper;
 pub mod kinetix;
 pub mod object_passing;
 pub mod scene;
@@ -176,6 +178,18 @@ pub const FAMILIES: &[TaskFamily] = &[
         config: include_str!("../../../deploy/config/object_passing.toml"),
     },
     TaskFamily {
+        name: dynamic_picking::NAME,
+        contains: |t| t == dynamic_picking::NAME,
+        names: || vec![dynamic_picking::NAME.to_string()],
+        make_task: |_| Ok(Box::new(dynamic_picking::DynamicPicking::new())),
+        make_demonstrator: |_| {
+            Ok(Box::new(
+                dynamic_picking::DynamicPickingDemonstrator::default(),
+            ))
+        },
+        config: include_str!("../../../deploy/config/dynamic_picking.toml"),
+    },
+    TaskFamily {
         name: "kinetix",
         contains: |t| t.starts_with(kinetix::PREFIX),
         names: kinetix::task_names,
@@ -194,7 +208,8 @@ fn kinetix_level(task: &str) -> &str {
     task.strip_prefix(kinetix::PREFIX).unwrap_or(task)
 }
 
-/// Names accepted by `--task`: `ball_balance`, `soccer_kick`, `object_passing` and
+/// Names accepted by `--task`: `ball_balance`, `soccer_kick`, `object_passing`,
+/// `dynamic_picking` and
 /// `kinetix/<level>` for the 10 Kinetix levels.
 pub fn task_names() -> Vec<String> {
     FAMILIES.iter().flat_map(|f| (f.names)()).collect()

@@ -136,6 +136,7 @@ pub use task::Grip;
 use rapier3d::prelude::{ColliderHandle, ImpulseJointHandle, PhysicsWorld, RigidBodyHandle};
 
 use crate::TaskSpec;
+use crate::gripper::GripperBodies;
 
 /// Name of the task on the command line.
 pub const NAME: &str = "object_passing";
@@ -330,10 +331,8 @@ pub struct ObjectPassing {
     spec: TaskSpec,
     config: ObjectPassingConfig,
     world: PhysicsWorld,
-    palm: RigidBodyHandle,
-    /// The fingers on the +y and -y side.
-    fingers: [RigidBodyHandle; 2],
-    finger_colliders: [ColliderHandle; 2],
+    /// Palm and fingers.
+    gripper: GripperBodies,
     object: RigidBodyHandle,
     object_collider: ColliderHandle,
     holder: RigidBodyHandle,
@@ -370,9 +369,7 @@ impl Clone for ObjectPassing {
             spec: self.spec.clone(),
             config: self.config.clone(),
             world,
-            palm: self.palm,
-            fingers: self.fingers,
-            finger_colliders: self.finger_colliders,
+            gripper: self.gripper,
             object: self.object,
             object_collider: self.object_collider,
             holder: self.holder,

@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
-use super::world::{HOLD_APERTURE, OBJECT_WIDTH};
+use super::world::{GRIPPER_SHAPE, HOLD_APERTURE, OBJECT_WIDTH};
 use super::{
     ACTION_DIM, ACTION_MASK, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, DETECT_DISTANCE,
     FINGER_HALF_EXTENTS, GRIPPER_HOME, HAND_HALF_EXTENTS, HISTORY_LEN, HISTORY_STRIDE, HOLD_STEPS,
@@ -14,6 +14,7 @@ use super::{
     WORKSPACE_HALF,
 };
 use crate::common::{end_effector_spec, limit_velocity, sanitize, uniform};
+use crate::gripper::GripperBodies;
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -49,9 +50,12 @@ impl ObjectPassing {
             spec,
             config,
             world: PhysicsWorld::new(),
-            palm: RigidBodyHandle::invalid(),
-            fingers: [RigidBodyHandle::invalid(); 2],
-            finger_colliders: [ColliderHandle::invalid(); 2],
+            gripper: GripperBodies {
+                shape: GRIPPER_SHAPE,
+                palm: RigidBodyHandle::invalid(),
+                fingers: [RigidBodyHandle::invalid(); 2],
+                finger_colliders: [ColliderHandle::invalid(); 2],
+            },
             object: RigidBodyHandle::invalid(),
             object_collider: ColliderHandle::invalid(),
             holder: RigidBodyHandle::invalid(),
@@ -229,16 +233,21 @@ impl Task for ObjectPassing {
                 OBJECT_HALF_EXTENTS,
                 [0.95, 0.6, 0.1, 1.0],
             ),
-            cube("palm", self.body_pose(self.palm), PALM_HALF_EXTENTS, grey),
+            cube(
+                "palm",
+                self.body_pose(self.gripper.palm),
+                PALM_HALF_EXTENTS,
+                grey,
+            ),
             cube(
                 "finger_left",
-                self.body_pose(self.fingers[0]),
+                self.body_pose(self.gripper.fingers[0]),
                 FINGER_HALF_EXTENTS,
                 grey,
             ),
             cube(
                 "finger_right",
-                self.body_pose(self.fingers[1]),
+                self.body_pose(self.gripper.fingers[1]),
                 FINGER_HALF_EXTENTS,
                 grey,
             ),

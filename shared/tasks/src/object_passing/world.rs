@@ -3,10 +3,8 @@
 //! through the physics substeps of one control step.
 
 use rapier3d::math::Vector;
-use rapier3d::parry::query;
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, FixedJointBuilder, InteractionGroups, PhysicsWorld,
-    RigidBodyBuilder, RigidBodyHandle,
+    ColliderBuilder, FixedJointBuilder, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
 
 use super::{
@@ -14,7 +12,7 @@ use super::{
     HISTORY_LEN, HolderMotion, OBJECT_HALF_EXTENTS, OBJECT_MASS, ObjectPassing, PALM_HALF_EXTENTS,
     PHYSICS_DT, RELEASE_MARGIN, SUBSTEPS,
 };
-use crate::common::TOUCH_DISTANCE;
+use crate::gripper::{FingerRule, GripperShape, finger_step, move_to};
 
 /// From the block's centre to the holder's hand centre [m]: the hand sits on the block.
 const HAND_OFFSET: f32 = OBJECT_HALF_EXTENTS[2] + HAND_HALF_EXTENTS[2];
@@ -25,14 +23,20 @@ pub(super) const OBJECT_WIDTH: f32 = 2.0 * OBJECT_HALF_EXTENTS[1];
 /// The aperture of a gripper holding the block [m].
 pub(super) const HOLD_APERTURE: f32 = OBJECT_WIDTH + 2.0 * GRIP_CLEARANCE;
 
-/// Centre of the finger on `side` (+1: +y, -1: -y) for the palm at `palm` with `aperture`.
-fn finger_centre(palm: [f32; 3], aperture: f32, side: f32) -> Vector {
-    Vector::new(
-        palm[0] + GRASP_REACH,
-        palm[1] + side * (0.5 * aperture + FINGER_HALF_EXTENTS[1]),
-        palm[2],
-    )
-}
+/// The gripper: fingers along +x in front of the palm.
+pub(super) const GRIPPER_SHAPE: GripperShape = GripperShape {
+    palm_half: PALM_HALF_EXTENTS,
+    finger_half: FINGER_HALF_EXTENTS,
+    reach: [GRASP_REACH, 0.0, 0.0],
+};
+
+/// How the fingers move and hold the block.
+const FINGER_RULE: FingerRule = FingerRule {
+    speed: FINGER_SPEED,
+    object_width: OBJECT_WIDTH,
+    clearance: GRIP_CLEARANCE,
+    release_margin: RELEASE_MARGIN,
+};
 
 impl ObjectPassing {
     /// Builds a fresh world: the palm at rest at `palm` [m] with the fingers open, the holder
@@ -70,36 +74,13 @@ impl ObjectPassing {
             FixedJointBuilder::new().local_anchor1(Vector::new(0.0, 0.0, -HAND_OFFSET)),
         );
 
-        // Our gripper: palm and two fingers, kinematic, moved to their commanded poses. Their
-        // contacts with the block are detected but exert no force (no solver groups): the
-        // grasp is the rule of `step_physics`.
-        let kinematic = |world: &mut PhysicsWorld, at: Vector, half: [f32; 3]| {
-            let body = world.insert_body(
-                RigidBodyBuilder::kinematic_position_based()
-                    .translation(at)
-                    .build(),
-            );
-            let collider = world.insert_collider(
-                ColliderBuilder::cuboid(half[0], half[1], half[2])
-                    .solver_groups(InteractionGroups::none()),
-                Some(body),
-            );
-            (body, collider)
-        };
-        let (palm_body, _) = kinematic(&mut world, Vector::from(palm), PALM_HALF_EXTENTS);
+        // Our gripper: palm and two fingers, kinematic; their contacts with the block exert
+        // no force: the grasp is the rule of `step_physics`.
         let aperture = super::MAX_APERTURE;
-        let fingers = [1.0, -1.0].map(|side| {
-            kinematic(
-                &mut world,
-                finger_centre(palm, aperture, side),
-                FINGER_HALF_EXTENTS,
-            )
-        });
+        let gripper = GRIPPER_SHAPE.build(&mut world, palm, aperture);
 
         self.world = world;
-        self.palm = palm_body;
-        self.fingers = fingers.map(|(b, _)| b);
-        self.finger_colliders = fingers.map(|(_, c)| c);
+        self.gripper = gripper;
         self.object = object;
         self.object_collider = object_collider;
         self.holder = holder;
@@ -132,33 +113,24 @@ impl ObjectPassing {
             for (p, v) in self.palm_pos.iter_mut().zip(v) {
                 *p += v * PHYSICS_DT;
             }
-            let before = self.aperture;
-            if self.grasp_joint.is_some() {
-                if aperture_target > OBJECT_WIDTH + RELEASE_MARGIN {
-                    // The gripper opens: it lets the block go.
-                    if let Some(j) = self.grasp_joint.take() {
-                        self.world.remove_impulse_joint(j);
-                    }
-                    self.dropped = true;
-                } else {
-                    self.aperture = HOLD_APERTURE;
+            let fingers = finger_step(
+                &FINGER_RULE,
+                self.aperture,
+                aperture_target,
+                self.grasp_joint.is_some(),
+                PHYSICS_DT,
+            );
+            if fingers.release {
+                // The gripper opens: it lets the block go.
+                if let Some(j) = self.grasp_joint.take() {
+                    self.world.remove_impulse_joint(j);
                 }
+                self.dropped = true;
             }
-            if self.grasp_joint.is_none() {
-                let step = FINGER_SPEED * PHYSICS_DT;
-                self.aperture += (aperture_target - self.aperture).clamp(-step, step);
-            }
-            let closing = self.aperture < before;
+            self.aperture = fingers.aperture;
 
             let palm = self.palm_pos;
-            move_to(&mut self.world, self.palm, Vector::from(palm));
-            for (body, side) in self.fingers.into_iter().zip([1.0, -1.0]) {
-                move_to(
-                    &mut self.world,
-                    body,
-                    finger_centre(palm, self.aperture, side),
-                );
-            }
+            self.gripper.place(&mut self.world, palm, self.aperture);
             self.physics_steps += 1;
             let (p, _) = self.holder_state();
             move_to(
@@ -170,14 +142,15 @@ impl ObjectPassing {
 
             // The grasp rule: a closing finger touches the block and the block's centre is
             // between the fingers (they will squeeze it).
-            let between = (self.object_position()[1] - palm[1]).abs() < 0.5 * self.aperture;
-            if closing
-                && between
-                && self.holder_joint.is_some()
-                && self
-                    .finger_colliders
-                    .iter()
-                    .any(|&f| touching_now(&self.world, f, self.object_collider))
+            if self.holder_joint.is_some()
+                && self.gripper.grasps(
+                    &self.world,
+                    palm,
+                    self.aperture,
+                    fingers.closing,
+                    self.object_position(),
+                    self.object_collider,
+                )
             {
                 self.grasp();
             }
@@ -187,16 +160,11 @@ impl ObjectPassing {
     /// The grasp rule: the block is attached to the palm centred between the fingers and
     /// aligned with the gripper, the fingers stop on it, and the holder lets go.
     fn grasp(&mut self) {
-        let g = self.grasp_point();
         let o = self.object_position();
-        let anchor = Vector::new(GRASP_REACH + (o[0] - g[0]), 0.0, o[2] - g[2]);
-        let joint = FixedJointBuilder::new()
-            .local_anchor1(anchor)
-            .contacts_enabled(false);
-        self.grasp_joint = Some(
-            self.world
-                .insert_impulse_joint(self.palm, self.object, joint),
-        );
+        let joint = self
+            .gripper
+            .attach(&mut self.world, self.palm_pos, self.object, o);
+        self.grasp_joint = Some(joint);
         if let Some(j) = self.holder_joint.take() {
             self.world.remove_impulse_joint(j);
         }
@@ -223,8 +191,7 @@ impl ObjectPassing {
 
     /// The grasp point between the fingers (world) [m].
     pub fn grasp_point(&self) -> [f32; 3] {
-        let p = self.palm_pos;
-        [p[0] + GRASP_REACH, p[1], p[2]]
+        GRIPPER_SHAPE.grasp_point(self.palm_pos)
     }
 
     pub(super) fn body_pose(&self, h: RigidBodyHandle) -> ([f32; 3], [f32; 4]) {
@@ -232,18 +199,4 @@ impl ObjectPassing {
         let (p, q) = (b.translation(), b.rotation());
         ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
     }
-}
-
-/// Whether two colliders touch or overlap where they are now (closer than
-/// [`TOUCH_DISTANCE`]); unlike the narrow phase's contacts, which are those at the start of the
-/// physics step, this sees a finger that moved into the block within the step.
-fn touching_now(world: &PhysicsWorld, a: ColliderHandle, b: ColliderHandle) -> bool {
-    let (a, b) = (&world.colliders[a], &world.colliders[b]);
-    query::distance(a.position(), a.shape(), b.position(), b.shape())
-        .is_ok_and(|d| d.distance <= TOUCH_DISTANCE)
-}
-
-/// Drives a kinematic position-based body onto `target` at the end of the physics step.
-fn move_to(world: &mut PhysicsWorld, body: RigidBodyHandle, target: Vector) {
-    world.bodies[body].set_next_kinematic_translation(target);
 }
