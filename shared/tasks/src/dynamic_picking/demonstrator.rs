@@ -56,8 +56,9 @@ enum Phase {
 /// [`PickGains::lift_speed`] once the observation says it holds the block.
 ///
 /// Why delay hurts it: an observation d steps old says where the block was d steps ago; the
-/// block has since moved on along its circle by up to 3.4 cm at d = 3, and the script closes
-/// where it was.
+/// block has since moved on along its circle by up to 4.2 cm at d = 3, and the script closes
+/// where it was, or keeps chasing it. Measured (seeds 0..100): 100 % at delay 0, 38 % at
+/// delay 3 (62 % time out).
 #[derive(Debug, Clone)]
 pub struct DynamicPickingDemonstrator {
     /// Gains and settings (`Default` is the tuned set).
