@@ -225,3 +225,49 @@ fn planner_lands_the_lunar_lander() {
     }
     assert!(successes >= 2, "{successes}/3");
 }
+
+#[test]
+fn planner_keeps_a_proposal_within_its_margin_and_replaces_a_bad_one() {
+    use super::planner::PlannerParams;
+    let mut task = KinetixTask::new("hard_lunar_lander").unwrap();
+    let level = task.world().level.clone();
+    let obs = task.reset(0);
+    // A chunk of 8 steps that alternates between two actions, knot by knot (knot 4).
+    let mut chunk = Vec::new();
+    for t in 0..8 {
+        let a: [f32; 6] = if t < 4 {
+            [0.5, -0.5, 0.25, 0.0, 0.5, 0.5]
+        } else {
+            [-0.5, 0.5, 0.0, 0.25, 0.0, 1.0]
+        };
+        chunk.extend(a);
+    }
+    let mask = super::action_mask(&level);
+    let masked = |a: &[f32]| {
+        a.iter()
+            .zip(&mask)
+            .map(|(x, m)| x * m)
+            .collect::<Vec<f32>>()
+    };
+    // With a margin no plan can beat, the label is the proposal (masked to the level's
+    // bindings), knot by knot.
+    let params = PlannerParams {
+        proposal_margin: 1e9,
+        ..PlannerParams::for_level("hard_lunar_lander")
+    };
+    let mut planner = Planner::with_params(level.clone(), params);
+    planner.reset();
+    planner.propose(&chunk);
+    assert_eq!(planner.act(&obs), masked(&chunk[..6]));
+    let plan = planner.plan_actions();
+    assert_eq!(plan[4].to_vec(), masked(&chunk[24..30]));
+    // With a margin every plan beats, the proposal is not kept.
+    let params = PlannerParams {
+        proposal_margin: -1e9,
+        ..params
+    };
+    let mut planner = Planner::with_params(level, params);
+    planner.reset();
+    planner.propose(&chunk);
+    assert_ne!(planner.act(&obs), masked(&chunk[..6]));
+}
