@@ -61,7 +61,11 @@ struct MixedActor<'p> {
 
 impl MixedActor<'_> {
     /// The label and the executed action at `obs`.
-    fn step(&mut self, obs: &Observation, demo: &mut dyn Demonstrator) -> Result<(Vec<f32>, Vec<f32>)> {
+    fn step(
+        &mut self,
+        obs: &Observation,
+        demo: &mut dyn Demonstrator,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
         let boundary = self.step.is_multiple_of(self.exec);
         if boundary {
             self.expert = self.rng.random_bool(self.expert_share);
@@ -100,7 +104,14 @@ fn record_episode(
     demo.reset();
     let Some(actor) = actor else {
         let mut act = |obs: &Observation| demo.act(obs);
-        return Ok(run_stepwise(task, &mut act, 0, episode.seed, noise, Some(episode)));
+        return Ok(run_stepwise(
+            task,
+            &mut act,
+            0,
+            episode.seed,
+            noise,
+            Some(episode),
+        ));
     };
     actor.step = 0;
     let mut failed = None;

@@ -210,7 +210,10 @@ fn dagger_round_relabels_and_pretraining_resumes_exactly() {
         "--config",
         cfg,
     ]));
-    assert!(out.contains("2 episodes") && out.contains("relabelled"), "{out}");
+    assert!(
+        out.contains("2 episodes") && out.contains("relabelled"),
+        "{out}"
+    );
     let (_, episodes) = rtexpo_rollout::episodes::read_episodes(relabelled.as_ref()).unwrap();
     let steps: usize = episodes.iter().map(|e| e.len()).sum();
     let differ = episodes
@@ -260,8 +263,10 @@ fn dagger_round_relabels_and_pretraining_resumes_exactly() {
 
     // A state saved for other data is refused in one line.
     let err = one_line_error(rtexpo(&[
-        "pretrain", "--task", task, "--demos", &demos, "--out", &split, "--config", cfg,
-        "--resume",
+        "pretrain", "--task", task, "--demos", &demos, "--out", &split, "--config", cfg, "--resume",
     ]));
-    assert!(err.contains("split.ckpt.state") && err.contains("other data"), "{err}");
+    assert!(
+        err.contains("split.ckpt.state") && err.contains("other data"),
+        "{err}"
+    );
 }
