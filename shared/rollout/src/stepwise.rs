@@ -52,13 +52,16 @@ pub fn run_stepwise(
     run_steps(task, &mut choose, obs_delay, seed, noise, record)
 }
 
+/// What a step's chooser returns: the action recorded as intended, and the one executed.
+pub type Labelled = (Vec<f32>, Vec<f32>);
+
 /// DAgger's data collection (Ross et al. 2011): `choose` gives, for every observation, the
 /// imitation target recorded as `Episode::intended` (an expert's action at the state the actor
 /// is in) and the action that is executed (the actor's); execution noise, if given, is added to
 /// the second.
 pub fn run_relabelled(
     task: &mut dyn Task,
-    choose: &mut dyn FnMut(&Observation) -> (Vec<f32>, Vec<f32>),
+    choose: &mut dyn FnMut(&Observation) -> Labelled,
     seed: u64,
     noise: Option<&mut ActionNoise>,
     record: Option<&mut Episode>,
@@ -70,7 +73,7 @@ pub fn run_relabelled(
 /// `obs_delay` steps old; execution noise, if given, is added to the second.
 fn run_steps(
     task: &mut dyn Task,
-    choose: &mut dyn FnMut(&Observation) -> (Vec<f32>, Vec<f32>),
+    choose: &mut dyn FnMut(&Observation) -> Labelled,
     obs_delay: usize,
     seed: u64,
     mut noise: Option<&mut ActionNoise>,
