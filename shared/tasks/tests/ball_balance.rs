@@ -1,12 +1,16 @@
 //! Tests of the simulated Ball Balancing task and its scripted demonstrator.
 
+mod common;
+
+use common::Script;
+
 use rtexpo_tasks::ball_balance::{
     self, ACTION_DIM, ACTION_MASK, BallBalance, BallBalanceConfig, BallBalanceDemonstrator,
     BallRegion, CENTER_TOLERANCE, CRITIC_OBS_DIM, DemoGains, PLATE_HOME, PLATE_RADIUS,
     POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS, TILT_LIMIT, classify_ball, critic_idx,
     policy_idx, run_demonstrator, run_demonstrator_with,
 };
-use rtexpo_tasks::{Demonstrator, Observation, Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Demonstrator, Observation, Task, make_demonstrator, make_task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension.
 fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
@@ -22,28 +26,11 @@ fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
     ]
 }
 
-/// Runs `steps` scripted actions (stopping early at the end of the episode).
-fn rollout(task: &mut BallBalance, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
-    task.reset(seed);
-    let mut out = Vec::new();
-    for t in 0..steps {
-        let mut a = scripted_action(t);
-        if let Some(v) = masked {
-            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
-                if m == 0.0 {
-                    *x = v;
-                }
-            }
-        }
-        let s = task.step(&a);
-        let done = s.done();
-        out.push(s);
-        if done {
-            break;
-        }
-    }
-    out
-}
+/// The scripted actions under the task's action mask.
+const SCRIPT: Script = Script {
+    action: scripted_action,
+    mask: ACTION_MASK,
+};
 
 #[test]
 fn sizes_match_the_spec() {
@@ -133,38 +120,21 @@ fn camera_history_has_stride_two_and_shows_the_initial_motion() {
 
 #[test]
 fn same_seed_same_trajectory_different_seed_differs() {
-    let mut a = BallBalance::new();
     let mut b = BallBalance::new();
-    let ra = rollout(&mut a, 42, 60, None);
-    // `b` first plays a different episode: reset must fully rebuild the world.
-    rollout(&mut b, 7, 30, None);
-    let rb = rollout(&mut b, 42, 60, None);
-    assert_eq!(ra, rb);
-    assert!(ra.len() > 5);
-
-    let oa = a.reset(1);
-    let ob = b.reset(2);
-    assert_ne!(oa, ob);
-    let rc = rollout(&mut b, 43, 60, None);
-    assert_ne!(ra, rc);
+    let ra = common::assert_seed_determines_episode(&SCRIPT, &mut BallBalance::new(), &mut b, 60);
+    assert_ne!(ra, SCRIPT.rollout(&mut b, 43, 60, None));
 }
 
 #[test]
 fn masked_dimensions_and_nan_have_no_effect() {
-    let mut a = BallBalance::new();
-    let mut b = BallBalance::new();
-    let ra = rollout(&mut a, 9, 50, None);
-    for v in [1.0, -1.0, 37.0, f32::NAN] {
-        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
-    }
     // NaN in a used dimension counts as 0; out-of-range values are clipped.
-    a.reset(4);
-    b.reset(4);
-    for _ in 0..10 {
-        let sa = a.step(&[0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 0.0]);
-        let sb = b.step(&[f32::NAN, 5.0, 0.0, f32::INFINITY, -9.0, 0.0, 0.0]);
-        assert_eq!(sa, sb);
-    }
+    common::assert_masked_and_nan_have_no_effect(
+        &SCRIPT,
+        &mut BallBalance::new(),
+        &mut BallBalance::new(),
+        [0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [f32::NAN, 5.0, 0.0, f32::INFINITY, -9.0, 0.0, 0.0],
+    );
 }
 
 #[test]
@@ -328,14 +298,8 @@ fn timeout_truncates() {
 fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
     let d0 = run_demonstrator(0, 0..100);
     let d5 = run_demonstrator(5, 0..100);
-    println!("delay 0: {d0:?}\ndelay 5: {d5:?}");
-    assert_eq!(d0.episodes, 100);
+    common::assert_delay_degrades(&d0, &d5, 5, 100, 90, 25);
     assert_eq!(d0.successes + d0.failures + d0.timeouts, 100);
-    assert!(d0.successes >= 90, "delay 0: {d0:?}");
-    assert!(
-        d5.successes + 25 <= d0.successes,
-        "delay 5: {d5:?}, delay 0: {d0:?}"
-    );
     assert!(
         d5.successes >= 10,
         "delay 5 should still succeed sometimes: {d5:?}"

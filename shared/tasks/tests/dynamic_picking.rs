@@ -1,11 +1,15 @@
 //! Tests of the simulated Dynamic Picking task and its scripted demonstrator.
 
+mod common;
+
+use common::Script;
+
 use rtexpo_tasks::dynamic_picking::{
     self, ACTION_DIM, ACTION_MASK, CRITIC_OBS_DIM, DynamicPicking, DynamicPickingDemonstrator,
     GRASP_REACH, Grip, HOLD_STEPS, LIFT_HEIGHT, MAX_APERTURE, OBJECT_HALF_EXTENTS, PLATE_RADIUS,
     POLICY_OBS_DIM, WORKSPACE_CENTRE, WORKSPACE_HALF, critic_idx, policy_idx, run_demonstrator,
 };
-use rtexpo_tasks::{Demonstrator, Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Step, Task, make_demonstrator, make_task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension.
 fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
@@ -21,29 +25,11 @@ fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
     ]
 }
 
-/// Runs `steps` scripted actions (stopping early at the end of the episode); `masked` replaces
-/// the masked dimensions.
-fn rollout(task: &mut DynamicPicking, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
-    task.reset(seed);
-    let mut out = Vec::new();
-    for t in 0..steps {
-        let mut a = scripted_action(t);
-        if let Some(v) = masked {
-            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
-                if m == 0.0 {
-                    *x = v;
-                }
-            }
-        }
-        let s = task.step(&a);
-        let done = s.done();
-        out.push(s);
-        if done {
-            break;
-        }
-    }
-    out
-}
+/// The scripted actions under the task's action mask.
+const SCRIPT: Script = Script {
+    action: scripted_action,
+    mask: ACTION_MASK,
+};
 
 /// The block at `p` (x, y) on a plate turning at `speed`, the grasp point `offset` from the
 /// block's centre.
@@ -152,39 +138,21 @@ fn the_camera_history_is_the_newest_frame_and_two_displacements() {
 #[test]
 fn same_seed_same_trajectory_different_seed_differs() {
     let mut a = DynamicPicking::new();
-    let mut b = DynamicPicking::new();
-    let ra = rollout(&mut a, 42, 80, None);
-    rollout(&mut b, 7, 30, None);
-    let rb = rollout(&mut b, 42, 80, None);
-    assert_eq!(ra, rb);
-    assert!(ra.len() > 5);
-    assert_ne!(a.reset(1), b.reset(2));
+    common::assert_seed_determines_episode(&SCRIPT, &mut a, &mut DynamicPicking::new(), 80);
     assert_eq!(run_demonstrator(0, 10..20), run_demonstrator(0, 10..20));
-    a.reset(3);
-    for t in 0..10 {
-        a.step(&scripted_action(t));
-    }
-    let mut c = a.clone();
-    for t in 10..40 {
-        assert_eq!(a.step(&scripted_action(t)), c.step(&scripted_action(t)));
-    }
+    common::assert_clone_continues(&SCRIPT, &mut a);
 }
 
 #[test]
 fn masked_dimensions_and_nan_have_no_effect() {
-    let mut a = DynamicPicking::new();
-    let mut b = DynamicPicking::new();
-    let ra = rollout(&mut a, 9, 50, None);
-    for v in [1.0, -1.0, 37.0, f32::NAN] {
-        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
-    }
-    a.reset(4);
-    b.reset(4);
-    for _ in 0..10 {
-        let sa = a.step(&[0.0, 1.0, 1.0, 0.0, 0.0, 0.0, -1.0]);
-        let sb = b.step(&[f32::NAN, 5.0, 9.0, 0.0, 0.0, 0.0, -5.0]);
-        assert_eq!(sa, sb);
-    }
+    // NaN in a used dimension counts as 0; out-of-range values are clipped.
+    common::assert_masked_and_nan_have_no_effect(
+        &SCRIPT,
+        &mut DynamicPicking::new(),
+        &mut DynamicPicking::new(),
+        [0.0, 1.0, 1.0, 0.0, 0.0, 0.0, -1.0],
+        [f32::NAN, 5.0, 9.0, 0.0, 0.0, 0.0, -5.0],
+    );
 }
 
 #[test]
@@ -340,35 +308,14 @@ fn scene_shows_every_body() {
 fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
     let d0 = run_demonstrator(0, 0..50);
     let d3 = run_demonstrator(3, 0..50);
-    println!("delay 0: {d0:?}\ndelay 3: {d3:?}");
-    assert_eq!(d0.episodes, 50);
-    assert!(d0.successes >= 45, "delay 0: {d0:?}");
-    assert!(
-        d3.successes + 10 <= d0.successes,
-        "delay 3: {d3:?}, delay 0: {d0:?}"
-    );
+    common::assert_delay_degrades(&d0, &d3, 3, 50, 45, 10);
     assert!(d0.mean_length < 100.0, "{d0:?}");
 }
 
 #[test]
 fn demonstrator_is_deterministic_and_resets() {
-    let mut task = DynamicPicking::new();
-    let mut demo = DynamicPickingDemonstrator::default();
-    let mut actions = Vec::new();
-    for _ in 0..2 {
-        let mut obs = task.reset(17);
-        demo.reset();
-        let mut run = Vec::new();
-        loop {
-            let a = demo.act(&obs);
-            let s = task.step(&a);
-            run.push(a);
-            obs = s.obs.clone();
-            if s.done() {
-                break;
-            }
-        }
-        actions.push(run);
-    }
-    assert_eq!(actions[0], actions[1]);
+    common::assert_demonstrator_deterministic(
+        &mut DynamicPicking::new(),
+        &mut DynamicPickingDemonstrator::default(),
+    );
 }

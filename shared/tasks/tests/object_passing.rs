@@ -1,12 +1,16 @@
 //! Tests of the simulated Object Passing task and its scripted demonstrator.
 
+mod common;
+
+use common::Script;
+
 use rtexpo_tasks::object_passing::{
     self, ACTION_DIM, ACTION_MASK, CRITIC_OBS_DIM, GRASP_REACH, Grip, HOLD_STEPS, HolderMotion,
     MAX_APERTURE, ObjectPassing, ObjectPassingConfig, ObjectPassingDemonstrator, POLICY_OBS_DIM,
     PassGains, WORKSPACE_CENTRE, WORKSPACE_HALF, critic_idx, policy_idx, run_demonstrator,
     run_demonstrator_with,
 };
-use rtexpo_tasks::{Demonstrator, Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Step, Task, make_demonstrator, make_task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension.
 fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
@@ -22,29 +26,11 @@ fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
     ]
 }
 
-/// Runs `steps` scripted actions (stopping early at the end of the episode); `masked` replaces
-/// the masked dimensions.
-fn rollout(task: &mut ObjectPassing, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
-    task.reset(seed);
-    let mut out = Vec::new();
-    for t in 0..steps {
-        let mut a = scripted_action(t);
-        if let Some(v) = masked {
-            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
-                if m == 0.0 {
-                    *x = v;
-                }
-            }
-        }
-        let s = task.step(&a);
-        let done = s.done();
-        out.push(s);
-        if done {
-            break;
-        }
-    }
-    out
-}
+/// The scripted actions under the task's action mask.
+const SCRIPT: Script = Script {
+    action: scripted_action,
+    mask: ACTION_MASK,
+};
 
 /// The block held still at `p`, the palm `offset` from where the grasp point is on it.
 fn still_block(task: &mut ObjectPassing, p: [f32; 3], offset: [f32; 3]) {
@@ -144,42 +130,24 @@ fn the_block_follows_the_holders_random_path() {
 fn same_seed_same_trajectory_different_seed_differs() {
     let mut a = ObjectPassing::new();
     let mut b = ObjectPassing::new();
-    let ra = rollout(&mut a, 42, 80, None);
-    // `b` first plays a different episode: reset must fully rebuild the world.
-    rollout(&mut b, 7, 30, None);
-    let rb = rollout(&mut b, 42, 80, None);
-    assert_eq!(ra, rb);
-    assert!(ra.len() > 5);
-    assert_ne!(a.reset(1), b.reset(2));
-    assert_ne!(ra, rollout(&mut b, 43, 80, None));
+    let ra = common::assert_seed_determines_episode(&SCRIPT, &mut a, &mut b, 80);
+    assert_ne!(ra, SCRIPT.rollout(&mut b, 43, 80, None));
 
     // The demonstrator's episodes too, and a clone continues the same episode.
     assert_eq!(run_demonstrator(0, 10..20), run_demonstrator(0, 10..20));
-    a.reset(3);
-    for t in 0..10 {
-        a.step(&scripted_action(t));
-    }
-    let mut c = a.clone();
-    for t in 10..40 {
-        assert_eq!(a.step(&scripted_action(t)), c.step(&scripted_action(t)));
-    }
+    common::assert_clone_continues(&SCRIPT, &mut a);
 }
 
 #[test]
 fn masked_dimensions_and_nan_have_no_effect() {
-    let mut a = ObjectPassing::new();
-    let mut b = ObjectPassing::new();
-    let ra = rollout(&mut a, 9, 50, None);
-    for v in [1.0, -1.0, 37.0, f32::NAN] {
-        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
-    }
-    a.reset(4);
-    b.reset(4);
-    for _ in 0..10 {
-        let sa = a.step(&[0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0]);
-        let sb = b.step(&[f32::NAN, 5.0, -9.0, 0.0, 0.0, 0.0, -5.0]);
-        assert_eq!(sa, sb);
-    }
+    // NaN in a used dimension counts as 0; out-of-range values are clipped.
+    common::assert_masked_and_nan_have_no_effect(
+        &SCRIPT,
+        &mut ObjectPassing::new(),
+        &mut ObjectPassing::new(),
+        [0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0],
+        [f32::NAN, 5.0, -9.0, 0.0, 0.0, 0.0, -5.0],
+    );
 }
 
 #[test]
@@ -322,13 +290,7 @@ fn scene_shows_every_body() {
 fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
     let d0 = run_demonstrator(0, 0..50);
     let d5 = run_demonstrator(5, 0..50);
-    println!("delay 0: {d0:?}\ndelay 5: {d5:?}");
-    assert_eq!(d0.episodes, 50);
-    assert!(d0.successes >= 45, "delay 0: {d0:?}");
-    assert!(
-        d5.successes + 20 <= d0.successes,
-        "delay 5: {d5:?}, delay 0: {d0:?}"
-    );
+    common::assert_delay_degrades(&d0, &d5, 5, 50, 45, 20);
     // Episodes are short: track, close, hold.
     assert!(d0.mean_length < 60.0, "{d0:?}");
 }
@@ -347,23 +309,8 @@ fn rolling_the_observation_forward_recovers_part_of_the_delayed_task() {
 
 #[test]
 fn demonstrator_is_deterministic_and_resets() {
-    let mut task = ObjectPassing::new();
-    let mut demo = ObjectPassingDemonstrator::default();
-    let mut actions = Vec::new();
-    for _ in 0..2 {
-        let mut obs = task.reset(17);
-        demo.reset();
-        let mut run = Vec::new();
-        loop {
-            let a = demo.act(&obs);
-            let s = task.step(&a);
-            run.push(a);
-            obs = s.obs.clone();
-            if s.done() {
-                break;
-            }
-        }
-        actions.push(run);
-    }
-    assert_eq!(actions[0], actions[1]);
+    common::assert_demonstrator_deterministic(
+        &mut ObjectPassing::new(),
+        &mut ObjectPassingDemonstrator::default(),
+    );
 }

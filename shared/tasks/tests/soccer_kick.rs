@@ -1,5 +1,9 @@
 //! Tests of the simulated Soccer Kicking task and its scripted demonstrator.
 
+mod common;
+
+use common::Script;
+
 use rtexpo_tasks::soccer_kick::{
     self, ACTION_DIM, ACTION_MASK, BALL_RADIUS, BallRegion, CRITIC_OBS_DIM, GOAL_HALF_WIDTH,
     GOAL_X, KEEPER_RANGE, KEEPER_X, KeeperMotion, KeeperPattern, KickGains, PADDLE_HOME,
@@ -7,7 +11,7 @@ use rtexpo_tasks::soccer_kick::{
     WORKSPACE_CENTRE, WORKSPACE_HALF, YAW_LIMIT, classify_ball, critic_idx, policy_idx,
     run_demonstrator, run_demonstrator_with,
 };
-use rtexpo_tasks::{Demonstrator, Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Step, Task, make_demonstrator, make_task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension (and kicks
 /// the ball now and then).
@@ -24,28 +28,11 @@ fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
     ]
 }
 
-/// Runs `steps` scripted actions (stopping early at the end of the episode).
-fn rollout(task: &mut SoccerKick, seed: u64, steps: usize, masked: Option<f32>) -> Vec<Step> {
-    task.reset(seed);
-    let mut out = Vec::new();
-    for t in 0..steps {
-        let mut a = scripted_action(t);
-        if let Some(v) = masked {
-            for (x, m) in a.iter_mut().zip(ACTION_MASK) {
-                if m == 0.0 {
-                    *x = v;
-                }
-            }
-        }
-        let s = task.step(&a);
-        let done = s.done();
-        out.push(s);
-        if done {
-            break;
-        }
-    }
-    out
-}
+/// The scripted actions under the task's action mask.
+const SCRIPT: Script = Script {
+    action: scripted_action,
+    mask: ACTION_MASK,
+};
 
 /// A keeper that barely moves, starting at `y` (a slow sweep, phase chosen to put it there).
 fn keeper_at(y: f32) -> KeeperMotion {
@@ -232,50 +219,25 @@ fn the_keeper_body_follows_its_motion() {
 fn same_seed_same_trajectory_different_seed_differs() {
     let mut a = SoccerKick::new();
     let mut b = SoccerKick::new();
-    let ra = rollout(&mut a, 42, 80, None);
-    // `b` first plays a different episode: reset must fully rebuild the world.
-    rollout(&mut b, 7, 30, None);
-    let rb = rollout(&mut b, 42, 80, None);
-    assert_eq!(ra, rb);
-    assert!(ra.len() > 5);
-
-    let oa = a.reset(1);
-    let ob = b.reset(2);
-    assert_ne!(oa, ob);
+    let ra = common::assert_seed_determines_episode(&SCRIPT, &mut a, &mut b, 80);
     assert_ne!(a.keeper_motion(), b.keeper_motion());
-    let rc = rollout(&mut b, 43, 80, None);
-    assert_ne!(ra, rc);
+    assert_ne!(ra, SCRIPT.rollout(&mut b, 43, 80, None));
 
     // The demonstrator's episodes too, and a clone continues the same episode.
-    let d1 = run_demonstrator(0, 10..20);
-    let d2 = run_demonstrator(0, 10..20);
-    assert_eq!(d1, d2);
-    a.reset(3);
-    for t in 0..10 {
-        a.step(&scripted_action(t));
-    }
-    let mut c = a.clone();
-    for t in 10..40 {
-        assert_eq!(a.step(&scripted_action(t)), c.step(&scripted_action(t)));
-    }
+    assert_eq!(run_demonstrator(0, 10..20), run_demonstrator(0, 10..20));
+    common::assert_clone_continues(&SCRIPT, &mut a);
 }
 
 #[test]
 fn masked_dimensions_and_nan_have_no_effect() {
-    let mut a = SoccerKick::new();
-    let mut b = SoccerKick::new();
-    let ra = rollout(&mut a, 9, 50, None);
-    for v in [1.0, -1.0, 37.0, f32::NAN] {
-        assert_eq!(ra, rollout(&mut b, 9, 50, Some(v)), "masked value {v}");
-    }
     // NaN in a used dimension counts as 0; out-of-range values are clipped.
-    a.reset(4);
-    b.reset(4);
-    for _ in 0..10 {
-        let sa = a.step(&[0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0]);
-        let sb = b.step(&[f32::NAN, 5.0, 0.0, 0.0, 0.0, -9.0, 0.0]);
-        assert_eq!(sa, sb);
-    }
+    common::assert_masked_and_nan_have_no_effect(
+        &SCRIPT,
+        &mut SoccerKick::new(),
+        &mut SoccerKick::new(),
+        [0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0],
+        [f32::NAN, 5.0, 0.0, 0.0, 0.0, -9.0, 0.0],
+    );
 }
 
 #[test]
@@ -450,14 +412,8 @@ fn scene_shows_every_body() {
 fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
     let d0 = run_demonstrator(0, 0..100);
     let d5 = run_demonstrator(5, 0..100);
-    println!("delay 0: {d0:?}\ndelay 5: {d5:?}");
-    assert_eq!(d0.episodes, 100);
+    common::assert_delay_degrades(&d0, &d5, 5, 100, 90, 25);
     assert_eq!(d0.successes + d0.failures + d0.timeouts, 100);
-    assert!(d0.successes >= 90, "delay 0: {d0:?}");
-    assert!(
-        d5.successes + 25 <= d0.successes,
-        "delay 5: {d5:?}, delay 0: {d0:?}"
-    );
     assert!(
         d5.successes >= 5,
         "delay 5 should still succeed sometimes: {d5:?}"
@@ -481,23 +437,8 @@ fn predicting_the_keeper_ahead_solves_the_delayed_task() {
 
 #[test]
 fn demonstrator_is_deterministic_and_resets() {
-    let mut task = SoccerKick::new();
-    let mut demo = SoccerKickDemonstrator::default();
-    let mut actions = Vec::new();
-    for _ in 0..2 {
-        let mut obs = task.reset(17);
-        demo.reset();
-        let mut run = Vec::new();
-        loop {
-            let a = demo.act(&obs);
-            let s = task.step(&a);
-            run.push(a);
-            obs = s.obs.clone();
-            if s.done() {
-                break;
-            }
-        }
-        actions.push(run);
-    }
-    assert_eq!(actions[0], actions[1]);
+    common::assert_demonstrator_deterministic(
+        &mut SoccerKick::new(),
+        &mut SoccerKickDemonstrator::default(),
+    );
 }
