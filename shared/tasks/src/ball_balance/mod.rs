@@ -93,6 +93,7 @@ mod evaluation;
 mod task;
 mod world;
 
+pub use crate::common::{HISTORY_FRAMES, HISTORY_STRIDE};
 pub use demonstrator::{BallBalanceDemonstrator, DemoGains};
 pub use evaluation::{DemoStats, run_demonstrator, run_demonstrator_with};
 pub use task::{BallRegion, classify_ball};
@@ -100,7 +101,7 @@ pub use task::{BallRegion, classify_ball};
 use rapier3d::prelude::{PhysicsWorld, RigidBodyHandle};
 
 use crate::TaskSpec;
-use crate::common::sanitize;
+use crate::common::{FrameHistory, sanitize};
 
 /// Name of the task on the command line.
 pub const NAME: &str = "ball_balance";
@@ -182,12 +183,6 @@ pub const MAX_HOP: f32 = 0.1;
 // Sizes and layouts
 // ---------------------------------------------------------------------------------------------
 
-/// Stride k of the camera history (frames at t, t - k, t - 2k) [control steps].
-pub const HISTORY_STRIDE: usize = 2;
-/// Number of camera frames in the observation.
-pub const HISTORY_FRAMES: usize = 3;
-/// Length of the ring buffer that holds the camera history.
-const HISTORY_LEN: usize = HISTORY_STRIDE * (HISTORY_FRAMES - 1) + 1;
 /// Size of the action.
 pub const ACTION_DIM: usize = 7;
 /// 1 for the action dimensions the task uses (linear x, y; tilt x, y).
@@ -283,7 +278,7 @@ pub struct BallBalance {
     /// Commanded tilt rotation vector (x, y) [rad].
     plate_tilt: [f32; 2],
     /// Ball (x, y) in the plate frame, newest first, one entry per control step [m].
-    history: [[f32; 2]; HISTORY_LEN],
+    history: FrameHistory<2>,
     /// Control steps since the episode started.
     steps: usize,
     /// Consecutive control steps the ball has been centred.

@@ -8,12 +8,14 @@ use rapier3d::prelude::{PhysicsWorld, RigidBodyHandle};
 
 use super::world::rotation_vector;
 use super::{
-    ACTION_DIM, ACTION_MASK, BALL_RADIUS, BALL_REST_HEIGHT, BallBalance, BallBalanceConfig,
-    CENTER_TOLERANCE, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, HISTORY_LEN, HISTORY_STRIDE, MAX_HOP,
-    MAX_LINEAR_SPEED, MAX_TILT_RATE, NAME, PLATE_HALF_THICKNESS, PLATE_HOME, PLATE_RADIUS,
-    POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS, TILT_LIMIT, sanitize,
+    ACTION_MASK, BALL_RADIUS, BALL_REST_HEIGHT, BallBalance, BallBalanceConfig, CENTER_TOLERANCE,
+    CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, MAX_HOP, MAX_LINEAR_SPEED, MAX_TILT_RATE, NAME,
+    PLATE_HALF_THICKNESS, PLATE_HOME, PLATE_RADIUS, POLICY_OBS_DIM, POSITION_LIMIT, SUCCESS_STEPS,
+    TILT_LIMIT, sanitize,
 };
-use crate::common::{end_effector_spec, limit_velocity, uniform};
+use crate::common::{
+    FrameHistory, end_effector_spec, limit_velocities, masked_action, step_result, uniform,
+};
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -71,7 +73,7 @@ impl BallBalance {
             ball: RigidBodyHandle::invalid(),
             plate_pos: PLATE_HOME,
             plate_tilt: [0.0; 2],
-            history: [[0.0; 2]; HISTORY_LEN],
+            history: FrameHistory::from_fn(|_| [0.0; 2]),
             steps: 0,
             centred_streak: 0,
         };
@@ -149,19 +151,8 @@ impl BallBalance {
         let tilt = rotation_vector(*plate.rotation());
         let linvel = plate.linvel();
         let angvel = plate.angvel();
-        // The three camera frames, encoded as the newest frame and the two frame-to-frame
-        // displacements (the same information; the displacements are well-scaled inputs, where
-        // raw frames differ only in their small differences).
-        let [f0, f1, f2] = [
-            self.history[0],
-            self.history[HISTORY_STRIDE],
-            self.history[2 * HISTORY_STRIDE],
-        ];
-        let frames = [
-            f0,
-            [f0[0] - f1[0], f0[1] - f1[1]],
-            [f1[0] - f2[0], f1[1] - f2[1]],
-        ];
+        // The three camera frames: the newest and the two frame-to-frame displacements.
+        let frames = self.history.encoded();
 
         let mut policy = Vec::with_capacity(POLICY_OBS_DIM);
         policy.extend_from_slice(&rel.to_array());
@@ -244,37 +235,19 @@ impl Task for BallBalance {
     }
 
     fn step(&mut self, action: &[f32]) -> Step {
-        assert_eq!(
-            action.len(),
-            ACTION_DIM,
-            "ball_balance: action has {} entries, expected {ACTION_DIM}",
-            action.len()
-        );
-        let a: [f32; ACTION_DIM] =
-            std::array::from_fn(|i| sanitize(action[i]).clamp(-1.0, 1.0) * ACTION_MASK[i]);
-        let home = PLATE_HOME;
-        let vx = limit_velocity(
-            a[0] * MAX_LINEAR_SPEED,
-            self.plate_pos[0] - home[0],
-            POSITION_LIMIT,
+        let a = masked_action(NAME, action, &ACTION_MASK);
+        let [vx, vy] = limit_velocities(
+            &a[0..2],
+            MAX_LINEAR_SPEED,
+            &self.plate_pos[0..2],
+            (&PLATE_HOME[0..2], &[POSITION_LIMIT; 2]),
             CONTROL_DT,
         );
-        let vy = limit_velocity(
-            a[1] * MAX_LINEAR_SPEED,
-            self.plate_pos[1] - home[1],
-            POSITION_LIMIT,
-            CONTROL_DT,
-        );
-        let wx = limit_velocity(
-            a[3] * MAX_TILT_RATE,
-            self.plate_tilt[0],
-            TILT_LIMIT,
-            CONTROL_DT,
-        );
-        let wy = limit_velocity(
-            a[4] * MAX_TILT_RATE,
-            self.plate_tilt[1],
-            TILT_LIMIT,
+        let [wx, wy] = limit_velocities(
+            &a[3..5],
+            MAX_TILT_RATE,
+            &self.plate_tilt,
+            (&[0.0; 2], &[TILT_LIMIT; 2]),
             CONTROL_DT,
         );
 
@@ -282,8 +255,7 @@ impl Task for BallBalance {
 
         self.steps += 1;
         let xy = self.ball_xy_plate();
-        self.history.rotate_right(1);
-        self.history[0] = xy;
+        self.history.push(xy);
 
         let (terminated, success) = match classify_ball(self.ball_in_plate_frame()) {
             BallRegion::Off => {
@@ -300,13 +272,11 @@ impl Task for BallBalance {
                 (done, done)
             }
         };
-        let truncated = !terminated && self.steps >= self.config.max_episode_steps;
-        Step {
-            obs: self.observe(),
-            reward: if success { 1.0 } else { 0.0 },
-            terminated,
-            truncated,
-            success,
-        }
+        step_result(
+            self.observe(),
+            (terminated, success),
+            self.steps,
+            self.config.max_episode_steps,
+        )
     }
 }

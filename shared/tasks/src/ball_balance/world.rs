@@ -5,6 +5,8 @@
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::{ColliderBuilder, MassProperties, PhysicsWorld, RigidBodyBuilder};
 
+use crate::common::FrameHistory;
+
 use super::{
     BALL_ANGULAR_DAMPING, BALL_FRICTION, BALL_INERTIA_FACTOR, BALL_LINEAR_DAMPING, BALL_MASS,
     BALL_RADIUS, BALL_REST_HEIGHT, BallBalance, CONTROL_DT, GRAVITY, PHYSICS_DT, PLATE_FRICTION,
@@ -80,7 +82,7 @@ impl BallBalance {
         let xy = self.ball_xy_plate();
         let rotation = Rotation::from_scaled_axis(Vector::new(tilt[0], tilt[1], 0.0));
         let v = rotation.inverse() * ball_vel;
-        self.history = std::array::from_fn(|i| {
+        self.history = FrameHistory::from_fn(|i| {
             let back = i as f32 * CONTROL_DT;
             [xy[0] - v.x * back, xy[1] - v.y * back]
         });

@@ -121,6 +121,7 @@ mod evaluation;
 mod task;
 mod world;
 
+pub use crate::common::{HISTORY_FRAMES, HISTORY_STRIDE};
 pub use demonstrator::{DynamicPickingDemonstrator, PickGains};
 pub use evaluation::{DemoStats, run_demonstrator, run_demonstrator_with};
 pub use task::Grip;
@@ -128,6 +129,7 @@ pub use task::Grip;
 use rapier3d::prelude::{ColliderHandle, ImpulseJointHandle, PhysicsWorld, RigidBodyHandle};
 
 use crate::TaskSpec;
+use crate::common::FrameHistory;
 use crate::gripper::GripperBodies;
 
 /// Name of the task on the command line.
@@ -209,12 +211,6 @@ pub const HOLD_STEPS: usize = 5;
 // Sizes and layouts
 // ---------------------------------------------------------------------------------------------
 
-/// Stride k of the camera history (frames at t, t - k, t - 2k) [control steps].
-pub const HISTORY_STRIDE: usize = 2;
-/// Number of camera frames in the observation.
-pub const HISTORY_FRAMES: usize = 3;
-/// Length of the ring buffer that holds the camera history.
-const HISTORY_LEN: usize = HISTORY_STRIDE * (HISTORY_FRAMES - 1) + 1;
 /// Size of the action.
 pub const ACTION_DIM: usize = 7;
 /// 1 for the action dimensions the task uses (linear x, y, z; gripper); the rotations are
@@ -324,7 +320,7 @@ pub struct DynamicPicking {
     /// Consecutive control steps lifted and closed on the block.
     held_steps: usize,
     /// Camera frames, newest first, one per control step: block relative to the grasp point [m].
-    history: [[f32; 3]; HISTORY_LEN],
+    history: FrameHistory<3>,
     /// Control steps since the episode started.
     steps: usize,
 }

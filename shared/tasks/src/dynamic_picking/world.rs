@@ -9,9 +9,10 @@ use rapier3d::prelude::{
 
 use super::{
     CONTROL_DT, DynamicPicking, FINGER_HALF_EXTENTS, FINGER_SPEED, FRICTION, GRASP_REACH, GRAVITY,
-    GRIP_CLEARANCE, HISTORY_LEN, MAX_APERTURE, OBJECT_HALF_EXTENTS, OBJECT_MASS, PALM_HALF_EXTENTS,
-    PHYSICS_DT, PLATE_HALF_THICKNESS, PLATE_RADIUS, RELEASE_MARGIN, SUBSTEPS, TABLE_DEPTH,
+    GRIP_CLEARANCE, MAX_APERTURE, OBJECT_HALF_EXTENTS, OBJECT_MASS, PALM_HALF_EXTENTS, PHYSICS_DT,
+    PLATE_HALF_THICKNESS, PLATE_RADIUS, RELEASE_MARGIN, SUBSTEPS, TABLE_DEPTH,
 };
+use crate::common::FrameHistory;
 use crate::gripper::{FingerRule, GripperShape, finger_step};
 
 /// The block's width between the fingers once held (the grasp squares it to them) [m].
@@ -129,11 +130,10 @@ impl DynamicPicking {
         // The camera watched before the episode began: the block on its circle, the gripper at
         // rest.
         let g = self.grasp_point();
-        self.history = std::array::from_fn(|i| {
+        self.history = FrameHistory::from_fn(|i| {
             let (p, _) = on_plate(at, plate_speed, -(i as f32) * CONTROL_DT);
             std::array::from_fn(|k| p[k] - g[k])
         });
-        debug_assert_eq!(self.history.len(), HISTORY_LEN);
     }
 
     /// Advances the physics by one control step ([`SUBSTEPS`] physics steps) with the palm

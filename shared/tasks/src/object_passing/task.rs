@@ -7,13 +7,14 @@ use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
 use super::world::{GRIPPER_SHAPE, HOLD_APERTURE, OBJECT_WIDTH};
 use super::{
-    ACTION_DIM, ACTION_MASK, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, DETECT_DISTANCE,
-    FINGER_HALF_EXTENTS, GRIPPER_HOME, HAND_HALF_EXTENTS, HISTORY_LEN, HISTORY_STRIDE, HOLD_STEPS,
-    HolderMotion, MAX_APERTURE, MAX_LINEAR_SPEED, MISS_APERTURE, NAME, OBJECT_HALF_EXTENTS,
-    ObjectPassing, ObjectPassingConfig, PALM_HALF_EXTENTS, POLICY_OBS_DIM, WORKSPACE_CENTRE,
-    WORKSPACE_HALF,
+    ACTION_MASK, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, DETECT_DISTANCE, FINGER_HALF_EXTENTS,
+    GRIPPER_HOME, HAND_HALF_EXTENTS, HOLD_STEPS, HolderMotion, MAX_APERTURE, MAX_LINEAR_SPEED,
+    MISS_APERTURE, NAME, OBJECT_HALF_EXTENTS, ObjectPassing, ObjectPassingConfig,
+    PALM_HALF_EXTENTS, POLICY_OBS_DIM, WORKSPACE_CENTRE, WORKSPACE_HALF,
 };
-use crate::common::{end_effector_spec, limit_velocity, sanitize, uniform};
+use crate::common::{
+    FrameHistory, end_effector_spec, limit_velocities, masked_action, step_result, uniform,
+};
 use crate::gripper::GripperBodies;
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
@@ -68,7 +69,7 @@ impl ObjectPassing {
             aperture: MAX_APERTURE,
             dropped: false,
             held_steps: 0,
-            history: [[0.0; 3]; HISTORY_LEN],
+            history: FrameHistory::from_fn(|_| [0.0; 3]),
             physics_steps: 0,
             steps: 0,
         };
@@ -151,13 +152,6 @@ impl ObjectPassing {
     }
 
     pub(super) fn observe(&self) -> Observation {
-        // The three camera frames, encoded as the newest frame and the two frame-to-frame
-        // displacements (the same information in well-scaled inputs, as in ball balancing).
-        let [f0, f1, f2] = [
-            self.history[0],
-            self.history[HISTORY_STRIDE],
-            self.history[2 * HISTORY_STRIDE],
-        ];
         let p = self.palm_pos;
         let mut policy = Vec::with_capacity(POLICY_OBS_DIM);
         policy.extend((0..3).map(|i| p[i] - GRIPPER_HOME[i]));
@@ -168,9 +162,10 @@ impl ObjectPassing {
         } else {
             0.0
         });
-        policy.extend_from_slice(&f0);
-        policy.extend((0..3).map(|i| f0[i] - f1[i]));
-        policy.extend((0..3).map(|i| f1[i] - f2[i]));
+        // The three camera frames: the newest and the two frame-to-frame displacements.
+        for f in self.history.encoded() {
+            policy.extend_from_slice(&f);
+        }
 
         let (hand, hand_v) = self.holder_hand();
         let mut critic = Vec::with_capacity(CRITIC_OBS_DIM);
@@ -263,22 +258,14 @@ impl Task for ObjectPassing {
     }
 
     fn step(&mut self, action: &[f32]) -> Step {
-        assert_eq!(
-            action.len(),
-            ACTION_DIM,
-            "object_passing: action has {} entries, expected {ACTION_DIM}",
-            action.len()
+        let a = masked_action(NAME, action, &ACTION_MASK);
+        let v = limit_velocities(
+            &a,
+            MAX_LINEAR_SPEED,
+            &self.palm_pos,
+            (&WORKSPACE_CENTRE, &WORKSPACE_HALF),
+            CONTROL_DT,
         );
-        let a: [f32; ACTION_DIM] =
-            std::array::from_fn(|i| sanitize(action[i]).clamp(-1.0, 1.0) * ACTION_MASK[i]);
-        let v = std::array::from_fn(|i| {
-            limit_velocity(
-                a[i] * MAX_LINEAR_SPEED,
-                self.palm_pos[i] - WORKSPACE_CENTRE[i],
-                WORKSPACE_HALF[i],
-                CONTROL_DT,
-            )
-        });
         let aperture_target = MAX_APERTURE * 0.5 * (1.0 - a[6]);
 
         self.step_physics(v, aperture_target);
@@ -286,8 +273,7 @@ impl Task for ObjectPassing {
         self.steps += 1;
         self.palm_vel = v;
         let (o, g) = (self.object_position(), self.grasp_point());
-        self.history.rotate_right(1);
-        self.history[0] = std::array::from_fn(|i| o[i] - g[i]);
+        self.history.push(std::array::from_fn(|i| o[i] - g[i]));
         self.held_steps = if self.detected() {
             self.held_steps + 1
         } else {
@@ -299,14 +285,12 @@ impl Task for ObjectPassing {
             Grip::Gripper if self.held_steps >= HOLD_STEPS => (true, true),
             Grip::Gripper | Grip::Holder => (false, false),
         };
-        let truncated = !terminated && self.steps >= self.config.max_episode_steps;
-        Step {
-            obs: self.observe(),
-            reward: if success { 1.0 } else { 0.0 },
-            terminated,
-            truncated,
-            success,
-        }
+        step_result(
+            self.observe(),
+            (terminated, success),
+            self.steps,
+            self.config.max_episode_steps,
+        )
     }
 }
 

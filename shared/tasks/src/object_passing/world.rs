@@ -9,9 +9,10 @@ use rapier3d::prelude::{
 
 use super::{
     FINGER_HALF_EXTENTS, FINGER_SPEED, GRASP_REACH, GRAVITY, GRIP_CLEARANCE, HAND_HALF_EXTENTS,
-    HISTORY_LEN, HolderMotion, OBJECT_HALF_EXTENTS, OBJECT_MASS, ObjectPassing, PALM_HALF_EXTENTS,
-    PHYSICS_DT, RELEASE_MARGIN, SUBSTEPS,
+    HolderMotion, OBJECT_HALF_EXTENTS, OBJECT_MASS, ObjectPassing, PALM_HALF_EXTENTS, PHYSICS_DT,
+    RELEASE_MARGIN, SUBSTEPS,
 };
+use crate::common::FrameHistory;
 use crate::gripper::{FingerRule, GripperShape, finger_step, move_to};
 
 /// From the block's centre to the holder's hand centre [m]: the hand sits on the block.
@@ -97,11 +98,10 @@ impl ObjectPassing {
         self.steps = 0;
         // The camera watched before the episode began: the block on the holder's path, the
         // gripper at rest.
-        self.history = std::array::from_fn(|i| {
+        self.history = FrameHistory::from_fn(|i| {
             let (p, _) = self.holder_motion.state(-(i as f32) * super::CONTROL_DT);
             std::array::from_fn(|k| p[k] - self.grasp_point()[k])
         });
-        debug_assert_eq!(self.history.len(), HISTORY_LEN);
     }
 
     /// Advances the physics by one control step ([`SUBSTEPS`] physics steps) with the palm

@@ -113,6 +113,7 @@ mod keeper;
 mod task;
 mod world;
 
+pub use crate::common::{HISTORY_FRAMES, HISTORY_STRIDE};
 pub use demonstrator::{KickGains, SoccerKickDemonstrator};
 pub use evaluation::{DemoStats, run_demonstrator, run_demonstrator_with};
 pub use keeper::{KeeperMotion, KeeperPattern};
@@ -121,6 +122,7 @@ pub use task::{BallRegion, classify_ball};
 use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
 use crate::TaskSpec;
+use crate::common::FrameHistory;
 
 /// Name of the task on the command line.
 pub const NAME: &str = "soccer_kick";
@@ -217,12 +219,6 @@ pub const STOPPED_SPEED: f32 = 0.05;
 // Sizes and layouts
 // ---------------------------------------------------------------------------------------------
 
-/// Stride k of the camera history (frames at t, t - k, t - 2k) [control steps].
-pub const HISTORY_STRIDE: usize = 2;
-/// Number of camera frames in the observation.
-pub const HISTORY_FRAMES: usize = 3;
-/// Length of the ring buffer that holds the camera history.
-const HISTORY_LEN: usize = HISTORY_STRIDE * (HISTORY_FRAMES - 1) + 1;
 /// Size of the action.
 pub const ACTION_DIM: usize = 7;
 /// 1 for the action dimensions the task uses (linear x, y; yaw rate).
@@ -321,7 +317,7 @@ pub struct SoccerKick {
     /// Commanded paddle yaw [rad].
     paddle_yaw: f32,
     /// Camera frames, newest first, one entry per control step: ball (x, y) and keeper y [m].
-    history: [[f32; 3]; HISTORY_LEN],
+    history: FrameHistory<3>,
     /// Physics steps since the episode started (the keeper's clock).
     physics_steps: usize,
     /// Control steps since the episode started.

@@ -7,13 +7,16 @@ use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
 use super::world::yaw_of;
 use super::{
-    ACTION_DIM, ACTION_MASK, BALL_RADIUS, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, GOAL_HALF_WIDTH,
-    GOAL_X, HISTORY_LEN, HISTORY_STRIDE, KEEPER_HALF_EXTENTS, KICKED_SPEED, KeeperMotion,
-    KeeperPattern, MAX_LINEAR_SPEED, MAX_YAW_RATE, NAME, PADDLE_HALF_EXTENTS, PADDLE_HOME,
-    POLICY_OBS_DIM, POST_HEIGHT, POST_RADIUS, STOPPED_SPEED, SoccerKick, SoccerKickConfig,
-    TABLE_HALF_THICKNESS, TABLE_HALF_WIDTH, TABLE_X, WORKSPACE_CENTRE, WORKSPACE_HALF, YAW_LIMIT,
+    ACTION_MASK, BALL_RADIUS, CONTROL_DT, CONTROL_HZ, CRITIC_OBS_DIM, GOAL_HALF_WIDTH, GOAL_X,
+    KEEPER_HALF_EXTENTS, KICKED_SPEED, KeeperMotion, KeeperPattern, MAX_LINEAR_SPEED, MAX_YAW_RATE,
+    NAME, PADDLE_HALF_EXTENTS, PADDLE_HOME, POLICY_OBS_DIM, POST_HEIGHT, POST_RADIUS,
+    STOPPED_SPEED, SoccerKick, SoccerKickConfig, TABLE_HALF_THICKNESS, TABLE_HALF_WIDTH, TABLE_X,
+    WORKSPACE_CENTRE, WORKSPACE_HALF, YAW_LIMIT,
 };
-use crate::common::{end_effector_spec, limit_velocity, sanitize, uniform};
+use crate::common::{
+    FrameHistory, end_effector_spec, limit_velocities, limit_velocity, masked_action, sanitize,
+    step_result, uniform,
+};
 use crate::scene::{Primitive, Shape, about_z};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -85,7 +88,7 @@ impl SoccerKick {
             },
             paddle_pos: PADDLE_HOME,
             paddle_yaw: 0.0,
-            history: [[0.0; 3]; HISTORY_LEN],
+            history: FrameHistory::from_fn(|_| [0.0; 3]),
             physics_steps: 0,
             steps: 0,
             kicked: false,
@@ -180,15 +183,8 @@ impl SoccerKick {
         let ball = &self.world.bodies[self.ball];
         let p = paddle.translation();
         let v = paddle.linvel();
-        // The three camera frames, encoded as the newest frame and the two frame-to-frame
-        // displacements (the same information in well-scaled inputs, as in ball balancing).
-        let [f0, f1, f2] = [
-            self.history[0],
-            self.history[HISTORY_STRIDE],
-            self.history[2 * HISTORY_STRIDE],
-        ];
-        let d01: [f32; 3] = std::array::from_fn(|i| f0[i] - f1[i]);
-        let d12: [f32; 3] = std::array::from_fn(|i| f1[i] - f2[i]);
+        // The three camera frames: the newest and the two frame-to-frame displacements.
+        let [f0, d01, d12] = self.history.encoded();
 
         let mut policy = Vec::with_capacity(POLICY_OBS_DIM);
         policy.extend_from_slice(&[p.x - PADDLE_HOME[0], p.y - PADDLE_HOME[1]]);
@@ -319,22 +315,14 @@ impl Task for SoccerKick {
     }
 
     fn step(&mut self, action: &[f32]) -> Step {
-        assert_eq!(
-            action.len(),
-            ACTION_DIM,
-            "soccer_kick: action has {} entries, expected {ACTION_DIM}",
-            action.len()
+        let a = masked_action(NAME, action, &ACTION_MASK);
+        let [vx, vy] = limit_velocities(
+            &a,
+            MAX_LINEAR_SPEED,
+            &self.paddle_pos,
+            (&WORKSPACE_CENTRE, &WORKSPACE_HALF),
+            CONTROL_DT,
         );
-        let a: [f32; ACTION_DIM] =
-            std::array::from_fn(|i| sanitize(action[i]).clamp(-1.0, 1.0) * ACTION_MASK[i]);
-        let [vx, vy] = std::array::from_fn(|i| {
-            limit_velocity(
-                a[i] * MAX_LINEAR_SPEED,
-                self.paddle_pos[i] - WORKSPACE_CENTRE[i],
-                WORKSPACE_HALF[i],
-                CONTROL_DT,
-            )
-        });
         let wz = limit_velocity(a[5] * MAX_YAW_RATE, self.paddle_yaw, YAW_LIMIT, CONTROL_DT);
 
         self.step_physics(vx, vy, wz);
@@ -342,8 +330,7 @@ impl Task for SoccerKick {
         self.steps += 1;
         let ball = self.ball_position();
         let (keeper_y, _) = self.keeper_state();
-        self.history.rotate_right(1);
-        self.history[0] = [ball[0], ball[1], keeper_y];
+        self.history.push([ball[0], ball[1], keeper_y]);
 
         let [bvx, bvy, _] = self.ball_velocity();
         let speed = bvx.hypot(bvy);
@@ -356,13 +343,11 @@ impl Task for SoccerKick {
             BallRegion::Wide | BallRegion::Off => (true, false),
             BallRegion::Field => (self.blocked || stopped, false),
         };
-        let truncated = !terminated && self.steps >= self.config.max_episode_steps;
-        Step {
-            obs: self.observe(),
-            reward: if success { 1.0 } else { 0.0 },
-            terminated,
-            truncated,
-            success,
-        }
+        step_result(
+            self.observe(),
+            (terminated, success),
+            self.steps,
+            self.config.max_episode_steps,
+        )
     }
 }

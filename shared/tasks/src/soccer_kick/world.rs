@@ -7,11 +7,12 @@ use rapier3d::prelude::{ColliderBuilder, MassProperties, PhysicsWorld, RigidBody
 
 use super::{
     BALL_ANGULAR_DAMPING, BALL_FRICTION, BALL_INERTIA_FACTOR, BALL_LINEAR_DAMPING, BALL_MASS,
-    BALL_RADIUS, CONTROL_DT, GOAL_HALF_WIDTH, GOAL_X, GRAVITY, HISTORY_LEN, KEEPER_HALF_EXTENTS,
-    KEEPER_X, KeeperMotion, PADDLE_HALF_EXTENTS, PADDLE_HEIGHT, PHYSICS_DT, POST_HEIGHT,
-    POST_RADIUS, RESTITUTION, SUBSTEPS, SoccerKick, TABLE_FRICTION, TABLE_HALF_THICKNESS,
-    TABLE_HALF_WIDTH, TABLE_X,
+    BALL_RADIUS, CONTROL_DT, GOAL_HALF_WIDTH, GOAL_X, GRAVITY, KEEPER_HALF_EXTENTS, KEEPER_X,
+    KeeperMotion, PADDLE_HALF_EXTENTS, PADDLE_HEIGHT, PHYSICS_DT, POST_HEIGHT, POST_RADIUS,
+    RESTITUTION, SUBSTEPS, SoccerKick, TABLE_FRICTION, TABLE_HALF_THICKNESS, TABLE_HALF_WIDTH,
+    TABLE_X,
 };
+use crate::common::FrameHistory;
 use crate::common::touching;
 
 impl SoccerKick {
@@ -139,7 +140,7 @@ impl SoccerKick {
         self.blocked = false;
         // The camera watched before the episode began: the ball came along its velocity, the
         // keeper moved on its motion.
-        self.history = std::array::from_fn(|i| {
+        self.history = FrameHistory::from_fn(|i| {
             let back = i as f32 * CONTROL_DT;
             let (y, _) = keeper.state(-back);
             [
@@ -148,7 +149,6 @@ impl SoccerKick {
                 y,
             ]
         });
-        debug_assert_eq!(self.history.len(), HISTORY_LEN);
     }
 
     /// Advances the physics by one control step ([`SUBSTEPS`] physics steps) with the paddle
