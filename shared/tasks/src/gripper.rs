@@ -6,7 +6,8 @@
 //! out of the palm along [`GripperShape::reach`] (the *grasp point* is the palm centre plus
 //! it) and close along world y. The fingers follow the commanded aperture at a bounded rate
 //! ([`finger_step`]); a holding gripper stops at the block's width plus a clearance and lets
-//! the block go when commanded wider than the block plus a margin.
+//! the block go when commanded wider than the block plus a margin. [`GripperBodies::drive`] is
+//! the gripper's part of a physics step: the palm, the fingers and the release.
 //!
 //! The grasp is a rule on rapier's geometry, not friction (squeezing a jointed block between
 //! kinematic fingers made rapier eject it): when a closing finger touches the block where both
@@ -88,6 +89,17 @@ pub(crate) fn finger_step(
     }
 }
 
+/// What the gripper is commanded to do over one physics step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GripperCommand {
+    /// Palm velocity [m/s] (already limited to the workspace).
+    pub velocity: [f32; 3],
+    /// Aperture the fingers move towards [m].
+    pub aperture: f32,
+    /// Length of the physics step [s].
+    pub dt: f32,
+}
+
 /// The gripper's bodies in a world.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct GripperBodies {
@@ -154,6 +166,41 @@ impl GripperBodies {
         for (body, side) in self.fingers.into_iter().zip([1.0, -1.0]) {
             move_to(world, body, self.shape.finger_centre(palm, aperture, side));
         }
+    }
+
+    /// The gripper's part of a physics step, before the world steps: the palm at `palm` [m]
+    /// moves at the commanded velocity and the fingers at `aperture` [m] towards the commanded
+    /// aperture ([`finger_step`]); a gripper holding the block by `grasp_joint` that is
+    /// commanded open lets it go (the joint is removed; the step's `release`). The bodies are
+    /// driven to the new pose. Returns what the fingers did.
+    pub fn drive(
+        &self,
+        world: &mut PhysicsWorld,
+        rule: &FingerRule,
+        command: GripperCommand,
+        palm: &mut [f32; 3],
+        aperture: &mut f32,
+        grasp_joint: &mut Option<ImpulseJointHandle>,
+    ) -> FingerStep {
+        for (p, v) in palm.iter_mut().zip(command.velocity) {
+            *p += v * command.dt;
+        }
+        let fingers = finger_step(
+            rule,
+            *aperture,
+            command.aperture,
+            grasp_joint.is_some(),
+            command.dt,
+        );
+        if fingers.release {
+            // The gripper opens: it lets the block go.
+            if let Some(j) = grasp_joint.take() {
+                world.remove_impulse_joint(j);
+            }
+        }
+        *aperture = fingers.aperture;
+        self.place(world, *palm, *aperture);
+        fingers
     }
 
     /// The grasp rule's condition after a physics step: the fingers were `closing`, the block

@@ -13,7 +13,7 @@ use super::{
     PLATE_HALF_THICKNESS, PLATE_RADIUS, RELEASE_MARGIN, SUBSTEPS, TABLE_DEPTH,
 };
 use crate::common::FrameHistory;
-use crate::gripper::{FingerRule, GripperShape, finger_step};
+use crate::gripper::{FingerRule, GripperCommand, GripperShape};
 
 /// The block's width between the fingers once held (the grasp squares it to them) [m].
 pub(super) const OBJECT_WIDTH: f32 = 2.0 * OBJECT_HALF_EXTENTS[1];
@@ -141,27 +141,22 @@ impl DynamicPicking {
     /// towards `aperture_target` [m]. Applies the grasp rule and the release of the block by an
     /// opening gripper.
     pub(super) fn step_physics(&mut self, v: [f32; 3], aperture_target: f32) {
+        let command = GripperCommand {
+            velocity: v,
+            aperture: aperture_target,
+            dt: PHYSICS_DT,
+        };
         for _ in 0..SUBSTEPS {
-            for (p, v) in self.palm_pos.iter_mut().zip(v) {
-                *p += v * PHYSICS_DT;
-            }
-            let fingers = finger_step(
+            let fingers = self.gripper.drive(
+                &mut self.world,
                 &FINGER_RULE,
-                self.aperture,
-                aperture_target,
-                self.grasp_joint.is_some(),
-                PHYSICS_DT,
+                command,
+                &mut self.palm_pos,
+                &mut self.aperture,
+                &mut self.grasp_joint,
             );
-            if fingers.release {
-                // The gripper opens: it lets the block go.
-                if let Some(j) = self.grasp_joint.take() {
-                    self.world.remove_impulse_joint(j);
-                }
-                self.dropped = true;
-            }
-            self.aperture = fingers.aperture;
+            self.dropped |= fingers.release;
             let palm = self.palm_pos;
-            self.gripper.place(&mut self.world, palm, self.aperture);
             self.physics_steps += 1;
             if self.grasp_joint.is_none() && !self.dropped {
                 self.carry_object();

@@ -13,7 +13,7 @@ use super::{
     RELEASE_MARGIN, SUBSTEPS,
 };
 use crate::common::FrameHistory;
-use crate::gripper::{FingerRule, GripperShape, finger_step, move_to};
+use crate::gripper::{FingerRule, GripperCommand, GripperShape, move_to};
 
 /// From the block's centre to the holder's hand centre [m]: the hand sits on the block.
 const HAND_OFFSET: f32 = OBJECT_HALF_EXTENTS[2] + HAND_HALF_EXTENTS[2];
@@ -109,28 +109,22 @@ impl ObjectPassing {
     /// towards `aperture_target` [m]; the holder on its path until it releases the block.
     /// Applies the grasp rule and the release of the block by an opening gripper.
     pub(super) fn step_physics(&mut self, v: [f32; 3], aperture_target: f32) {
+        let command = GripperCommand {
+            velocity: v,
+            aperture: aperture_target,
+            dt: PHYSICS_DT,
+        };
         for _ in 0..SUBSTEPS {
-            for (p, v) in self.palm_pos.iter_mut().zip(v) {
-                *p += v * PHYSICS_DT;
-            }
-            let fingers = finger_step(
+            let fingers = self.gripper.drive(
+                &mut self.world,
                 &FINGER_RULE,
-                self.aperture,
-                aperture_target,
-                self.grasp_joint.is_some(),
-                PHYSICS_DT,
+                command,
+                &mut self.palm_pos,
+                &mut self.aperture,
+                &mut self.grasp_joint,
             );
-            if fingers.release {
-                // The gripper opens: it lets the block go.
-                if let Some(j) = self.grasp_joint.take() {
-                    self.world.remove_impulse_joint(j);
-                }
-                self.dropped = true;
-            }
-            self.aperture = fingers.aperture;
-
+            self.dropped |= fingers.release;
             let palm = self.palm_pos;
-            self.gripper.place(&mut self.world, palm, self.aperture);
             self.physics_steps += 1;
             let (p, _) = self.holder_state();
             move_to(

@@ -12,8 +12,7 @@ use super::{
     RESTITUTION, SUBSTEPS, SoccerKick, TABLE_FRICTION, TABLE_HALF_THICKNESS, TABLE_HALF_WIDTH,
     TABLE_X,
 };
-use crate::common::FrameHistory;
-use crate::common::touching;
+use crate::common::{FrameHistory, touching};
 
 impl SoccerKick {
     /// Builds a fresh world: the ball on the table at `ball_xy` [m], rolling without slipping at
