@@ -36,11 +36,12 @@ const SCRIPT: Script = Script {
 fn sizes_match_the_spec() {
     let mut task = BallBalance::new();
     let spec = task.spec().clone();
-    assert_eq!(spec.name, ball_balance::NAME);
-    assert_eq!(spec.action_dim, 7);
-    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
-    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
-    assert_eq!(spec.action_mask, vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+    common::assert_end_effector_spec(
+        &spec,
+        ball_balance::NAME,
+        (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+        [1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0],
+    );
     assert_eq!(spec.action_low, vec![-1.0; 7]);
     assert_eq!(spec.action_high, vec![1.0; 7]);
     assert_eq!(spec.control_hz, 30.0);

@@ -63,11 +63,12 @@ fn run_gripper(
 fn sizes_match_the_spec_and_the_registry_builds_it() {
     let mut task = DynamicPicking::new();
     let spec = task.spec().clone();
-    assert_eq!(spec.name, dynamic_picking::NAME);
-    assert_eq!(spec.action_dim, 7);
-    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
-    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
-    assert_eq!(spec.action_mask, vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    common::assert_end_effector_spec(
+        &spec,
+        dynamic_picking::NAME,
+        (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+        [1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+    );
     let obs = task.reset(3);
     assert_eq!(obs.policy.len(), POLICY_OBS_DIM);
     assert_eq!(obs.critic.len(), CRITIC_OBS_DIM);
@@ -280,28 +281,21 @@ fn timeout_truncates() {
 #[test]
 fn scene_shows_every_body() {
     let mut task = DynamicPicking::new();
-    task.reset(1);
-    task.step(&scripted_action(0));
-    let scene = task.scene();
-    let ids: Vec<&str> = scene.iter().map(|p| p.id.as_str()).collect();
-    for id in [
-        "table",
-        "plate",
-        "plate_stand",
-        "object",
-        "palm",
-        "finger_left",
-        "finger_right",
-    ] {
-        assert!(ids.contains(&id), "{id} missing from {ids:?}");
-    }
+    let scene = common::scene_after_a_step(
+        &SCRIPT,
+        &mut task,
+        &[
+            "table",
+            "plate",
+            "plate_stand",
+            "object",
+            "palm",
+            "finger_left",
+            "finger_right",
+        ],
+    );
     let block = scene.iter().find(|p| p.id == "object").unwrap();
     assert_eq!(block.position, task.object_position());
-    for prim in &scene {
-        let q = prim.orientation;
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-        assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
-    }
 }
 
 #[test]

@@ -58,11 +58,12 @@ fn run_gripper(task: &mut ObjectPassing, gripper: f32, max: usize) -> Option<(us
 fn sizes_match_the_spec_and_the_registry_builds_it() {
     let mut task = ObjectPassing::new();
     let spec = task.spec().clone();
-    assert_eq!(spec.name, object_passing::NAME);
-    assert_eq!(spec.action_dim, 7);
-    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
-    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
-    assert_eq!(spec.action_mask, vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    common::assert_end_effector_spec(
+        &spec,
+        object_passing::NAME,
+        (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+        [1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+    );
     let obs = task.reset(3);
     assert_eq!(obs.policy.len(), POLICY_OBS_DIM);
     assert_eq!(obs.critic.len(), CRITIC_OBS_DIM);
@@ -260,30 +261,23 @@ fn timeout_truncates() {
 #[test]
 fn scene_shows_every_body() {
     let mut task = ObjectPassing::new();
-    task.reset(1);
-    task.step(&scripted_action(0));
-    let scene = task.scene();
-    let ids: Vec<&str> = scene.iter().map(|p| p.id.as_str()).collect();
-    for id in [
-        "holder_arm",
-        "holder_hand",
-        "object",
-        "palm",
-        "finger_left",
-        "finger_right",
-    ] {
-        assert!(ids.contains(&id), "{id} missing from {ids:?}");
-    }
+    let scene = common::scene_after_a_step(
+        &SCRIPT,
+        &mut task,
+        &[
+            "holder_arm",
+            "holder_hand",
+            "object",
+            "palm",
+            "finger_left",
+            "finger_right",
+        ],
+    );
     let block = scene.iter().find(|p| p.id == "object").unwrap();
     assert_eq!(block.position, task.object_position());
     let palm = scene.iter().find(|p| p.id == "palm").unwrap();
     let p = task.palm_position();
     assert!((0..3).all(|i| (palm.position[i] - p[i]).abs() < 1e-5));
-    for prim in &scene {
-        let q = prim.orientation;
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-        assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
-    }
 }
 
 #[test]

@@ -60,11 +60,12 @@ fn run_still(task: &mut SoccerKick, max: usize) -> Option<(usize, Step)> {
 fn sizes_match_the_spec() {
     let mut task = SoccerKick::new();
     let spec = task.spec().clone();
-    assert_eq!(spec.name, soccer_kick::NAME);
-    assert_eq!(spec.action_dim, 7);
-    assert_eq!(spec.policy_obs_dim, POLICY_OBS_DIM);
-    assert_eq!(spec.critic_obs_dim, CRITIC_OBS_DIM);
-    assert_eq!(spec.action_mask, vec![1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+    common::assert_end_effector_spec(
+        &spec,
+        soccer_kick::NAME,
+        (POLICY_OBS_DIM, CRITIC_OBS_DIM),
+        [1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    );
     assert_eq!(spec.action_low, vec![-1.0; 7]);
     assert_eq!(spec.action_high, vec![1.0; 7]);
     assert_eq!(spec.control_hz, 30.0);
@@ -381,31 +382,24 @@ fn timeout_truncates() {
 #[test]
 fn scene_shows_every_body() {
     let mut task = SoccerKick::new();
-    task.reset(1);
-    task.step(&scripted_action(0));
-    let scene = task.scene();
-    let ids: Vec<&str> = scene.iter().map(|p| p.id.as_str()).collect();
-    for id in [
-        "table",
-        "goal_line",
-        "post_left",
-        "post_right",
-        "keeper",
-        "paddle",
-        "ball",
-    ] {
-        assert!(ids.contains(&id), "{id} missing from {ids:?}");
-    }
+    let scene = common::scene_after_a_step(
+        &SCRIPT,
+        &mut task,
+        &[
+            "table",
+            "goal_line",
+            "post_left",
+            "post_right",
+            "keeper",
+            "paddle",
+            "ball",
+        ],
+    );
     let ball = scene.iter().find(|p| p.id == "ball").unwrap();
     assert_eq!(ball.position, task.ball_position());
     let paddle = scene.iter().find(|p| p.id == "paddle").unwrap();
     let (p, _) = task.paddle_pose();
     assert_eq!(&paddle.position[..2], &p[..]);
-    for prim in &scene {
-        let q = prim.orientation;
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-        assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
-    }
 }
 
 #[test]

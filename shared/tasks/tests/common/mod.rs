@@ -5,7 +5,8 @@
 #![allow(dead_code)]
 
 use rtexpo_tasks::evaluation::DemoStats;
-use rtexpo_tasks::{Demonstrator, Step, Task};
+use rtexpo_tasks::scene::Primitive;
+use rtexpo_tasks::{Demonstrator, Step, Task, TaskSpec};
 
 /// A task's fixed, seed-independent action sequence and the action mask it is played under.
 #[derive(Clone, Copy)]
@@ -138,4 +139,37 @@ pub fn assert_delay_degrades(
         dd.successes + min_drop <= d0.successes,
         "delay {delay}: {dd:?}, delay 0: {d0:?}"
     );
+}
+
+/// `spec` is that of task `name`: the paper's 7-D action under `mask`, observations of
+/// `policy` and `critic` entries.
+pub fn assert_end_effector_spec(
+    spec: &TaskSpec,
+    name: &str,
+    (policy, critic): (usize, usize),
+    mask: [f32; 7],
+) {
+    assert_eq!(spec.name, name);
+    assert_eq!(spec.action_dim, 7);
+    assert_eq!(spec.policy_obs_dim, policy);
+    assert_eq!(spec.critic_obs_dim, critic);
+    assert_eq!(spec.action_mask, mask.to_vec());
+}
+
+/// The scene of episode 1 after one scripted step: a primitive for every one of `ids`, each
+/// with a unit quaternion. Returns it.
+pub fn scene_after_a_step<T: Task>(script: &Script, task: &mut T, ids: &[&str]) -> Vec<Primitive> {
+    task.reset(1);
+    task.step(&(script.action)(0));
+    let scene = task.scene();
+    let names: Vec<&str> = scene.iter().map(|p| p.id.as_str()).collect();
+    for id in ids {
+        assert!(names.contains(id), "{id} missing from {names:?}");
+    }
+    for prim in &scene {
+        let q = prim.orientation;
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
+    }
+    scene
 }
