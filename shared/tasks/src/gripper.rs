@@ -9,6 +9,9 @@
 //! the block go when commanded wider than the block plus a margin. [`GripperBodies::drive`] is
 //! the gripper's part of a physics step: the palm, the fingers and the release.
 //!
+//! Both tasks observe the gripper and the block the same way: [`policy_observation`], laid out
+//! as [`policy_idx`] says.
+//!
 //! The grasp is a rule on rapier's geometry, not friction (squeezing a jointed block between
 //! kinematic fingers made rapier eject it): when a closing finger touches the block where both
 //! are after the physics step, while the block's centre lies between the fingers' inner faces
@@ -22,7 +25,49 @@ use rapier3d::prelude::{
     PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
 
-use crate::common::TOUCH_DISTANCE;
+use crate::common::{FrameHistory, TOUCH_DISTANCE};
+
+/// Size of the policy observation.
+pub const POLICY_OBS_DIM: usize = 17;
+
+/// Index ranges of the policy observation.
+pub mod policy_idx {
+    use std::ops::Range;
+    /// Palm centre relative to home [m].
+    pub const GRIPPER_POS: Range<usize> = 0..3;
+    /// Gripper linear velocity [m/s].
+    pub const GRIPPER_VEL: Range<usize> = 3..6;
+    /// Finger aperture [m].
+    pub const APERTURE: usize = 6;
+    /// 1 while holding the block.
+    pub const HOLDING: usize = 7;
+    /// Block relative to the grasp point at t, then its displacements over t - k..t and
+    /// t - 2k..t - k [m].
+    pub const OBJECT_HISTORY: Range<usize> = 8..17;
+}
+
+/// The policy observation ([`policy_idx`]): the palm at `palm` relative to `home` [m], its
+/// velocity `palm_vel` [m/s], the finger `aperture` [m], 1 while `holding` the block, and the
+/// camera frames of the block relative to the grasp point (`history`), the newest and the two
+/// frame-to-frame displacements.
+pub(crate) fn policy_observation(
+    palm: [f32; 3],
+    home: [f32; 3],
+    palm_vel: [f32; 3],
+    aperture: f32,
+    holding: bool,
+    history: &FrameHistory<3>,
+) -> Vec<f32> {
+    let mut policy = Vec::with_capacity(POLICY_OBS_DIM);
+    policy.extend((0..3).map(|i| palm[i] - home[i]));
+    policy.extend_from_slice(&palm_vel);
+    policy.push(aperture);
+    policy.push(if holding { 1.0 } else { 0.0 });
+    for f in history.encoded() {
+        policy.extend_from_slice(&f);
+    }
+    policy
+}
 
 /// The gripper's geometry.
 #[derive(Debug, Clone, Copy, PartialEq)]

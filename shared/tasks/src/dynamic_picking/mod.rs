@@ -122,6 +122,7 @@ mod task;
 mod world;
 
 pub use crate::common::{HISTORY_FRAMES, HISTORY_STRIDE};
+pub use crate::gripper::{POLICY_OBS_DIM, policy_idx};
 pub use demonstrator::{DynamicPickingDemonstrator, PickGains};
 pub use evaluation::{DemoStats, run_demonstrator, run_demonstrator_with};
 pub use task::Grip;
@@ -216,26 +217,8 @@ pub const ACTION_DIM: usize = 7;
 /// 1 for the action dimensions the task uses (linear x, y, z; gripper); the rotations are
 /// masked.
 pub const ACTION_MASK: [f32; ACTION_DIM] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-/// Size of the policy observation.
-pub const POLICY_OBS_DIM: usize = 17;
 /// Size of the critic observation.
 pub const CRITIC_OBS_DIM: usize = 31;
-
-/// Index ranges of the policy observation.
-pub mod policy_idx {
-    use std::ops::Range;
-    /// Palm centre relative to home [m].
-    pub const GRIPPER_POS: Range<usize> = 0..3;
-    /// Gripper linear velocity [m/s].
-    pub const GRIPPER_VEL: Range<usize> = 3..6;
-    /// Finger aperture [m].
-    pub const APERTURE: usize = 6;
-    /// 1 while holding the block.
-    pub const HOLDING: usize = 7;
-    /// Block relative to the grasp point at t, then its displacements over t - k..t and
-    /// t - 2k..t - k [m].
-    pub const OBJECT_HISTORY: Range<usize> = 8..17;
-}
 
 /// Index ranges of the critic observation.
 pub mod critic_idx {

@@ -18,7 +18,7 @@ use crate::common::{
     FrameHistory, end_effector_spec, limit_velocities, masked_action, sanitize, step_result,
     uniform,
 };
-use crate::gripper::GripperBodies;
+use crate::gripper::{GripperBodies, policy_observation};
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
 
@@ -167,20 +167,14 @@ impl DynamicPicking {
     }
 
     pub(super) fn observe(&self) -> Observation {
-        let p = self.palm_pos;
-        let mut policy = Vec::with_capacity(POLICY_OBS_DIM);
-        policy.extend((0..3).map(|i| p[i] - GRIPPER_HOME[i]));
-        policy.extend_from_slice(&self.palm_vel);
-        policy.push(self.aperture);
-        policy.push(if self.grip() == Grip::Gripper {
-            1.0
-        } else {
-            0.0
-        });
-        // The three camera frames: the newest and the two frame-to-frame displacements.
-        for f in self.history.encoded() {
-            policy.extend_from_slice(&f);
-        }
+        let policy = policy_observation(
+            self.palm_pos,
+            GRIPPER_HOME,
+            self.palm_vel,
+            self.aperture,
+            self.grip() == Grip::Gripper,
+            &self.history,
+        );
 
         let (_, q) = self.body_pose(self.object);
         let angle = self.plate_angle();
