@@ -9,7 +9,7 @@ use rtexpo_tasks::dynamic_picking::{
     GRASP_REACH, Grip, HOLD_STEPS, LIFT_HEIGHT, MAX_APERTURE, OBJECT_HALF_EXTENTS, PLATE_RADIUS,
     POLICY_OBS_DIM, WORKSPACE_CENTRE, WORKSPACE_HALF, critic_idx, policy_idx, run_demonstrator,
 };
-use rtexpo_tasks::{Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Step, Task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension.
 fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
@@ -50,13 +50,7 @@ fn run_gripper(
     gripper: f32,
     max: usize,
 ) -> Option<(usize, Step)> {
-    for t in 0..max {
-        let s = task.step(&[v[0], v[1], v[2], 0.0, 0.0, 0.0, gripper]);
-        if s.done() {
-            return Some((t, s));
-        }
-    }
-    None
+    common::run_until_done(task, [v[0], v[1], v[2], 0.0, 0.0, 0.0, gripper], max)
 }
 
 #[test]
@@ -76,11 +70,7 @@ fn sizes_match_the_spec_and_the_registry_builds_it() {
     assert_eq!(obs.policy[policy_idx::APERTURE], MAX_APERTURE);
     assert_eq!(obs.critic[critic_idx::PLATE_SPEED], task.plate_speed());
 
-    let mut t = make_task(dynamic_picking::NAME).unwrap();
-    assert_eq!(t.spec().name, dynamic_picking::NAME);
-    let mut d = make_demonstrator(dynamic_picking::NAME).unwrap();
-    let o = t.reset(0);
-    assert_eq!(d.act(&o).len(), ACTION_DIM);
+    common::assert_registry_builds(dynamic_picking::NAME);
 }
 
 #[test]

@@ -10,7 +10,7 @@ use rtexpo_tasks::object_passing::{
     PassGains, WORKSPACE_CENTRE, WORKSPACE_HALF, critic_idx, policy_idx, run_demonstrator,
     run_demonstrator_with,
 };
-use rtexpo_tasks::{Step, Task, make_demonstrator, make_task};
+use rtexpo_tasks::{Step, Task};
 
 /// A fixed, seed-independent action sequence that exercises every used dimension.
 fn scripted_action(t: usize) -> [f32; ACTION_DIM] {
@@ -45,13 +45,7 @@ fn still_block(task: &mut ObjectPassing, p: [f32; 3], offset: [f32; 3]) {
 /// Steps with the gripper still and the fingers commanded to `gripper` until the episode ends
 /// (at most `max` steps).
 fn run_gripper(task: &mut ObjectPassing, gripper: f32, max: usize) -> Option<(usize, Step)> {
-    for t in 0..max {
-        let s = task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper]);
-        if s.done() {
-            return Some((t, s));
-        }
-    }
-    None
+    common::run_until_done(task, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper], max)
 }
 
 #[test]
@@ -74,11 +68,7 @@ fn sizes_match_the_spec_and_the_registry_builds_it() {
     let block = task.object_position();
     assert!(hand[2] > block[2] && (hand[0] - block[0]).abs() < 1e-3);
 
-    let mut t = make_task(object_passing::NAME).unwrap();
-    assert_eq!(t.spec().name, object_passing::NAME);
-    let mut d = make_demonstrator(object_passing::NAME).unwrap();
-    let o = t.reset(0);
-    assert_eq!(d.act(&o).len(), ACTION_DIM);
+    common::assert_registry_builds(object_passing::NAME);
 }
 
 #[test]

@@ -47,13 +47,7 @@ fn keeper_at(y: f32) -> KeeperMotion {
 
 /// Steps with the paddle still until the episode ends (at most `max` steps).
 fn run_still(task: &mut SoccerKick, max: usize) -> Option<(usize, Step)> {
-    for t in 0..max {
-        let s = task.step(&[0.0; ACTION_DIM]);
-        if s.done() {
-            return Some((t, s));
-        }
-    }
-    None
+    common::run_until_done(task, [0.0; ACTION_DIM], max)
 }
 
 #[test]

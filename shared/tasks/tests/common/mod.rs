@@ -6,7 +6,7 @@
 
 use rtexpo_tasks::evaluation::DemoStats;
 use rtexpo_tasks::scene::Primitive;
-use rtexpo_tasks::{Demonstrator, Step, Task, TaskSpec};
+use rtexpo_tasks::{Demonstrator, Step, Task, TaskSpec, make_demonstrator, make_task};
 
 /// A task's fixed, seed-independent action sequence and the action mask it is played under.
 #[derive(Clone, Copy)]
@@ -172,4 +172,25 @@ pub fn scene_after_a_step<T: Task>(script: &Script, task: &mut T, ids: &[&str]) 
         assert!((n - 1.0).abs() < 1e-4, "{}", prim.id);
     }
     scene
+}
+
+/// Steps `task` with `action` until the episode ends, at most `max` steps: the index of the
+/// last step and its result.
+pub fn run_until_done(task: &mut dyn Task, action: [f32; 7], max: usize) -> Option<(usize, Step)> {
+    for t in 0..max {
+        let s = task.step(&action);
+        if s.done() {
+            return Some((t, s));
+        }
+    }
+    None
+}
+
+/// The registry builds task `name` and its demonstrator, which acts in the 7-D action space.
+pub fn assert_registry_builds(name: &str) {
+    let mut t = make_task(name).unwrap();
+    assert_eq!(t.spec().name, name);
+    let mut d = make_demonstrator(name).unwrap();
+    let o = t.reset(0);
+    assert_eq!(d.act(&o).len(), 7);
 }
