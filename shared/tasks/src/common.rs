@@ -1,11 +1,12 @@
 //! Small helpers shared by the rapier3d tasks (`ball_balance`, `soccer_kick`,
 //! `object_passing`, `dynamic_picking`): sanitizing and masking actions, the workspace limits of
 //! their velocity-controlled end effectors, the camera frame history ([`FrameHistory`]), the
-//! step's outcome, the uniform draws of their initial states, and whether two colliders touch.
+//! step's outcome, the uniform draws of their initial states, where a body is and whether two
+//! colliders touch.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rapier3d::prelude::{ColliderHandle, PhysicsWorld};
+use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
 use crate::{Observation, Step, TaskSpec};
 
@@ -123,6 +124,13 @@ pub(crate) fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f32, f32)) -> f32 {
     } else {
         lo
     }
+}
+
+/// Where `body` is: its centre [m] and orientation (unit quaternion x, y, z, w).
+pub(crate) fn body_pose(world: &PhysicsWorld, body: RigidBodyHandle) -> ([f32; 3], [f32; 4]) {
+    let b = &world.bodies[body];
+    let (p, q) = (b.translation(), b.rotation());
+    ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
 }
 
 /// Whether the two colliders touch (a contact point closer than [`TOUCH_DISTANCE`]).

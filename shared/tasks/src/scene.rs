@@ -35,6 +35,26 @@ pub struct Primitive {
     pub color: [f32; 4],
 }
 
+impl Primitive {
+    /// A box of half extents `half` [m] at `pose` (position, unit quaternion x, y, z, w).
+    pub fn cube(
+        id: &str,
+        (position, orientation): ([f32; 3], [f32; 4]),
+        half: [f32; 3],
+        color: [f32; 4],
+    ) -> Self {
+        Primitive {
+            id: id.into(),
+            position,
+            orientation,
+            shape: Shape::Cube {
+                size: half.map(|h| 2.0 * h),
+            },
+            color,
+        }
+    }
+}
+
 /// The quaternion of a rotation by `angle` about z (2D shapes).
 pub fn about_z(angle: f32) -> [f32; 4] {
     [0.0, 0.0, (angle / 2.0).sin(), (angle / 2.0).cos()]

@@ -14,7 +14,8 @@ use super::{
     TILT_LIMIT, sanitize,
 };
 use crate::common::{
-    FrameHistory, end_effector_spec, limit_velocities, masked_action, step_result, uniform,
+    FrameHistory, body_pose, end_effector_spec, limit_velocities, masked_action, step_result,
+    uniform,
 };
 use crate::scene::{Primitive, Shape};
 use crate::{Observation, Step, Task, TaskSpec};
@@ -181,11 +182,7 @@ impl Task for BallBalance {
     }
 
     fn scene(&self) -> Vec<Primitive> {
-        let pose = |h: RigidBodyHandle| {
-            let b = &self.world.bodies[h];
-            let (p, q) = (b.translation(), b.rotation());
-            ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
-        };
+        let pose = |h| body_pose(&self.world, h);
         let (plate_p, plate_q) = pose(self.plate);
         let (ball_p, ball_q) = pose(self.ball);
         vec![

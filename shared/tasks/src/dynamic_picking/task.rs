@@ -197,15 +197,7 @@ impl Task for DynamicPicking {
     }
 
     fn scene(&self) -> Vec<Primitive> {
-        let cube = |id: &str, (position, orientation), half: [f32; 3], color| Primitive {
-            id: id.into(),
-            position,
-            orientation,
-            shape: Shape::Cube {
-                size: half.map(|h| 2.0 * h),
-            },
-            color,
-        };
+        let cube = Primitive::cube;
         let grey = [0.55, 0.55, 0.6, 1.0];
         let (plate, plate_q) = self.body_pose(self.plate);
         vec![

@@ -12,7 +12,7 @@ use super::{
     GRIP_CLEARANCE, MAX_APERTURE, OBJECT_HALF_EXTENTS, OBJECT_MASS, PALM_HALF_EXTENTS, PHYSICS_DT,
     PLATE_HALF_THICKNESS, PLATE_RADIUS, RELEASE_MARGIN, SUBSTEPS, TABLE_DEPTH,
 };
-use crate::common::FrameHistory;
+use crate::common::{FrameHistory, body_pose};
 use crate::gripper::{FingerRule, GripperCommand, GripperShape};
 
 /// The block's width between the fingers once held (the grasp squares it to them) [m].
@@ -207,9 +207,7 @@ impl DynamicPicking {
     }
 
     pub(super) fn body_pose(&self, h: RigidBodyHandle) -> ([f32; 3], [f32; 4]) {
-        let b = &self.world.bodies[h];
-        let (p, q) = (b.translation(), b.rotation());
-        ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+        body_pose(&self.world, h)
     }
 }
 

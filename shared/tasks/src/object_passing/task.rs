@@ -181,15 +181,7 @@ impl Task for ObjectPassing {
     }
 
     fn scene(&self) -> Vec<Primitive> {
-        let cube = |id: &str, (position, orientation), half: [f32; 3], color| Primitive {
-            id: id.into(),
-            position,
-            orientation,
-            shape: Shape::Cube {
-                size: half.map(|h| 2.0 * h),
-            },
-            color,
-        };
+        let cube = Primitive::cube;
         let (hand, hand_q) = self.body_pose(self.holder);
         // The holder's forearm, drawn above its hand.
         let arm_length = 0.2;

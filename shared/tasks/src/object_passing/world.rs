@@ -12,7 +12,7 @@ use super::{
     HolderMotion, OBJECT_HALF_EXTENTS, OBJECT_MASS, ObjectPassing, PALM_HALF_EXTENTS, PHYSICS_DT,
     RELEASE_MARGIN, SUBSTEPS,
 };
-use crate::common::FrameHistory;
+use crate::common::{FrameHistory, body_pose};
 use crate::gripper::{FingerRule, GripperCommand, GripperShape, move_to};
 
 /// From the block's centre to the holder's hand centre [m]: the hand sits on the block.
@@ -189,8 +189,6 @@ impl ObjectPassing {
     }
 
     pub(super) fn body_pose(&self, h: RigidBodyHandle) -> ([f32; 3], [f32; 4]) {
-        let b = &self.world.bodies[h];
-        let (p, q) = (b.translation(), b.rotation());
-        ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+        body_pose(&self.world, h)
     }
 }

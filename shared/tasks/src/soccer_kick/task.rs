@@ -14,8 +14,8 @@ use super::{
     WORKSPACE_CENTRE, WORKSPACE_HALF, YAW_LIMIT,
 };
 use crate::common::{
-    FrameHistory, end_effector_spec, limit_velocities, limit_velocity, masked_action, sanitize,
-    step_result, uniform,
+    FrameHistory, body_pose, end_effector_spec, limit_velocities, limit_velocity, masked_action,
+    sanitize, step_result, uniform,
 };
 use crate::scene::{Primitive, Shape, about_z};
 use crate::{Observation, Step, Task, TaskSpec};
@@ -211,11 +211,7 @@ impl Task for SoccerKick {
     }
 
     fn scene(&self) -> Vec<Primitive> {
-        let pose = |h: RigidBodyHandle| {
-            let b = &self.world.bodies[h];
-            let (p, q) = (b.translation(), b.rotation());
-            ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
-        };
+        let pose = |h| body_pose(&self.world, h);
         let (paddle_p, paddle_q) = pose(self.paddle);
         let (ball_p, ball_q) = pose(self.ball);
         let (keeper_p, keeper_q) = pose(self.keeper);
