@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
 """render-f9.py DIR SECTION: the F9-PROBE or F9-BASE table (markdown) from DIR/{probe,base}."""
+import glob
 import json
 import os
 import re
@@ -33,7 +34,8 @@ def probe():
     print("### How much of the planner's action is chance\n")
     print("How much the planner's action depends on chance rather than on the state "
           "(`scripts/results-f9.sh probe`: `cargo run --release -p rtexpo-tasks --example "
-          "labeller_probe -- LEVEL 10`). At every replan of 10 planner episodes (seeds 0..9), two "
+          "labeller_probe -- LEVEL N`, N = `F9_PROBE_EPISODES`, the second number of the success "
+          "column). At every replan of N planner episodes (seeds 0..N-1), two "
           "copies of the planner with other random streams are asked about the same state; the "
           "mean absolute difference of their first actions and of their first 8 actions (the "
           "chunk), as a fraction of each active dimension's range. Warm: the copies keep the plan "
@@ -56,6 +58,10 @@ def probe():
 def base(kind="base"):
     if kind == "dagger":
         print("### With DAgger rounds\n")
+        if not glob.glob(f"{d}/dagger/*/run.json"):
+            print("Not run at this commit: `F9_ROUNDS=2 F9_PROPOSE=1 scripts/results-f9.sh dagger "
+                  "LEVEL...` makes this table.")
+            return
         print("The same levels with DAgger rounds (`F9_ROUNDS=2 scripts/results-f9.sh dagger "
               "LEVEL`): the first policy and the demos are the table above's; each round's policy "
               "at d = 0 (50 episodes), the last one's in the final columns.\n")
