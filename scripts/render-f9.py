@@ -108,7 +108,7 @@ def table(kind):
             if c:
                 sums.setdefault(column, []).append(c["success_rate"])
         run = read(f"{b}/run.json")
-        row.append(json.loads(run)["commit"] if run else "running")
+        row.append(json.loads(run)["commit"] if run else "not finished")
         print("| " + " | ".join(row) + " |")
     if sums:
         n = len(sums.get("rtc-prefix d=4", []))
