@@ -102,7 +102,11 @@ pub(super) fn config_for(
     };
     let mut c = rtexpo_config::load(&spec.task, config)?;
     c.chunk.delay = d;
-    c.chunk.max_prefix = c.chunk.max_prefix.max(d);
+    // A delay-conditioned base is trained on prefixes up to the delay; one that is not
+    // (`max_prefix = 0`, the Kinetix base policies) stays so.
+    if c.chunk.max_prefix > 0 {
+        c.chunk.max_prefix = c.chunk.max_prefix.max(d);
+    }
     let path = out
         .join("configs")
         .join(format!("{}-d{d}.toml", spec.task.replace('/', "-")));
