@@ -570,7 +570,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
     let replay = synthetic_replay(&learner.dims, &mut rng);
     let mut calls = Vec::new();
     for _ in 0..args.update_calls.max(1) {
-        calls.push(learner.update_call(&replay)?.seconds);
+        calls.push(learner.update_call(&replay, 1.0)?.seconds);
     }
     let update_call_s = calls.iter().sum::<f64>() / calls.len() as f64;
 
@@ -586,7 +586,7 @@ pub fn run(args: SystemArgs) -> Result<()> {
             let _ = rtexpo_process::realtime::background_priority();
             let mut n = 0;
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                learner.update_call(&replay)?;
+                learner.update_call(&replay, 1.0)?;
                 n += 1;
             }
             Ok(n)

@@ -795,6 +795,10 @@ impl Restart for Launch<'_> {
                 if args.no_noise_filter {
                     a.push("--no-noise-filter".into());
                 }
+                if args.latency == Latency::WallClock {
+                    // The robot does not wait for update calls: the learner keeps pace.
+                    a.push("--keep-pace".into());
+                }
                 if let Some(v) = args.faults.fault_corrupt_weights_at {
                     a.extend(["--fault-corrupt-weights-at".into(), v.to_string()]);
                 }
@@ -1029,5 +1033,37 @@ fn print_table(s: &Summary) {
                 100.0 * n("hold_steps") / n("ticks").max(1.0)
             );
         }
+        if let Some(l) = &s.learner {
+            print_learner_pace(l, &s.actor_summaries);
+        }
     }
+}
+
+/// Whether the learner kept pace with actors on the clock: what the actors built against what
+/// it stored, the resends, the update calls it ran, cut short or left due, and how long after
+/// the last actor's end it stopped.
+fn print_learner_pace(l: &serde_json::Value, actors: &[serde_json::Value]) {
+    let n = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+    let sum = |k: &str| actors.iter().map(|a| n(a, k)).sum::<f64>();
+    let actors_end = actors
+        .iter()
+        .map(|a| n(a, "train_end_ns"))
+        .fold(f64::NAN, f64::max);
+    println!(
+        "
+| transitions built (actors) | stored (learner) | resent | overwritten in stream | update calls run / due | calls cut (critic steps cut) | learner stopped after the actors |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "| {} | {} | {} | {} | {} / {} | {} ({}) | {:.0} s |",
+        sum("transitions_sent"),
+        n(l, "transitions_stored"),
+        sum("transitions_resent"),
+        n(l, "overwritten_in_stream"),
+        n(l, "update_calls"),
+        n(l, "calls_due"),
+        n(l, "calls_cut"),
+        n(l, "critic_steps_cut"),
+        (n(l, "stopped_ns") - actors_end) * 1e-9
+    );
 }

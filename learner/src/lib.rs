@@ -4,6 +4,7 @@
 //! The process (`src/main.rs`) feeds it transitions from
 //! the actors and publishes versioned weights.
 
+pub mod intake;
 pub mod ledger;
 pub mod replay;
 pub mod replay_log;

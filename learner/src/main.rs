@@ -10,11 +10,18 @@
 //! transitions, one update call by default), so the learner stays within about one episode and
 //! one call of the actors and the update-to-data ratio is the configured one.
 //!
+//! Actors on the wall clock do not wait: with `--keep-pace` a call that starts with more than
+//! itself due runs `1 / lag` of the configured critic and policy steps (`lag`: the calls due
+//! and not run, this one included), counted as cut calls and cut critic steps, so the learner
+//! stays about one call behind the robot and stops soon after it.
+//!
 //! Nothing lost, nothing duplicated (ARCHITECTURE.md, "Faults"): every transition carries its
-//! actor incarnation's sequence number; the learner stores each once ([`Store`]), appends it to
-//! the replay log in `--state-dir`, syncs the log and only then acknowledges it
-//! ([`ControlCommand::Ack`]); after every update call it checkpoints its whole training state
-//! atomically. `--resume` continues from both: the same replay, the next weights version.
+//! actor incarnation's sequence number; the intake thread ([`Intake`]) reads the stream while
+//! update calls run, stores each transition once, appends it to the replay log in
+//! `--state-dir`, syncs the log and only then acknowledges it ([`ControlCommand::Ack`]); the
+//! main thread moves what it stored into the replay ([`Store`]) between update calls. After
+//! every update call the learner checkpoints its whole training state atomically. `--resume`
+//! continues from both: the same replay, the next weights version.
 
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -23,11 +30,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use rtexpo_config::{Trains, Variant};
-use rtexpo_ipc::{ControlCommand, ControlPublisher, RecordSubscriber, SenderId, names, wait_any};
+use rtexpo_ipc::{ControlCommand, ControlSubscriber, SenderId, names};
+use rtexpo_learner::intake::{Arrival, Intake, IntakeSetup};
+use rtexpo_learner::ledger::Ledger;
 use rtexpo_learner::replay::Replay;
 use rtexpo_learner::replay_log::ReplayLog;
 use rtexpo_learner::sac::{Sac, SacSettings};
-use rtexpo_learner::store::{Store, Stored};
+use rtexpo_learner::store::{Placed, Store};
 use rtexpo_learner::update::{Learner, Update, UpdateStats};
 use rtexpo_log::ScalarLog;
 use rtexpo_nets::checkpoint::{self, CheckpointHeader};
@@ -84,6 +93,11 @@ struct Args {
     /// Write the checkpoint at most every this many seconds (0: after every update call).
     #[arg(long, default_value_t = 0.0)]
     checkpoint_every_s: f64,
+    /// The actors do not wait for update calls (the wall clock): a call that starts with
+    /// more than itself due runs 1/lag of the configured steps (counted), so the learner keeps
+    /// pace with the robot instead of falling further behind.
+    #[arg(long)]
+    keep_pace: bool,
     /// Fault injection (`rtexpo fault`): publish actor weights damaged from version V to the
     /// end of that burst of update calls (the actors refuse them and keep their last good
     /// weights; a burst, because an actor takes only the newest version of one).
@@ -261,8 +275,9 @@ fn run(args: Args) -> Result<()> {
         Some((l, e)) => (Some(l), e),
         None => (None, Vec::new()),
     };
-    let mut store = Store::new(replay, a, log);
-    store.restore(entries);
+    let mut store = Store::new(replay, a);
+    let mut ledger = Ledger::default();
+    store.restore(entries, &mut ledger);
     if let (true, Some(dir)) = (args.resume, &args.state_dir) {
         let path = dir.join(CHECKPOINT);
         if path.exists() || previous(&path).exists() {
@@ -279,22 +294,10 @@ fn run(args: Args) -> Result<()> {
     }
 
     let ipc = args.run.ipc(SenderId::learner())?;
-    let wire = TransitionWire::new(&dims);
-    let mut inbox = Inbox {
-        transitions: ipc.record_subscriber(names::TRANSITIONS)?,
-        wire,
-        bad: 0,
-    };
-    inbox.transitions.expect(inbox.wire.layout.clone());
     let mut control = ipc.control_subscriber()?;
     let mut announce = ipc.control_publisher()?;
     // This process's incarnation: actors resend what is unacknowledged when it changes.
     let incarnation = (rtexpo_ipc::now_ns() as u32) | 1;
-    let mut acks = Acks {
-        publisher: ipc.control_publisher_on(names::ACKS)?,
-        incarnation,
-        repeated: Instant::now(),
-    };
     let base_bytes = |l: &dyn Update| -> Result<Vec<u8>> {
         let mut h: CheckpointHeader = header.clone();
         h.version = l.calls() + 1;
@@ -307,8 +310,17 @@ fn run(args: Args) -> Result<()> {
     let first_version = learner.calls() + 1;
     base_pub.publish(first_version, BASE_FORMAT, &first_base)?;
     actor_pub.publish(first_version, WEIGHTS_FORMAT, &first_actor)?;
-    // What the log holds is acknowledged at once (the actors forget it).
-    acks.send(store.sync()?)?;
+    // From here on transitions are stored and acknowledged as they come.
+    let mut intake = Intake::spawn(
+        IntakeSetup {
+            ipc: args.run.ipc.clone(),
+            wire: TransitionWire::new(&dims),
+            ledger,
+            log,
+            incarnation,
+        },
+        stop.clone(),
+    )?;
 
     let mut log = args
         .run
@@ -331,22 +343,17 @@ fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mut last_checkpoint: Option<Instant> = None;
     let mut shutdown = false;
+    let mut pace = Pace::default();
     while !shutdown && !stop.load(Ordering::SeqCst) {
-        wait_any(&[&inbox.transitions, &control], Duration::from_millis(100))?;
+        let arrivals = intake.arrivals(Duration::from_millis(100))?;
         base_pub.serve()?;
         actor_pub.serve()?;
-        while let Some(m) = control.try_recv().unwrap_or(None) {
-            if m.command() == Some(ControlCommand::Shutdown) {
-                shutdown = true;
-            }
-        }
+        shutdown |= shutdown_asked(&mut control);
         // An episode end makes update calls due (K transitions each).
-        let ended = inbox.drain(&mut store, &mut log, learner.calls())?;
+        let ended = place(&mut store, arrivals, &mut log, learner.calls())?;
         if ended && let Some(log) = &mut log {
             log_cpu(log, store.replay.online_episodes)?;
         }
-        acks.send(store.sync()?)?;
-        acks.repeat(&store)?;
         if !(ended || std::mem::take(&mut restored_end)) {
             continue;
         }
@@ -355,12 +362,15 @@ fn run(args: Args) -> Result<()> {
             skipped = due;
         }
         while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
-            let stats = learner.update_call(&store.replay)?;
+            let lag = due - learner.calls() - skipped;
+            let share = pace.share(args.keep_pace, lag, rl.utd);
+            let stats = learner.update_call(&store.replay, share)?;
             // The call's log first, then the checkpoint, then the version: whatever a kill
             // interrupts, the log holds every call the checkpoint does (a call redone after a
             // resume is logged twice), and a version once published is never redone.
             if let Some(log) = &mut log {
                 log_update(log, &stats, learner.calls(), &store.replay)?;
+                log.scalar("call_lag", lag as f64, learner.calls())?;
                 log_cpu(log, store.replay.online_episodes)?;
                 log.flush()?;
             }
@@ -371,12 +381,12 @@ fn run(args: Args) -> Result<()> {
                     last_checkpoint = Some(Instant::now());
                 }
             }
-            // Keep the stream's buffer from overflowing while the calls run (an actor may be
-            // one episode ahead); an episode that ended meanwhile makes its calls due too.
-            if inbox.drain(&mut store, &mut log, learner.calls())? {
+            // What the intake stored meanwhile enters the replay; an episode that ended
+            // meanwhile makes its calls due too.
+            let arrived = intake.arrivals(Duration::ZERO)?;
+            if place(&mut store, arrived, &mut log, learner.calls())? {
                 due = store.at_episode_end / k;
             }
-            acks.send(store.sync()?)?;
             let version = learner.calls() + 1;
             base_pub.publish(version, BASE_FORMAT, &base_bytes(learner.as_ref())?)?;
             let mut nets = learner.actor_nets().encode()?;
@@ -393,13 +403,13 @@ fn run(args: Args) -> Result<()> {
                 );
             }
             actor_pub.publish(version, WEIGHTS_FORMAT, &nets)?;
-            while let Some(m) = control.try_recv().unwrap_or(None) {
-                shutdown |= m.command() == Some(ControlCommand::Shutdown);
-            }
+            shutdown |= shutdown_asked(&mut control);
             let replay = &store.replay;
             info!(
                 call = learner.calls(),
                 critic_steps = learner.critic_steps(),
+                lag,
+                share = format!("{share:.2}"),
                 seconds = format!("{:.1}", stats.seconds),
                 q = format!("{:.3}", stats.q_mean),
                 target = format!("{:.3}", stats.target_mean),
@@ -433,6 +443,10 @@ fn run(args: Args) -> Result<()> {
             incarnation as u64,
         )?;
     }
+    // The intake's last read and sync; what it stored since enters the final counts.
+    let (intake_report, rest) = intake.finish()?;
+    place(&mut store, rest, &mut log, learner.calls())?;
+    let ledger = &intake_report.ledger;
     // The final count, for whoever launched the run.
     let _ = announce.send_with_arg(
         ControlCommand::Progress,
@@ -447,12 +461,14 @@ fn run(args: Args) -> Result<()> {
         update_calls = learner.calls(),
         online_transitions = replay.online_len(),
         reward_windows = replay.online_windows(),
-        transitions_stored = store.ledger.stored(),
-        duplicates_dropped = store.ledger.duplicates(),
-        missing_in_gaps = store.ledger.gaps(),
+        transitions_stored = ledger.stored(),
+        duplicates_dropped = ledger.duplicates(),
+        missing_in_gaps = ledger.gaps(),
         departed_episodes = store.departed,
-        malformed_dropped = inbox.bad,
-        overwritten_in_stream = inbox.transitions.lost(),
+        malformed_dropped = intake_report.malformed,
+        overwritten_in_stream = intake_report.overwritten,
+        calls_cut = pace.calls_cut,
+        critic_steps_cut = pace.critic_steps_cut,
         seconds = format!("{:.0}", started.elapsed().as_secs_f64()),
         "stopping"
     );
@@ -463,11 +479,16 @@ fn run(args: Args) -> Result<()> {
         let counts = serde_json::json!({
             "update_calls": learner.calls(),
             "online_transitions": replay.online_len(),
-            "transitions_stored": store.ledger.stored(),
-            "duplicates_dropped": store.ledger.duplicates(),
-            "missing_in_gaps": store.ledger.gaps(),
+            "transitions_stored": ledger.stored(),
+            "duplicates_dropped": ledger.duplicates(),
+            "missing_in_gaps": ledger.gaps(),
             "departed_episodes": store.departed,
-            "malformed_dropped": inbox.bad,
+            "malformed_dropped": intake_report.malformed,
+            "overwritten_in_stream": intake_report.overwritten,
+            "calls_cut": pace.calls_cut,
+            "critic_steps_cut": pace.critic_steps_cut,
+            "calls_due": store.at_episode_end / k,
+            "stopped_ns": rtexpo_ipc::now_ns(),
             "episodes": replay.online_episodes,
         });
         std::fs::write(dir.join("learner-counts.json"), counts.to_string())?;
@@ -476,7 +497,7 @@ fn run(args: Args) -> Result<()> {
         log.finish()?;
     }
     // Keep the publishers until here: a sample whose publisher is gone may be lost.
-    drop((announce, acks, base_pub, actor_pub));
+    drop((announce, base_pub, actor_pub));
     Ok(())
 }
 
@@ -523,93 +544,53 @@ fn restore_checkpoint(path: &std::path::Path, learner: &mut dyn Update) -> Resul
     Ok(skipped)
 }
 
-/// Acknowledgements of durably stored transitions, to the actors.
-struct Acks {
-    publisher: ControlPublisher,
-    incarnation: u32,
-    repeated: Instant,
-}
-
-impl Acks {
-    fn send(&mut self, due: Vec<((u32, u32), u64)>) -> Result<()> {
-        for ((actor, actor_incarnation), upto) in due {
-            self.publisher.send_with_arg(
-                ControlCommand::Ack,
-                upto,
-                self.incarnation as f64,
-                actor,
-                0,
-                actor_incarnation as u64,
-            )?;
+/// Moves what the intake stored into the replay; true if one of them ended an episode.
+/// `calls`: update calls done (for the policy lag).
+fn place(
+    store: &mut Store,
+    arrivals: Vec<Arrival>,
+    log: &mut Option<ScalarLog>,
+    calls: u64,
+) -> Result<bool> {
+    let mut ended = false;
+    for Arrival { admitted, t, .. } in arrivals {
+        let lag = calls + 1 - t.policy_version.min(calls + 1);
+        ended |= store.place(admitted, t) == Placed::EndedEpisode;
+        if let Some(log) = log {
+            let n = store.replay.online_len() as u64;
+            log.scalar("policy_lag", lag as f64, n)?;
         }
-        Ok(())
     }
+    Ok(ended)
+}
 
-    /// Every second, every acknowledgement again (an actor that missed one, or a learner
-    /// that resumed, tells the actors where they stand).
-    fn repeat(&mut self, store: &Store) -> Result<()> {
-        if self.repeated.elapsed() >= Duration::from_secs(1) {
-            self.repeated = Instant::now();
-            self.send(store.ledger.acks())?;
-        }
-        Ok(())
+/// True if a Shutdown is among the waiting control messages.
+fn shutdown_asked(control: &mut ControlSubscriber) -> bool {
+    let mut asked = false;
+    while let Some(m) = control.try_recv().unwrap_or(None) {
+        asked |= m.command() == Some(ControlCommand::Shutdown);
     }
+    asked
 }
 
-/// The transition stream as the learner reads it.
-struct Inbox {
-    transitions: RecordSubscriber,
-    wire: TransitionWire,
-    /// Malformed transitions dropped so far.
-    bad: u64,
+/// How much of the configured steps each call runs (`--keep-pace`), and what was cut.
+#[derive(Default)]
+struct Pace {
+    calls_cut: u64,
+    critic_steps_cut: u64,
 }
 
-impl Inbox {
-    /// Stores every waiting transition (a malformed one is counted and dropped, a resend of
-    /// one held already too); true if one of them ended an episode. `calls`: update calls
-    /// done (for the policy lag).
-    fn drain(
-        &mut self,
-        store: &mut Store,
-        log: &mut Option<ScalarLog>,
-        calls: u64,
-    ) -> Result<bool> {
-        let a = self.wire.action_dim;
-        let mut ended = false;
-        loop {
-            // Decoded in place, straight from the sample into the replay's transition.
-            let wire = &self.wire;
-            match self
-                .transitions
-                .try_recv_with(|r| (r.header.msg.seq, wire.decode(r, a)))
-            {
-                Ok(Some((seq, decoded))) => match decoded {
-                    Ok(t) => {
-                        let lag = calls + 1 - t.policy_version.min(calls + 1);
-                        match store.admit(seq, t)? {
-                            // A resend of one held already (the ledger counts it).
-                            Stored::Duplicate => continue,
-                            Stored::EndedEpisode => ended = true,
-                            Stored::Kept => {}
-                        }
-                        if let Some(log) = log {
-                            let n = store.replay.online_len() as u64;
-                            log.scalar("policy_lag", lag as f64, n)?;
-                        }
-                    }
-                    Err(e) => {
-                        self.bad += 1;
-                        warn!(error = %e, "dropped a transition");
-                    }
-                },
-                Ok(None) => return Ok(ended),
-                Err(e) if e.is_invalid_message() => {
-                    self.bad += 1;
-                    warn!(error = %e, "dropped a transition");
-                }
-                Err(e) => return Err(e.into()),
-            }
+impl Pace {
+    /// The share of a call that starts with `lag` calls due (itself included): all of it
+    /// unless keeping pace and behind, then 1/lag.
+    fn share(&mut self, keep_pace: bool, lag: u64, utd: usize) -> f64 {
+        if !keep_pace || lag <= 1 {
+            return 1.0;
         }
+        let share = 1.0 / lag as f64;
+        self.calls_cut += 1;
+        self.critic_steps_cut += (utd - rtexpo_learner::update::steps_at_share(utd, share)) as u64;
+        share
     }
 }
 

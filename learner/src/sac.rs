@@ -42,7 +42,7 @@ use rtexpo_select::{ActorNets, AgentDims, InputNorm, sample_pair};
 use crate::replay::Replay;
 use crate::td::{td_targets, transition_discount};
 use crate::temperature::{Temperature, unit_log_prob};
-use crate::update::{Update, UpdateStats, regress_ensemble};
+use crate::update::{Update, UpdateStats, regress_ensemble, steps_at_share};
 use rtexpo_nets::polyak::soft_update;
 
 /// What distinguishes the two SAC baselines.
@@ -276,9 +276,9 @@ impl Sac {
 const STATE_KIND: &str = "sac learner";
 
 impl Update for Sac {
-    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
+    fn update_call(&mut self, replay: &Replay, share: f64) -> Result<UpdateStats> {
         let start = Instant::now();
-        let (utd, bs) = (self.cfg.utd, self.cfg.batch_size);
+        let (utd, bs) = (steps_at_share(self.cfg.utd, share), self.cfg.batch_size);
         let batches = replay.critic_batches(self.cfg.prior_data, utd + 1, bs, &mut self.rng);
         let mut mean = SacCriticStats::default();
         for idx in &batches[..utd] {

@@ -85,14 +85,21 @@ pub struct UpdateStats {
     pub decode_seconds: f64,
 }
 
+/// `share` of `steps` (rounded, at least one): the steps of a call that was cut short.
+pub fn steps_at_share(steps: usize, share: f64) -> usize {
+    ((steps as f64 * share).round() as usize).clamp(1, steps.max(1))
+}
+
 /// Which member of the EXPO-FT family the learner trains (defined with the methods).
 pub use rtexpo_config::Variant;
 
 /// What the learner process drives: Real-Time EXPO-FT's [`Learner`] (and its EXPO-FT
 /// variants) or the SAC baselines' [`crate::sac::Sac`].
 pub trait Update {
-    /// One update call on the replay.
-    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats>;
+    /// One update call on the replay, running `share` of the configured critic and policy
+    /// steps (1: all of them; less when the learner keeps pace with wall-clock actors, see
+    /// [`steps_at_share`]).
+    fn update_call(&mut self, replay: &Replay, share: f64) -> Result<UpdateStats>;
     /// The networks actors run, version = update calls + 1.
     fn actor_nets(&self) -> ActorNets;
     /// The base policy the server should serve.
@@ -559,10 +566,12 @@ impl Learner {
     }
 
     /// One update call: UTD critic steps on disjoint minibatches, then one base step and
-    /// `edit_steps` (paper: 1) edit and temperature steps.
-    pub fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
+    /// `edit_steps` (paper: 1) edit and temperature steps; `share` of both step counts.
+    pub fn update_call(&mut self, replay: &Replay, share: f64) -> Result<UpdateStats> {
         let start = Instant::now();
-        let (utd, bs, edits) = (self.cfg.utd, self.cfg.batch_size, self.cfg.edit_steps);
+        let utd = steps_at_share(self.cfg.utd, share);
+        let edits = steps_at_share(self.cfg.edit_steps, share);
+        let bs = self.cfg.batch_size;
         let batches = replay.critic_batches(self.cfg.prior_data, utd + edits, bs, &mut self.rng);
         let mut acc = CriticStepMeans::default();
         for idx in &batches[..utd] {
@@ -608,8 +617,8 @@ impl Learner {
 }
 
 impl Update for Learner {
-    fn update_call(&mut self, replay: &Replay) -> Result<UpdateStats> {
-        Learner::update_call(self, replay)
+    fn update_call(&mut self, replay: &Replay, share: f64) -> Result<UpdateStats> {
+        Learner::update_call(self, replay, share)
     }
     fn actor_nets(&self) -> ActorNets {
         Learner::actor_nets(self)
@@ -893,7 +902,7 @@ mod tests {
         let noise_len = l.dims.horizon * l.dims.action_dim;
         assert_eq!(s.backup.survivors.len(), 4 * l.cfg.backup_seeds * noise_len);
         assert_eq!(s.filter_loss, 0.0);
-        let stats = l.update_call(&r).unwrap();
+        let stats = l.update_call(&r, 1.0).unwrap();
         assert_eq!((stats.filter_loss, stats.critic_steps), (0.0, 1));
         assert_eq!(
             l.filter.params(),
@@ -934,14 +943,14 @@ mod tests {
         let r = replay();
         let cfg = config();
         let mut a = seeded_learner(cfg.clone(), Variant::default(), 7);
-        a.update_call(&r).unwrap();
+        a.update_call(&r, 1.0).unwrap();
         let state = a.save_state().unwrap();
         let mut b = seeded_learner(cfg, Variant::default(), 8);
         assert_ne!(b.critic.params(), a.critic.params(), "another start");
         b.restore_state(&state).unwrap();
         assert_eq!(b.calls, 1);
         for l in [&mut a, &mut b] {
-            l.update_call(&r).unwrap();
+            l.update_call(&r, 1.0).unwrap();
         }
         assert_eq!(a.critic.params(), b.critic.params(), "critic");
         assert_eq!(a.target.critic.params(), b.target.critic.params(), "target");
@@ -971,7 +980,7 @@ mod tests {
         );
         for l in [&mut a, &mut b] {
             for _ in 0..3 {
-                l.update_call(&r).unwrap();
+                l.update_call(&r, 1.0).unwrap();
             }
         }
         assert_eq!(

@@ -296,8 +296,8 @@ fn train_launcher_runs_a_budget_and_reports() {
 }
 
 /// `rtexpo train --latency wall-clock` (what `make run LATENCY=wall-clock` calls): the actor
-/// trains and evaluates on the 30 Hz clock with latency injected, and its deadline counters
-/// reach the summary and `rtexpo inspect latency`.
+/// trains and evaluates on the 30 Hz clock with latency injected, its deadline counters reach
+/// the summary and `rtexpo inspect latency`, and the learner keeps pace (its own counters).
 #[test]
 fn train_launcher_runs_wall_clock_mode() {
     let dir = Scratch::new("trainwall");
@@ -343,6 +343,20 @@ fn train_launcher_runs_wall_clock_mode() {
     }
     // The chunks arrive no earlier than the injected latency after their requests.
     assert!(a["chunk_latency_ms_p50"].as_f64().unwrap() >= 50.0, "{a}");
+    // The learner's intake stored what the actor built as it came: nothing resent, nothing
+    // overwritten; and it stopped soon after the actor.
+    let l = &s["learner"];
+    assert_eq!(l["transitions_stored"], a["transitions_sent"], "{s}");
+    assert_eq!(a["transitions_resent"], 0, "{a}");
+    assert_eq!(l["overwritten_in_stream"], 0, "{l}");
+    for k in ["calls_due", "calls_cut", "critic_steps_cut"] {
+        assert!(l[k].is_u64(), "{k} counted: {l}");
+    }
+    let after_s = (l["stopped_ns"].as_f64().unwrap() - a["train_end_ns"].as_f64().unwrap()) * 1e-9;
+    assert!(
+        after_s < 60.0,
+        "the learner stopped {after_s:.0} s after the actor"
+    );
     let latency = ok(rtexpo(&[
         "inspect",
         "latency",

@@ -51,9 +51,20 @@ impl Drop for RealtimeScope {
 /// Call it first thing in `main`, so every thread started later inherits it. Lowering one's own
 /// priority needs no privilege; returns why not when the OS refuses anyway.
 pub fn background_priority() -> Result<(), String> {
+    set_policy(libc::SCHED_IDLE)
+}
+
+/// The calling thread back at normal priority (SCHED_OTHER, nice 0): a thread of a background
+/// process that others wait on (the learner's intake).
+pub fn normal_priority() -> Result<(), String> {
+    set_policy(libc::SCHED_OTHER)
+}
+
+/// A non-real-time scheduling policy for the calling thread.
+fn set_policy(policy: libc::c_int) -> Result<(), String> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: plain syscall on the calling thread with a valid sched_param.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
     if rc == 0 {
         Ok(())
     } else {
