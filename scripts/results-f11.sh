@@ -8,6 +8,12 @@
 #   scripts/results-f11.sh base [TASKS...]          demos + pretraining (make demos pretrain),
 #                                                 then rtexpo eval at d = 0 and the config's d,
 #                                                 naive, rtc-guided, rtc-prefix, 100 episodes
+#   scripts/results-f11.sh learn [TASKS...]         rtexpo train (Real-Time EXPO-FT, chunk-delay,
+#                                                 the task's config and budget) on the base
+#                                                 stage's checkpoint and demos, seeds F11_SEEDS
+#                                                 (default 0 1 2); an interrupted run resumes
+#   scripts/results-f11.sh wallclock [TASKS...]     the same, seed 0, on the 30 Hz wall clock with
+#                                                 100 ms injected latency, the learner beside
 #   scripts/results-f11.sh render
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,11 +22,14 @@ TASKS_ALL="ball_balance soccer_kick object_passing dynamic_picking"
 commit=$(git rev-parse --short HEAD)
 dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
 commit=$commit$dirty
+# The binaries of this commit, frozen (rtexpo train starts its siblings from the same folder).
 BIN=runs/f11/bin-$commit/rtexpo
 if [ ! -x "$BIN" ]; then
   flock /work/cpu.lock make build >/dev/null 2>&1 || make build >/dev/null
   mkdir -p "$(dirname "$BIN")"
-  cp target/release/rtexpo "$BIN.tmp" && mv "$BIN.tmp" "$BIN"
+  for b in rtexpo-learner rtexpo-actor rtexpo-inference-server rtexpo; do
+    cp target/release/$b "$(dirname "$BIN")/$b.tmp" && mv "$(dirname "$BIN")/$b.tmp" "$(dirname "$BIN")/$b"
+  done
 fi
 cmd=${1:-render}
 shift || true
@@ -31,9 +40,28 @@ mkdir -p runs/f11/demonstrator runs/f11/base
 delay_of() { sed -n 's/^delay *= *\([0-9]*\).*/\1/p' deploy/config/"$1".toml | head -1; }
 
 render() {
-  out=$(mktemp)
-  python3 scripts/render-f11.py runs/f11 > "$out"
-  python3 scripts/replace-section.py "$RESULTS" F11-TASKS "$out"
+  for section in tasks learn wallclock; do
+    out=$(mktemp)
+    python3 scripts/render-f11.py runs/f11 "$section" > "$out"
+    [ -s "$out" ] && python3 scripts/replace-section.py "$RESULTS" "F11-${section^^}" "$out"
+    rm -f "$out"
+  done
+}
+
+# rtexpo train on TASK's base checkpoint and demos into OUT (resumed if it was interrupted):
+# its summary line goes to OUT.json, the commit to OUT.commit.
+train() {
+  local t=$1 out=$2
+  shift 2
+  [ -s "$out.json" ] && return 0
+  local base=runs/f11/base/$t resume=()
+  [ -f "$base/pretrained.ckpt" ] || { echo "$t: run the base stage first" >&2; return 1; }
+  [ -d "$out" ] && resume=(--resume)
+  mkdir -p "$(dirname "$out")"
+  $BIN train --task "$t" --checkpoint "$base/pretrained.ckpt" --demos "$base/demos.mcap" \
+    --out "$out" --json "${resume[@]}" "$@" > "$out.json.tmp" 2> "$out.log"
+  mv "$out.json.tmp" "$out.json"
+  echo "$commit" > "$out.commit"
 }
 
 case "$cmd" in
@@ -68,6 +96,20 @@ case "$cmd" in
         echo "$commit" > "$dir"/commit
       fi
       cat "$out"
+    done
+    render
+    ;;
+  learn)
+    for t in $tasks; do
+      for seed in ${F11_SEEDS:-0 1 2}; do
+        train "$t" runs/f11/learn/$t/seed$seed --seed "$seed"
+      done
+    done
+    render
+    ;;
+  wallclock)
+    for t in $tasks; do
+      train "$t" runs/f11/wallclock/$t --seed 0 --latency wall-clock --inject-latency-ms 100
     done
     render
     ;;
