@@ -106,7 +106,8 @@ case "${1:-}" in
       echo
       echo "$stamp Regenerate with \`scripts/results-f6.sh run\` (binaries already built;"
       echo "nothing else running). \`make run\` uses the embedded \`deploy/config/ball_balance.toml\`"
-      echo "(the paper's settings: UTD 20, one edit step per update call, 18k env steps, seed 0)."
+      echo "(UTD 80 and 20 edit steps per update call, a half-width mixer and 5 flow steps; the"
+      echo "paper's 18k env steps; seed 0: the config says why each differs from the paper)."
       echo
       echo "| phase | command | wall time |"
       echo "|---|---|---:|"
@@ -150,10 +151,10 @@ case "${1:-}" in
     make pretrain >/dev/null
     out=runs/f6-utd80-edits20
     mkdir -p $out
-    sed -e 's/^utd = 20 /utd = 80 /' -e 's/^edit_steps = 1 /edit_steps = 20 /' \
+    sed -e 's/^utd = [0-9]* /utd = 80 /' -e 's/^edit_steps = [0-9]* /edit_steps = 20 /' \
       deploy/config/ball_balance.toml > $out/config.toml
     grep -q '^utd = 80 ' $out/config.toml && grep -q '^edit_steps = 20 ' $out/config.toml \
-      || { echo "variant: no 'utd = 20 ' or 'edit_steps = 1 ' line in the config" >&2; exit 1; }
+      || { echo "variant: no 'utd = ' or 'edit_steps = ' line in the config" >&2; exit 1; }
     rm -rf $out/seed"$seed"
     t0=$(date +%s)
     $BIN/rtexpo train --checkpoint $DIR/pretrained.ckpt --demos $DIR/demos.mcap --seed "$seed" \
