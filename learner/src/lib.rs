@@ -6,6 +6,7 @@
 
 pub mod intake;
 pub mod ledger;
+pub mod pace;
 pub mod replay;
 pub mod replay_log;
 pub mod sac;

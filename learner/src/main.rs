@@ -33,6 +33,7 @@ use rtexpo_config::{Trains, Variant};
 use rtexpo_ipc::{ControlCommand, ControlSubscriber, SenderId, names};
 use rtexpo_learner::intake::{Arrival, Intake, IntakeSetup};
 use rtexpo_learner::ledger::Ledger;
+use rtexpo_learner::pace::Pace;
 use rtexpo_learner::replay::Replay;
 use rtexpo_learner::replay_log::ReplayLog;
 use rtexpo_learner::sac::{Sac, SacSettings};
@@ -343,7 +344,7 @@ fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mut last_checkpoint: Option<Instant> = None;
     let mut shutdown = false;
-    let mut pace = Pace::default();
+    let mut pace = Pace::new(args.keep_pace);
     while !shutdown && !stop.load(Ordering::SeqCst) {
         let arrivals = intake.arrivals(Duration::from_millis(100))?;
         base_pub.serve()?;
@@ -363,7 +364,7 @@ fn run(args: Args) -> Result<()> {
         }
         while learner.calls() + skipped < due && !stop.load(Ordering::SeqCst) && !shutdown {
             let lag = due - learner.calls() - skipped;
-            let share = pace.share(args.keep_pace, lag, rl.utd);
+            let share = pace.share(lag, rl.utd);
             let stats = learner.update_call(&store.replay, share)?;
             // The call's log first, then the checkpoint, then the version: whatever a kill
             // interrupts, the log holds every call the checkpoint does (a call redone after a
@@ -571,27 +572,6 @@ fn shutdown_asked(control: &mut ControlSubscriber) -> bool {
         asked |= m.command() == Some(ControlCommand::Shutdown);
     }
     asked
-}
-
-/// How much of the configured steps each call runs (`--keep-pace`), and what was cut.
-#[derive(Default)]
-struct Pace {
-    calls_cut: u64,
-    critic_steps_cut: u64,
-}
-
-impl Pace {
-    /// The share of a call that starts with `lag` calls due (itself included): all of it
-    /// unless keeping pace and behind, then 1/lag.
-    fn share(&mut self, keep_pace: bool, lag: u64, utd: usize) -> f64 {
-        if !keep_pace || lag <= 1 {
-            return 1.0;
-        }
-        let share = 1.0 / lag as f64;
-        self.calls_cut += 1;
-        self.critic_steps_cut += (utd - rtexpo_learner::update::steps_at_share(utd, share)) as u64;
-        share
-    }
 }
 
 /// The process's CPU seconds beside the monotonic clock, at each episode end and update call:
