@@ -20,7 +20,8 @@ pub(super) struct Grid {
     pub(super) tasks: Vec<String>,
     pub(super) methods: Vec<String>,
     pub(super) seeds: Vec<u64>,
-    pub(super) env_steps: u64,
+    /// Env steps of every RL run; absent: each task's own budget (its config's `rl.env_steps`).
+    pub(super) env_steps: Option<u64>,
     #[serde(default = "default_eval")]
     pub(super) eval_episodes: usize,
     #[serde(default)]
@@ -34,6 +35,26 @@ pub(super) struct Grid {
     pub(super) data: PathBuf,
     #[serde(default = "default_curve_x")]
     pub(super) curve_x: CurveX,
+}
+
+impl Grid {
+    /// The env steps of an RL run on `task`.
+    pub(super) fn budget(&self, task: &str) -> Result<u64> {
+        match self.env_steps {
+            Some(n) => Ok(n),
+            None => Ok(rtexpo_config::load(task, self.config.as_deref())?
+                .rl
+                .env_steps),
+        }
+    }
+
+    /// The budgets as the table says them: one number, or "each task's config budget".
+    pub(super) fn budget_text(&self) -> String {
+        match self.env_steps {
+            Some(n) => format!("{n} env steps per RL run"),
+            None => "each task's configured env steps per RL run".into(),
+        }
+    }
 }
 
 fn default_eval() -> usize {
@@ -162,5 +183,30 @@ mod tests {
         want.chunk.delay = 2;
         assert_eq!(back, want);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn every_shipped_grid_parses_and_gives_each_task_a_budget() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/grids");
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let text = std::fs::read_to_string(&path).unwrap();
+            let mut grid: Grid =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            grid.config = grid.config.take().map(|c| dir.join(c));
+            for task in &grid.tasks {
+                let budget = grid
+                    .budget(task)
+                    .unwrap_or_else(|e| panic!("{}: {task}: {e:#}", path.display()));
+                assert!(budget > 0, "{}: {task}", path.display());
+            }
+        }
+        let arm: Grid =
+            toml::from_str(&std::fs::read_to_string(dir.join("paper-arm.toml")).unwrap()).unwrap();
+        assert_eq!(
+            arm.budget("object_passing").unwrap(),
+            5000,
+            "the task's own budget"
+        );
     }
 }

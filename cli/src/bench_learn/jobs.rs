@@ -173,7 +173,7 @@ fn start(
         "--seed",
         &spec.seed.to_string(),
         "--env-steps",
-        &grid.env_steps.to_string(),
+        &grid.budget(&spec.task)?.to_string(),
         "--final-eval-episodes",
         &grid.eval_episodes.to_string(),
         "--eval-every",

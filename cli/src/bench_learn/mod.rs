@@ -16,7 +16,7 @@
 //! tasks = ["ball_balance", "kinetix/h17_unicycle"]
 //! methods = ["bc", "rt-expo-ft", "rt-expo-ft+no-noise-filter"]   # "+no-noise-filter": ablation
 //! seeds = [0, 1]
-//! env_steps = 6000        # per run
+//! env_steps = 6000        # per RL run (absent: each task's configured `rl.env_steps`)
 //! eval_episodes = 30      # final evaluation, under the delay the run trained with
 //! curve_every = 2000      # evaluations during training (0: final only)
 //! curve_episodes = 10
@@ -69,7 +69,7 @@ pub struct LearnArgs {
 pub fn run(args: LearnArgs) -> Result<()> {
     let text = std::fs::read_to_string(&args.grid)
         .with_context(|| format!("grid {}: cannot read", args.grid.display()))?;
-    let grid: Grid = toml::from_str(&text)
+    let mut grid: Grid = toml::from_str(&text)
         .map_err(|e| anyhow::anyhow!("grid {}: {}", args.grid.display(), one_line(&e)))?;
     ensure!(
         !grid.tasks.is_empty() && !grid.methods.is_empty() && !grid.seeds.is_empty(),
@@ -92,7 +92,9 @@ pub fn run(args: LearnArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("results").join(&name));
     let base_dir = args.grid.parent().unwrap_or(Path::new("."));
-    let config = grid.config.as_ref().map(|c| base_dir.join(c));
+    // A config relative to the grid file, from here on as a path from here.
+    grid.config = grid.config.take().map(|c| base_dir.join(c));
+    let config = grid.config.clone();
     for dir in ["runs", "work", "configs"] {
         std::fs::create_dir_all(out.join(dir))
             .with_context(|| format!("creating {}", out.join(dir).display()))?;
@@ -125,12 +127,12 @@ pub fn run(args: LearnArgs) -> Result<()> {
         .cloned()
         .collect();
     info!(
-        "{} runs ({} done before, {} to run), {} job(s), {} env steps each; results in {}",
+        "{} runs ({} done before, {} to run), {} job(s), {}; results in {}",
         specs.len(),
         specs.len() - todo.len(),
         todo.len(),
         args.jobs,
-        grid.env_steps,
+        grid.budget_text(),
         out.display()
     );
     // Prior data and checkpoints first (sequentially: they take the whole machine).

@@ -34,7 +34,10 @@ pub(super) fn plot_curves(
         let mine: Vec<&(Spec, RunResult)> =
             results.iter().filter(|(s, _)| &s.row() == row).collect();
         let budget = match grid.curve_x {
-            CurveX::EnvSteps => grid.env_steps as f64,
+            CurveX::EnvSteps => mine
+                .first()
+                .and_then(|(s, _)| grid.budget(&s.task).ok())
+                .unwrap_or(0) as f64,
             CurveX::LearnerSeconds => 0.0,
         };
         let xmax = mine

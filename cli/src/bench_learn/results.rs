@@ -53,10 +53,10 @@ pub(super) fn collect(spec: &Spec, grid: &Grid, out: &Path, commit: &str) -> Res
         n += e["episodes"].as_u64().unwrap_or(0) as usize;
     }
     let env_steps = s["env_steps"].as_u64().unwrap_or(0);
+    let budget = grid.budget(&spec.task)?;
     ensure!(
-        !spec.variant.method.learns() || env_steps >= grid.env_steps,
-        "stopped at {env_steps} of {} env steps",
-        grid.env_steps
+        !spec.variant.method.learns() || env_steps >= budget,
+        "stopped at {env_steps} of {budget} env steps"
     );
     let num = |v: &serde_json::Value| v.as_f64().unwrap_or(0.0);
     let curve = s["evals"]

@@ -36,10 +36,10 @@ pub(super) fn render_table(
     let commits: Vec<String> = commits.iter().map(|c| format!("`{c}`")).collect();
     let mut t = String::new();
     t.push_str(&format!(
-        "Success rate (%), mean over seeds {:?} of {} final evaluation episodes each, {} env steps per RL run; runs made at commit {} (this table at `{commit}`). Bold: within 0.95x of the best RL method of the row.\n\n",
+        "Success rate (%), mean over seeds {:?} of {} final evaluation episodes each, {}; runs made at commit {} (this table at `{commit}`). Bold: within 0.95x of the best RL method of the row.\n\n",
         grid.seeds,
         grid.eval_episodes,
-        grid.env_steps,
+        grid.budget_text(),
         commits.join(", ")
     ));
     t.push_str(&format!("| task | {} |\n", labels.join(" | ")));
