@@ -223,6 +223,23 @@ fn the_held_block_moves_with_the_gripper_and_falls_when_it_opens() {
 }
 
 #[test]
+fn an_open_gripper_that_twitches_against_the_block_grasps_nothing() {
+    // The block's side inside the -y finger, its centre between the fingers: fingers commanded
+    // a little narrower than fully open (execution noise on an open command) close onto it.
+    let mut task = ObjectPassing::new();
+    still_block(&mut task, [0.2, 0.0, 0.3], [0.0, 0.025, 0.0]);
+    for _ in 0..10 {
+        let s = task.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.9]);
+        assert!(!s.done(), "{s:?}");
+        assert_eq!(task.grip(), Grip::Holder);
+    }
+    assert!(task.aperture() < MAX_APERTURE);
+    // Commanded closed, the same fingers grasp it and hold it to success.
+    let (_, s) = run_gripper(&mut task, 1.0, 30).expect("episode should end");
+    assert!(s.success, "{s:?}");
+}
+
+#[test]
 fn closing_beside_the_block_misses() {
     // The block 5 cm to the side: outside the fingers (the finger on its side runs into it).
     let mut task = ObjectPassing::new();

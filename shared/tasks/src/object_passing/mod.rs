@@ -18,7 +18,10 @@
 //! kinematic fingers made rapier eject it). The palm and fingers' contacts with the block are
 //! detected but exert no force (they have no solver groups). When a closing finger touches the
 //! block (closer than 1 mm where both are after the physics step) while the block's centre lies
-//! between the fingers' inner faces, the block is attached to the palm by a fixed joint,
+//! between the fingers' inner faces and the fingers are commanded no wider than the block plus
+//! [`RELEASE_MARGIN`] (an open command a little short of fully open, e.g. by execution noise,
+//! moves the fingers inwards but grasps nothing: it would let go at once, and did, failing 22 %
+//! of the noisy demonstrations), the block is attached to the palm by a fixed joint,
 //! centred between the fingers (as the first finger's push would centre it) and aligned with
 //! the gripper; the fingers stop at the block's width plus [`GRIP_CLEARANCE`] on each side, and
 //! the holder releases the block (its joint is removed) and stands still. Fingers that close to
@@ -80,9 +83,10 @@
 //! [`HolderMotion`]: a path through [`HolderConfig::waypoints`]-many random points of the box
 //! [`HOLDER_REGION_CENTRE`] +- [`HOLDER_REGION_HALF`] (block centre), each leg a minimum-jerk
 //! move (at rest at both ends, peak speed 1.875 x its mean) whose mean speed is the episode's
-//! speed ([`HolderConfig::speed`]) times a per-leg factor ([`HolderConfig::leg_speed_factor`]),
-//! each waypoint followed with probability [`HolderConfig::pause_probability`] by a pause
-//! ([`HolderConfig::pause`]). A function of time only; after its last waypoint the holder
+//! speed ([`HolderConfig::speed`], 0.15-0.3 m/s) times a per-leg factor
+//! ([`HolderConfig::leg_speed_factor`]), each waypoint followed with probability
+//! [`HolderConfig::pause_probability`] (1) by a pause ([`HolderConfig::pause`], 0.4-0.6 s: a
+//! hand offering the block; see "Why the holder pauses" below). A function of time only; after its last waypoint the holder
 //! stays there.
 //!
 //! # Episode end
@@ -97,19 +101,28 @@
 //!
 //! # Delay
 //!
-//! The holder changes speed and direction at every waypoint, so the block's position 5 control
-//! steps (167 ms) from now is not where an observation 5 steps old says it is going. The
-//! scripted [`ObjectPassingDemonstrator`] tracks the block (velocity feed-forward plus P on the
-//! position error) and closes once the block is centred between its fingers and the holder
-//! slows down at a waypoint; acting on observations 5 steps old it closes where the block was
-//! and misses it (see [`run_demonstrator`]): on seeds 0..100, 100 successes at delay 0 and 4
-//! at delay 5 (seeds 0..1000: 100 % at delay 0, 20.3 % at delay 3, 6.0 % at delay 5). At
-//! delay 5, 61 % of the episodes fail by a miss (the script never opens, so none by a drop)
-//! and 33 % time out (the stale tracking loop seldom settles within its closing distance). The
-//! same demonstrator rolling its stale observation forward by [`PassGains::lead_steps`] = 5
-//! steps (its own last commands for the gripper, the block's velocity for the block: what a
-//! delay-aware policy has to learn) succeeds in 33.9 % at delay 5 (seeds 0..1000); the rest
-//! needs predicting the holder's turns.
+//! The holder changes direction at every waypoint, so the block's position 5 control steps
+//! (167 ms) from now is not where an observation 5 steps old says it is going. The scripted
+//! [`ObjectPassingDemonstrator`] tracks the block (velocity feed-forward plus P on the position
+//! error) and closes once the block is centred between its fingers and standing still at a
+//! waypoint; acting on observations 5 steps old its tracking loop lags and overshoots and it
+//! closes where the block was (see [`run_demonstrator`]): seeds 0..1000, 100 % success at delay
+//! 0, 91.8 % at delay 3, 21.3 % at delay 5 (507 misses, 280 timeouts). The same demonstrator
+//! rolling its stale observation forward by [`PassGains::lead_steps`] = 5 steps (its own last
+//! commands for the gripper, the block's velocity for the block: what a delay-aware policy has
+//! to learn) succeeds in 50/50 at delay 5 (seeds 0..50).
+//!
+//! # Why the holder pauses at every waypoint (BC with chunks of C = 8)
+//!
+//! A chunk policy runs C = 8 actions (267 ms) open loop. Measured with the pretrained base policy
+//! (100 episodes each): with the earlier holder (0.2-0.45 m/s, pauses of 0.05-0.25 s at 30 % of
+//! the waypoints; the demonstrator closed below 0.2 m/s) BC reached 5 % at C = 8 but 77 % when
+//! replanning every step (C = 1) and 16 % at C = 4: it lagged the moving block by 4-10 cm and
+//! closed on nothing (63 of 100 episodes missed). With a holder that pauses 0.4-0.6 s at every
+//! waypoint and a demonstrator that closes only on a block standing still (below 0.05 m/s), BC
+//! (`deploy/config/object_passing.toml`: 2000 demonstrations, 10k steps, no observation noise)
+//! reaches 30 % at the earlier speeds and 55 % at 0.15-0.3 m/s; after 2500 steps on 500
+//! demonstrations, 10 %.
 //!
 //! # Modules
 //!
@@ -269,11 +282,11 @@ impl Default for HolderConfig {
     fn default() -> Self {
         Self {
             waypoints: 24,
-            speed: (0.2, 0.45),
+            speed: (0.15, 0.3),
             leg_speed_factor: (0.7, 1.3),
             min_leg_time: 0.25,
-            pause_probability: 0.3,
-            pause: (0.05, 0.25),
+            pause_probability: 1.0,
+            pause: (0.4, 0.6),
         }
     }
 }

@@ -24,6 +24,10 @@ pub(super) const OBJECT_WIDTH: f32 = 2.0 * OBJECT_HALF_EXTENTS[1];
 /// The aperture of a gripper holding the block [m].
 pub(super) const HOLD_APERTURE: f32 = OBJECT_WIDTH + 2.0 * GRIP_CLEARANCE;
 
+/// Widest aperture command that can grasp the block [m]: the widest a holding gripper may be
+/// commanded without letting the block go.
+const GRASP_COMMAND: f32 = OBJECT_WIDTH + RELEASE_MARGIN;
+
 /// The gripper: fingers along +x in front of the palm.
 pub(super) const GRIPPER_SHAPE: GripperShape = GripperShape {
     palm_half: PALM_HALF_EXTENTS,
@@ -135,8 +139,11 @@ impl ObjectPassing {
             self.world.step();
 
             // The grasp rule: a closing finger touches the block and the block's centre is
-            // between the fingers (they will squeeze it).
+            // between the fingers (they will squeeze it), and the fingers are commanded closed
+            // enough to keep it (a command the release rule would open on at once is an open
+            // gripper twitching, e.g. by execution noise, and grasps nothing).
             if self.holder_joint.is_some()
+                && aperture_target <= GRASP_COMMAND
                 && self.gripper.grasps(
                     &self.world,
                     palm,
