@@ -21,9 +21,10 @@ RESULTS=docs/RESULTS.md
 TASKS_ALL="ball_balance soccer_kick object_passing dynamic_picking"
 commit=$(git rev-parse --short HEAD)
 dirty=$(git status --porcelain --untracked-files=no -- . ':(exclude)docs/RESULTS.md' | grep -q . && echo "+dirty" || true)
-commit=$commit$dirty
-# The binaries of this commit, frozen (rtexpo train starts its siblings from the same folder).
-BIN=runs/f11/bin-$commit/rtexpo
+commit=${F11_COMMIT:-$commit$dirty}
+# The binaries of this commit, frozen (rtexpo train starts its siblings from the same folder);
+# F11_BIN/F11_COMMIT reuse binaries frozen before (a sequence of stages across doc commits).
+BIN=${F11_BIN:-runs/f11/bin-$commit/rtexpo}
 if [ ! -x "$BIN" ]; then
   flock /work/cpu.lock make build >/dev/null 2>&1 || make build >/dev/null
   mkdir -p "$(dirname "$BIN")"
