@@ -109,9 +109,9 @@ def learn_section():
         if not os.path.isdir(base):
             continue
         for seed in sorted(os.listdir(base)):
-            s = summary(f"{base}/{seed}.json") if seed.endswith(".json") else None
+            s = summary(f"{base}/{seed}") if seed.endswith(".json") else None
             if s:
-                runs.append((t, seed[:-5], s, commit(f"{base}/{seed[:-5]}.commit")))
+                runs.append((t, seed[4:-5], s, commit(f"{base}/{seed[:-5]}.commit")))
     if not runs:
         return
     print("### Real-Time EXPO-FT on the robot tasks (chunk-delay)\n")
@@ -119,7 +119,9 @@ def learn_section():
           "runs/f11/base/T/pretrained.ckpt --demos runs/f11/base/T/demos.mcap --seed S --json` "
           "(the task's embedded config and env-step budget; chunk-delay at the config's d). "
           "Evaluation seeds 1000000.. for the pretrained policy (rtc-prefix) and every evaluation; "
-          "Wilson 95% intervals.\n")
+          "Wilson 95% intervals. Wall times are those of runs that shared the machine with other "
+          "work (the learner runs at SCHED_IDLE and gets only what is left): the quiet machine's "
+          "time of the ball-balancing run is `make run`'s (F6-RUN).\n")
     print("| task | seed | env steps | update calls | wall time | pretrained (rtc-prefix) | "
           "evaluations during training | final Real-Time EXPO-FT | commit |")
     print("|---|---:|---:|---:|---:|---|---|---|---|")
