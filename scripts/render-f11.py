@@ -169,7 +169,8 @@ def wallclock_section():
           "keeping pace (`--keep-pace`: a call that starts behind runs 1/lag of its steps, "
           "counted). The chunk-delay column is seed 0 of the table above: the same config, "
           "budget and seed. The actor's counters are its own (`summary.json`); transitions "
-          "built are the actor's own count, stored the learner's.\n")
+          "built are the actor's own count of the records it published (chunk transitions and "
+          "critic-only reward windows; resends not counted), stored the learner's.\n")
     print("| task | env steps | wall-clock success | chunk-delay success (seed 0) | ratio | "
           "missed deadlines | hold steps | transitions built / stored / resent | "
           "overwritten in stream | calls run / due | calls cut (critic steps cut) | "
@@ -185,10 +186,10 @@ def wallclock_section():
         print(f"| {t} | {w['env_steps']} | {frac(k, n)} | "
               f"{frac(ck, cn) if c else 'not run'} | {ratio} | {a['missed_deadlines']} | "
               f"{a['hold_steps']} of {a['ticks']} ({100 * a['hold_steps'] / max(a['ticks'], 1):.2f}%) | "
-              f"{a['transitions_sent']} / {lr.get('transitions_stored', '–')} / "
+              f"{a['transitions_published']} / {lr.get('transitions_stored', '–')} / "
               f"{a['transitions_resent']} | {lr.get('overwritten_in_stream', '–')} | "
               f"{lr.get('update_calls', '–')} / {lr.get('calls_due', '–')} | "
-              f"{lr.get('calls_cut', '–')} ({lr.get('critic_steps_cut', '–')}) | {after:.0f} s | "
+              f"{lr.get('calls_cut', '–')} ({lr.get('critic_steps_cut', '–')}) | {after:.1f} s | "
               f"`{cm}` |")
 
 

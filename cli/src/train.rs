@@ -1055,8 +1055,8 @@ fn print_learner_pace(l: &serde_json::Value, actors: &[serde_json::Value]) {
     );
     println!("|---:|---:|---:|---:|---:|---:|---:|");
     println!(
-        "| {} | {} | {} | {} | {} / {} | {} ({}) | {:.0} s |",
-        sum("transitions_sent"),
+        "| {} | {} | {} | {} | {} / {} | {} ({}) | {:.1} s |",
+        sum("transitions_published"),
         n(l, "transitions_stored"),
         sum("transitions_resent"),
         n(l, "overwritten_in_stream"),

@@ -14,7 +14,16 @@ use serde_json::Value;
 /// `rtexpo fault` on the tiny config, chunk-delay timeline: its rows by scenario, and the
 /// folder of the runs.
 fn fault_rows(dir: &Scratch, scenarios: &str) -> (Vec<Value>, String) {
+    fault_rows_with(dir, scenarios, "")
+}
+
+/// [`fault_rows`] with `rl_lines` added to the config's `[rl]` table (its last).
+fn fault_rows_with(dir: &Scratch, scenarios: &str, rl_lines: &str) -> (Vec<Value>, String) {
     let (cfg, demos, ckpt, _) = launcher_inputs(dir);
+    if !rl_lines.is_empty() {
+        let text = std::fs::read_to_string(&cfg).unwrap();
+        std::fs::write(&cfg, format!("{text}{rl_lines}\n")).unwrap();
+    }
     let out = dir.path("fault").to_str().unwrap().to_string();
     let stdout = ok(rtexpo(&[
         "fault",
@@ -105,7 +114,10 @@ fn each_process_killed_mid_run_is_restarted_and_nothing_is_lost_or_duplicated() 
 #[test]
 fn a_killed_server_of_two_leaves_its_actor_to_the_other_and_nothing_is_lost() {
     let dir = Scratch::new("faultkill2");
-    let (rows, _) = fault_rows(&dir, "kill-server-of-2");
+    // The actor never waits for the learner at an episode end: its requests go on every chunk,
+    // so one is sent while server 0 is gone (waiting on a slow learner, the actor could miss
+    // the whole outage and meet the restarted server 0, and the failover would not be tested).
+    let (rows, _) = fault_rows_with(&dir, "kill-server-of-2", "sync_slack = 1000000");
     let row = &rows[0];
     assert_whole(row);
     let exits = exits(row);

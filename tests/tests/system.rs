@@ -346,7 +346,8 @@ fn train_launcher_runs_wall_clock_mode() {
     // The learner's intake stored what the actor built as it came: nothing resent, nothing
     // overwritten; and it stopped soon after the actor.
     let l = &s["learner"];
-    assert_eq!(l["transitions_stored"], a["transitions_sent"], "{s}");
+    // Published: chunk transitions and reward windows, each once (resends not counted).
+    assert_eq!(l["transitions_stored"], a["transitions_published"], "{s}");
     assert_eq!(a["transitions_resent"], 0, "{a}");
     assert_eq!(l["overwritten_in_stream"], 0, "{l}");
     for k in ["calls_due", "calls_cut", "critic_steps_cut"] {
