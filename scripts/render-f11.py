@@ -193,4 +193,31 @@ def wallclock_section():
               f"`{cm}` |")
 
 
-{"tasks": tasks_section, "learn": learn_section, "wallclock": wallclock_section}[section]()
+def probe_section():
+    base = f"{d}/probe"
+    names = sorted(n[:-5] for n in os.listdir(base) if n.endswith(".json")) if os.path.isdir(base) else []
+    rows = [(n, summary(f"{base}/{n}.json")) for n in names]
+    rows = [(n, s) for n, s in rows if s]
+    if not rows:
+        return
+    print("### One value changed: what moves the learning result\n")
+    print("`scripts/results-f11.sh probe TASK NAME KEY=VALUE...`: the run of `F11-LEARN` (seed 0) "
+          "with the task's config changed in the values given (`--config runs/f11/probe/"
+          "TASK-NAME.toml`); beside it, seed 0 of `F11-LEARN` as it is.\n")
+    print("| task | changed | pretrained (rtc-prefix) | evaluations during training | final | "
+          "as configured (F11-LEARN seed 0) | commit |")
+    print("|---|---|---|---|---|---|---|")
+    for n, s in rows:
+        t = s["task"]
+        what = open(f"{base}/{n}.what").read().strip() if os.path.exists(f"{base}/{n}.what") else n
+        ref = summary(f"{d}/learn/{t}/seed0.json")
+        b = s["baseline"]
+        during = ", ".join(f"{e['successes']}/{e['episodes']} @ {e['env_steps']}"
+                           for e in s["evals"][:-1])
+        print(f"| {t} | `{what}` | {b['successes']}/{b['episodes']} | {during} | "
+              f"{frac(*final(s))} | {frac(*final(ref)) if ref else '–'} | "
+              f"`{commit(f'{base}/{n}.commit')}` |")
+
+
+{"tasks": tasks_section, "learn": learn_section, "wallclock": wallclock_section,
+ "probe": probe_section}[section]()

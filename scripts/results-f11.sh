@@ -14,6 +14,9 @@
 #                                                 (default 0 1 2); an interrupted run resumes
 #   scripts/results-f11.sh wallclock [TASKS...]     the same, seed 0, on the 30 Hz wall clock with
 #                                                 100 ms injected latency, the learner beside
+#   scripts/results-f11.sh probe TASK NAME KEY=VALUE...
+#                                                 learn's seed 0 with the task's config changed in
+#                                                 the values given (VALUE as TOML: "x" for a string)
 #   scripts/results-f11.sh render
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +37,7 @@ if [ ! -x "$BIN" ]; then
 fi
 cmd=${1:-render}
 shift || true
+args=("$@")
 tasks=${*:-$TASKS_ALL}
 mkdir -p runs/f11/demonstrator runs/f11/base
 
@@ -41,7 +45,7 @@ mkdir -p runs/f11/demonstrator runs/f11/base
 delay_of() { sed -n 's/^delay *= *\([0-9]*\).*/\1/p' deploy/config/"$1".toml | head -1; }
 
 render() {
-  for section in tasks learn wallclock; do
+  for section in tasks learn wallclock probe; do
     out=$(mktemp)
     python3 scripts/render-f11.py runs/f11 "$section" > "$out"
     [ -s "$out" ] && python3 scripts/replace-section.py "$RESULTS" "F11-${section^^}" "$out"
@@ -112,6 +116,20 @@ case "$cmd" in
     for t in $tasks; do
       train "$t" runs/f11/wallclock/$t --seed 0 --latency wall-clock --inject-latency-ms 100
     done
+    render
+    ;;
+  probe)
+    t=${args[0]:?probe TASK NAME KEY=VALUE...} name=${args[1]:?probe TASK NAME KEY=VALUE...}
+    out=runs/f11/probe/$t-$name
+    mkdir -p runs/f11/probe
+    cp deploy/config/"$t".toml "$out.toml"
+    for kv in "${args[@]:2}"; do
+      key=${kv%%=*} value=${kv#*=}
+      sed -i "s|^$key = .*|$key = $value|" "$out.toml"
+      grep -qF "$key = $value" "$out.toml" || { echo "no '$key = ' line in $t's config" >&2; exit 1; }
+    done
+    echo "${args[*]:2}" > "$out.what"
+    train "$t" "$out" --seed 0 --config "$out.toml"
     render
     ;;
   render) render ;;
