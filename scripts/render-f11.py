@@ -58,6 +58,16 @@ def final(s):
     return f["successes"], f["episodes"]
 
 
+def baseline(s):
+    b = s["baseline"]
+    return f"{b['successes']}/{b['episodes']}"
+
+
+def during(s):
+    """The evaluations during training (the last one is the final)."""
+    return ", ".join(f"{e['successes']}/{e['episodes']} @ {e['env_steps']}" for e in s["evals"][:-1])
+
+
 def tasks_section():
     print("### Scripted demonstrators at zero delay and at the task's delay\n")
     print("The simulated robot tasks (`scripts/results-f11.sh demonstrator`: `rtexpo rollout --task T "
@@ -126,11 +136,8 @@ def learn_section():
           "evaluations during training | final Real-Time EXPO-FT | commit |")
     print("|---|---:|---:|---:|---:|---|---|---|---|")
     for t, seed, s, c in runs:
-        b = s["baseline"]
-        during = ", ".join(f"{e['successes']}/{e['episodes']} @ {e['env_steps']}"
-                           for e in s["evals"][:-1])
         print(f"| {t} | {seed} | {s['env_steps']} | {s['update_calls']} | "
-              f"{s['seconds'] / 60:.0f} min | {b['successes']}/{b['episodes']} | {during} | "
+              f"{s['seconds'] / 60:.0f} min | {baseline(s)} | {during(s)} | "
               f"{frac(*final(s))} | `{c}` |")
     print("\n| task | seeds | pretrained (rtc-prefix) | Real-Time EXPO-FT | paper: SFT w/ RTC | "
           "paper: Real-Time EXPO-FT |")
@@ -211,10 +218,7 @@ def probe_section():
         t = s["task"]
         what = open(f"{base}/{n}.what").read().strip() if os.path.exists(f"{base}/{n}.what") else n
         ref = summary(f"{d}/learn/{t}/seed0.json")
-        b = s["baseline"]
-        during = ", ".join(f"{e['successes']}/{e['episodes']} @ {e['env_steps']}"
-                           for e in s["evals"][:-1])
-        print(f"| {t} | `{what}` | {b['successes']}/{b['episodes']} | {during} | "
+        print(f"| {t} | `{what}` | {baseline(s)} | {during(s)} | "
               f"{frac(*final(s))} | {frac(*final(ref)) if ref else '–'} | "
               f"`{commit(f'{base}/{n}.commit')}` |")
 
