@@ -106,7 +106,8 @@ case "${1:-}" in
       echo
       echo "$stamp Regenerate with \`scripts/results-f6.sh run\` (binaries already built;"
       echo "nothing else running). \`make run\` uses the embedded \`deploy/config/ball_balance.toml\`"
-      echo "(UTD 80 and 20 edit steps per update call, a half-width mixer and 5 flow steps; the"
+      utd=$(sed -n 's/^utd = \([0-9]*\).*/\1/p' deploy/config/ball_balance.toml)
+      echo "(UTD $utd and 20 edit steps per update call, a half-width mixer and 5 flow steps; the"
       echo "paper's 18k env steps; seed 0: the config says why each differs from the paper)."
       echo
       echo "| phase | command | wall time |"
