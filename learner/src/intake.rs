@@ -62,8 +62,10 @@ pub struct IntakeSetup {
 }
 
 impl Intake {
-    /// Starts the thread; returns once it listens (or with the reason it could not).
-    pub fn spawn(setup: IntakeSetup, stop: Arc<AtomicBool>) -> Result<Intake> {
+    /// Starts the thread; returns once it listens (or with the reason it could not). It runs
+    /// until [`Intake::finish`] (or drop): a signal stops the main thread's loop, which then
+    /// finishes the intake, so the channel never closes under a main thread still reading.
+    pub fn spawn(setup: IntakeSetup) -> Result<Intake> {
         let (tx, arrivals) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::sync_channel::<Result<()>>(1);
         let done = Arc::new(AtomicBool::new(false));
@@ -81,7 +83,7 @@ impl Intake {
                         return Err(e);
                     }
                 };
-                worker.run(&stop, &finish)
+                worker.run(&finish)
             })
             .context("starting the intake thread")?;
         ready_rx
@@ -173,9 +175,9 @@ impl Worker {
         Ok(w)
     }
 
-    fn run(&mut self, stop: &AtomicBool, done: &AtomicBool) -> Result<IntakeReport> {
+    fn run(&mut self, done: &AtomicBool) -> Result<IntakeReport> {
         loop {
-            let last = done.load(Ordering::SeqCst) || stop.load(Ordering::SeqCst);
+            let last = done.load(Ordering::SeqCst);
             if !last {
                 wait_any(&[&self.transitions], Duration::from_millis(100))?;
             }

@@ -320,7 +320,6 @@ fn run(args: Args) -> Result<()> {
             log,
             incarnation,
         },
-        stop.clone(),
     )?;
 
     let mut log = args

@@ -3,8 +3,6 @@
 //! one acknowledged, nothing is overwritten in the stream, and the main thread then takes them
 //! all, in order. Real iceoryx2 services in a domain of the test's own.
 
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use rtexpo_ipc::{ControlCommand, Limits, SenderId, names};
@@ -68,7 +66,6 @@ fn transitions_are_stored_and_acknowledged_while_the_main_thread_is_busy() {
                 log: Some(ReplayLog::create(&log_path, "intake test").unwrap()),
                 incarnation: 7,
             },
-            Arc::new(AtomicBool::new(false)),
         )
         .unwrap();
 
