@@ -312,15 +312,13 @@ fn run(args: Args) -> Result<()> {
     base_pub.publish(first_version, BASE_FORMAT, &first_base)?;
     actor_pub.publish(first_version, WEIGHTS_FORMAT, &first_actor)?;
     // From here on transitions are stored and acknowledged as they come.
-    let mut intake = Intake::spawn(
-        IntakeSetup {
-            ipc: args.run.ipc.clone(),
-            wire: TransitionWire::new(&dims),
-            ledger,
-            log,
-            incarnation,
-        },
-    )?;
+    let mut intake = Intake::spawn(IntakeSetup {
+        ipc: args.run.ipc.clone(),
+        wire: TransitionWire::new(&dims),
+        ledger,
+        log,
+        incarnation,
+    })?;
 
     let mut log = args
         .run

@@ -58,15 +58,13 @@ fn transitions_are_stored_and_acknowledged_while_the_main_thread_is_busy() {
     let n = 3 * Limits::default().record_buffer;
     {
         let wire = TransitionWire::new(&dims);
-        let mut intake = Intake::spawn(
-            IntakeSetup {
-                ipc: ipc_args.clone(),
-                wire: wire.clone(),
-                ledger: Ledger::default(),
-                log: Some(ReplayLog::create(&log_path, "intake test").unwrap()),
-                incarnation: 7,
-            },
-        )
+        let mut intake = Intake::spawn(IntakeSetup {
+            ipc: ipc_args.clone(),
+            wire: wire.clone(),
+            ledger: Ledger::default(),
+            log: Some(ReplayLog::create(&log_path, "intake test").unwrap()),
+            incarnation: 7,
+        })
         .unwrap();
 
         // The actor: publishes in bursts, listens for acknowledgements.
