@@ -152,13 +152,7 @@ pub fn run(args: Args) -> Result<()> {
     let policy = match &args.relabel {
         Some(path) => {
             let (header, policy) = checkpoint::load(path, &device::inference())?;
-            ensure!(
-                header.task == args.task.name,
-                "{}: a checkpoint of task {}, not {}",
-                path.display(),
-                header.task,
-                args.task.name
-            );
+            args.task.ensure_checkpoint_fits(path, &header.task)?;
             Some(policy)
         }
         None => None,

@@ -170,13 +170,8 @@ pub struct Cell {
 pub fn run(args: Args) -> Result<()> {
     ensure!(args.episodes > 0, "--episodes must be > 0");
     let (header, policy) = checkpoint::load(&args.checkpoint, &device::inference())?;
-    ensure!(
-        header.task == args.task.name,
-        "checkpoint {} was trained on task '{}', not '{}'",
-        args.checkpoint.display(),
-        header.task,
-        args.task.name
-    );
+    args.task
+        .ensure_checkpoint_fits(&args.checkpoint, &header.task)?;
     let mut task = args.task.make_task()?;
     let chunk = args.task.load_config()?.chunk;
     let exec_horizon = args.exec_horizon.unwrap_or(chunk.exec_horizon);

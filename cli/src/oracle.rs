@@ -324,13 +324,8 @@ pub fn run(args: Args) -> Result<()> {
     ensure!(args.candidates > 0, "--candidates must be > 0");
     let dev = device::inference();
     let (header, policy) = checkpoint::load(&args.checkpoint, &dev)?;
-    ensure!(
-        header.task == args.task.name,
-        "checkpoint {} was trained on task '{}', not '{}'",
-        args.checkpoint.display(),
-        header.task,
-        args.task.name
-    );
+    args.task
+        .ensure_checkpoint_fits(&args.checkpoint, &header.task)?;
     let cfg = args.task.load_config()?;
     let nets: Vec<ActorNets> = args
         .actor_nets

@@ -33,6 +33,9 @@ pub(super) struct Grid {
     pub(super) config: Option<PathBuf>,
     #[serde(default = "default_data")]
     pub(super) data: PathBuf,
+    /// Every task's demonstrations and pretrained checkpoint are this task's (one base policy
+    /// fine-tuned on each of a task's variants); absent: each task's own.
+    pub(super) base_task: Option<String>,
     #[serde(default = "default_curve_x")]
     pub(super) curve_x: CurveX,
 }
@@ -46,6 +49,11 @@ impl Grid {
                 .rl
                 .env_steps),
         }
+    }
+
+    /// The task whose demonstrations and pretrained checkpoint `task`'s runs start from.
+    pub(super) fn base_of<'a>(&'a self, task: &'a str) -> &'a str {
+        self.base_task.as_deref().unwrap_or(task)
     }
 
     /// The budgets as the table says them: one number, or "each task's config budget".
@@ -199,6 +207,15 @@ mod tests {
                     .budget(task)
                     .unwrap_or_else(|e| panic!("{}: {task}: {e:#}", path.display()));
                 assert!(budget > 0, "{}: {task}", path.display());
+                for name in [task.as_str(), grid.base_of(task)] {
+                    let made = rtexpo_tasks::make_task(name);
+                    assert!(
+                        made.is_ok(),
+                        "{}: {name}: {:#}",
+                        path.display(),
+                        made.err().unwrap()
+                    );
+                }
             }
         }
         let arm: Grid =

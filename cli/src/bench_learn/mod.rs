@@ -23,6 +23,8 @@
 //! delays = [1, 2, 3, 4]   # optional: one run per delay (default: the task config's)
 //! config = "small.toml"   # optional: a task config for every task (relative to the grid file)
 //! data = "runs"           # <data>/<task>/{demos.mcap,pretrained.ckpt}, made if missing
+//! base_task = "object_passing"  # optional: every task starts from this task's demos and
+//!                               # checkpoint (variants of one task, e.g. its speeds)
 //! curve_x = "env-steps"   # or "learner-seconds"
 //! ```
 //!
@@ -139,7 +141,8 @@ pub fn run(args: LearnArgs) -> Result<()> {
     let mut data = BTreeMap::new();
     for task in &grid.tasks {
         if todo.iter().any(|s| &s.task == task) {
-            data.insert(task.clone(), prepare(task, &grid.data, config.as_deref())?);
+            let base = grid.base_of(task);
+            data.insert(task.clone(), prepare(base, &grid.data, config.as_deref())?);
         }
     }
     let failures = run_all(&args, &grid, &out, &todo, &data, config.as_deref(), &commit)?;

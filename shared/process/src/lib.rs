@@ -34,6 +34,19 @@ impl TaskArgs {
     pub fn make_task(&self) -> Result<Box<dyn rtexpo_tasks::Task>> {
         rtexpo_tasks::make_task(&self.name)
     }
+
+    /// Fails unless a checkpoint trained on task `trained_on` (its header's) runs on this task:
+    /// the same task, or a variant of it (`object_passing/speed-0.10` runs `object_passing`'s).
+    pub fn ensure_checkpoint_fits(&self, path: &std::path::Path, trained_on: &str) -> Result<()> {
+        let fits = rtexpo_tasks::base_task(trained_on) == rtexpo_tasks::base_task(&self.name);
+        anyhow::ensure!(
+            fits,
+            "checkpoint {} was trained on task '{trained_on}', not '{}'",
+            path.display(),
+            self.name
+        );
+        Ok(())
+    }
 }
 
 /// Where a run's processes meet: the service namespace and the iceoryx2 domain.

@@ -167,9 +167,9 @@ pub const FAMILIES: &[TaskFamily] = &[
     },
     TaskFamily {
         name: object_passing::NAME,
-        contains: |t| t == object_passing::NAME,
-        names: || vec![object_passing::NAME.to_string()],
-        make_task: |_| Ok(Box::new(object_passing::ObjectPassing::new())),
+        contains: object_passing::is_family,
+        names: object_passing::task_names,
+        make_task: |t| Ok(Box::new(object_passing::ObjectPassing::named(t)?)),
         make_demonstrator: |_| {
             Ok(Box::new(
                 object_passing::ObjectPassingDemonstrator::default(),
@@ -208,11 +208,21 @@ fn kinetix_level(task: &str) -> &str {
     task.strip_prefix(kinetix::PREFIX).unwrap_or(task)
 }
 
-/// Names accepted by `--task`: `ball_balance`, `soccer_kick`, `object_passing`,
-/// `dynamic_picking` and
+/// Names accepted by `--task`: `ball_balance`, `soccer_kick`, `object_passing` (and its
+/// holder-speed variants `object_passing/speed-<m/s>`), `dynamic_picking` and
 /// `kinetix/<level>` for the 10 Kinetix levels.
 pub fn task_names() -> Vec<String> {
     FAMILIES.iter().flat_map(|f| (f.names)()).collect()
+}
+
+/// The task a variant is of (`object_passing/speed-0.10`: `object_passing`); any other name
+/// is its own. A checkpoint trained on one runs on all variants of it.
+pub fn base_task(name: &str) -> &str {
+    if object_passing::is_family(name) {
+        object_passing::NAME
+    } else {
+        name
+    }
 }
 
 /// The family the task named `name` belongs to.

@@ -315,3 +315,28 @@ fn demonstrator_is_deterministic_and_resets() {
         &mut ObjectPassingDemonstrator::default(),
     );
 }
+
+#[test]
+fn speed_variants_fix_the_holder_speed_and_a_bad_speed_is_an_error() {
+    let name = object_passing::speed_variant(0.1);
+    assert_eq!(name, "object_passing/speed-0.10");
+    assert!(rtexpo_tasks::task_names().contains(&name));
+    common::assert_registry_builds(&name);
+    let config = object_passing::config_named(&name).unwrap();
+    assert_eq!(config.holder.speed, (0.1, 0.1));
+    assert_eq!(
+        object_passing::config_named(object_passing::NAME).unwrap(),
+        ObjectPassingConfig::default()
+    );
+    for bad in [
+        "object_passing/speed-fast",
+        "object_passing/speed-0",
+        "object_passing/speed-3",
+    ] {
+        let e = rtexpo_tasks::make_task(bad).err().unwrap().to_string();
+        assert!(
+            e.contains("holder speed must be in (0, 1] m/s"),
+            "{bad}: {e}"
+        );
+    }
+}

@@ -157,6 +157,48 @@ use crate::gripper::GripperBodies;
 /// Name of the task on the command line.
 pub const NAME: &str = "object_passing";
 
+/// The prefix of the speed variants' names: `object_passing/speed-0.10` is the task with the
+/// holder's mean speed fixed at 0.10 m/s (each leg still x [`HolderConfig::leg_speed_factor`]);
+/// the paper's passing-speed experiment runs on these.
+pub const SPEED_PREFIX: &str = "object_passing/speed-";
+
+/// The speed variants `--task` lists (any speed in (0, 1] m/s parses).
+pub const LISTED_SPEEDS: [f32; 3] = [0.1, 0.2, 0.3];
+
+/// The variant's name for a holder mean speed [m/s].
+pub fn speed_variant(speed: f32) -> String {
+    format!("{SPEED_PREFIX}{speed:.2}")
+}
+
+/// The `--task` names of the family: the task as registered and its listed speed variants.
+pub fn task_names() -> Vec<String> {
+    let variants = LISTED_SPEEDS.iter().map(|&v| speed_variant(v));
+    std::iter::once(NAME.to_string()).chain(variants).collect()
+}
+
+/// Whether `name` is the task or one of its speed variants (well-formed or not: a malformed
+/// speed is [`config_named`]'s error).
+pub fn is_family(name: &str) -> bool {
+    name == NAME || name.starts_with(SPEED_PREFIX)
+}
+
+/// The configuration `name` stands for: the default, or the default with the holder's mean
+/// speed fixed.
+pub fn config_named(name: &str) -> anyhow::Result<ObjectPassingConfig> {
+    let mut config = ObjectPassingConfig::default();
+    if let Some(v) = name.strip_prefix(SPEED_PREFIX) {
+        let speed: f32 = v
+            .parse()
+            .ok()
+            .filter(|s: &f32| *s > 0.0 && *s <= 1.0)
+            .ok_or_else(|| {
+                anyhow::anyhow!("task '{name}': the holder speed must be in (0, 1] m/s")
+            })?;
+        config.holder.speed = (speed, speed);
+    }
+    Ok(config)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Timing
 // ---------------------------------------------------------------------------------------------

@@ -38,6 +38,13 @@ impl ObjectPassing {
         Self::with_config(ObjectPassingConfig::default())
     }
 
+    /// The task (or speed variant) named `name` ([`super::task_names`]), reset with seed 0.
+    pub fn named(name: &str) -> anyhow::Result<Self> {
+        let mut task = Self::with_config(super::config_named(name)?);
+        task.spec.name = name.to_string();
+        Ok(task)
+    }
+
     /// The task with a custom randomization, reset with seed 0.
     pub fn with_config(config: ObjectPassingConfig) -> Self {
         let spec = end_effector_spec(
