@@ -289,9 +289,12 @@ fn scene_shows_every_body() {
 
 #[test]
 fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
+    // At the task's d, and at the oldest observation a chunk policy at d = 5, C = 8 acts on.
     let d0 = run_demonstrator(0, 0..50);
     let d5 = run_demonstrator(5, 0..50);
-    common::assert_delay_degrades(&d0, &d5, 5, 50, 45, 20);
+    common::assert_delay_degrades(&d0, &d5, 5, 50, 45, 4);
+    let d8 = run_demonstrator(8, 0..50);
+    common::assert_delay_degrades(&d0, &d8, 8, 50, 45, 30);
     // Episodes are short: track, close, hold.
     assert!(d0.mean_length < 60.0, "{d0:?}");
 }
@@ -299,13 +302,13 @@ fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
 #[test]
 fn rolling_the_observation_forward_recovers_part_of_the_delayed_task() {
     let ahead = PassGains {
-        lead_steps: 5,
+        lead_steps: 8,
         ..PassGains::default()
     };
-    let d5 = run_demonstrator_with(&ObjectPassingConfig::default(), &ahead, 5, 0..50);
-    let plain = run_demonstrator(5, 0..50);
-    println!("lead 5, delay 5: {d5:?}");
-    assert!(d5.successes >= plain.successes + 10, "{d5:?} vs {plain:?}");
+    let d8 = run_demonstrator_with(&ObjectPassingConfig::default(), &ahead, 8, 0..50);
+    let plain = run_demonstrator(8, 0..50);
+    println!("lead 8, delay 8: {d8:?}");
+    assert!(d8.successes >= plain.successes + 10, "{d8:?} vs {plain:?}");
 }
 
 #[test]

@@ -29,7 +29,7 @@ pub struct PassGains {
 impl Default for PassGains {
     fn default() -> Self {
         Self {
-            k_pos: 6.0,
+            k_pos: 2.0,
             max_speed: 0.9,
             close_distance: 0.015,
             close_speed: 0.05,
@@ -58,12 +58,13 @@ enum Phase {
 ///
 /// Why delay hurts it: the holder changes speed and direction at every waypoint, and an
 /// observation d steps old says where the block was going d steps ago; the script closes where
-/// the block would be if it had kept going and, at d = 5 (167 ms), the block has often left
-/// the fingers by then. Its tracking loop (gain 6/s) stays stable under that delay, so the
-/// delayed failures are misses. With [`PassGains::lead_steps`] = d it rolls the stale
+/// the block would be if it had kept going, and its tracking loop lags. Its gain (2/s) keeps
+/// that loop stable up to a lag of about 5 steps (at 6/s, the earlier gain, it overshot at
+/// d = 5 and only 21 % succeeded); a chunk policy at d = 5 acts on observations 5 to 12 steps
+/// old (C = 8), where it fails. With [`PassGains::lead_steps`] = d it rolls the stale
 /// observation forward (what a delay-aware policy has to learn), which recovers part of it.
-/// Measured (seeds 0..1000): 100 % success at delay 0, 21.3 % at delay 5; with `lead_steps` 5,
-/// 50/50 at delay 5 (seeds 0..50).
+/// Measured (seeds 0..1000): 100 % success at delay 0, 94.4 % at 3, 79.5 % at 5, 16.0 % at 8,
+/// 2.6 % at 12; with `lead_steps` = d (seeds 0..200), 89 % at delay 5 and 63.5 % at delay 8.
 #[derive(Debug, Clone)]
 pub struct ObjectPassingDemonstrator {
     /// Gains and settings (`Default` is the tuned set).

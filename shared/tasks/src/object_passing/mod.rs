@@ -85,7 +85,7 @@
 //! move (at rest at both ends, peak speed 1.875 x its mean) whose mean speed is the episode's
 //! speed ([`HolderConfig::speed`], 0.15-0.3 m/s) times a per-leg factor
 //! ([`HolderConfig::leg_speed_factor`]), each waypoint followed with probability
-//! [`HolderConfig::pause_probability`] (1) by a pause ([`HolderConfig::pause`], 0.4-0.6 s: a
+//! [`HolderConfig::pause_probability`] (1) by a pause ([`HolderConfig::pause`], 0.6-0.9 s: a
 //! hand offering the block; see "Why the holder pauses" below). A function of time only; after its last waypoint the holder
 //! stays there.
 //!
@@ -104,13 +104,21 @@
 //! The holder changes direction at every waypoint, so the block's position 5 control steps
 //! (167 ms) from now is not where an observation 5 steps old says it is going. The scripted
 //! [`ObjectPassingDemonstrator`] tracks the block (velocity feed-forward plus P on the position
-//! error) and closes once the block is centred between its fingers and standing still at a
-//! waypoint; acting on observations 5 steps old its tracking loop lags and overshoots and it
-//! closes where the block was (see [`run_demonstrator`]): seeds 0..1000, 100 % success at delay
-//! 0, 91.8 % at delay 3, 21.3 % at delay 5 (507 misses, 280 timeouts). The same demonstrator
-//! rolling its stale observation forward by [`PassGains::lead_steps`] = 5 steps (its own last
-//! commands for the gripper, the block's velocity for the block: what a delay-aware policy has
-//! to learn) succeeds in 50/50 at delay 5 (seeds 0..50).
+//! error, 2/s) and closes once the block is centred between its fingers and standing still at
+//! a waypoint; acting on stale observations its tracking loop lags and it closes where the
+//! block was (see [`run_demonstrator`]): seeds 0..1000, 100 % success at delay 0, 94.4 % at
+//! delay 3, 79.5 % at delay 5 (90 misses, 115 timeouts), 16.0 % at delay 8 and 2.6 % at 12.
+//! A chunk policy at d = 5 with C = 8 acts on observations 5 to 12 steps old, the edit policy
+//! on one 0 to 7 steps old. The same demonstrator rolling its stale observation forward by
+//! [`PassGains::lead_steps`] = d steps (its own last commands for the gripper, the block's
+//! velocity for the block: what a delay-aware policy has to learn) succeeds in 89 % at delay 5
+//! and 63.5 % at delay 8 (seeds 0..200).
+//!
+//! The demonstrator's gain and the pause were chosen together (seeds 0..200, successes at
+//! delays 0 / 5 / 8 / 12): gain 6/s with pauses of 0.4-0.6 s gave 100 / 21 / 0 / 0 % (the
+//! loop overshoots at d = 5, and BC of it at d = 5 succeeded in 0-4 %); gain 2/s with 0.4-0.6 s,
+//! 100 / 52 / 11 / 0 %; with 0.6-0.9 s, 100 / 79 / 18 / 4.5 %; with 0.8-1.2 s, 100 / 91.5 / 33 /
+//! 4.5 % (delay no longer hurts at the task's d).
 //!
 //! # Why the holder pauses at every waypoint (BC with chunks of C = 8)
 //!
@@ -119,7 +127,8 @@
 //! the waypoints; the demonstrator closed below 0.2 m/s) BC reached 5 % at C = 8 but 77 % when
 //! replanning every step (C = 1) and 16 % at C = 4: it lagged the moving block by 4-10 cm and
 //! closed on nothing (63 of 100 episodes missed). With a holder that pauses 0.4-0.6 s at every
-//! waypoint and a demonstrator that closes only on a block standing still (below 0.05 m/s), BC
+//! waypoint (now 0.6-0.9 s, see "Delay") and a demonstrator that closes only on a block
+//! standing still (below 0.05 m/s), BC
 //! (`deploy/config/object_passing.toml`: 2000 demonstrations, 10k steps, no observation noise)
 //! reaches 30 % at the earlier speeds and 55 % at 0.15-0.3 m/s; after 2500 steps on 500
 //! demonstrations, 10 %.
@@ -328,7 +337,7 @@ impl Default for HolderConfig {
             leg_speed_factor: (0.7, 1.3),
             min_leg_time: 0.25,
             pause_probability: 1.0,
-            pause: (0.4, 0.6),
+            pause: (0.6, 0.9),
         }
     }
 }
