@@ -5,7 +5,9 @@
 //!
 //! A cube or a cylinder is the filled convex hull of its projected outline points (a box's
 //! corners, points around a cylinder's two rims), a sphere a disc, a polygon its points;
-//! nearer primitives are painted over farther ones (by their centres' depth along the view).
+//! nearer primitives are painted over farther ones (by their centres' depth along the view),
+//! and every edge is drawn again faintly on top, so that what is hidden (a block in a gripper)
+//! shows through.
 
 use super::{Area, draw_border, rgba};
 use anyhow::Result;
@@ -22,6 +24,8 @@ const MIN_VIEW_HEIGHT: u32 = 48;
 const GAP: u32 = 4;
 /// Margin around the bounding box, as a fraction of its largest extent.
 const MARGIN: f32 = 0.04;
+/// Opacity of the edges drawn again over everything, so that hidden primitives show through.
+const HIDDEN_EDGE_ALPHA: f32 = 0.6;
 /// Points around each rim of a cylinder for its silhouette.
 const RIM_POINTS: usize = 64;
 
@@ -122,8 +126,8 @@ impl Views {
         Ok(())
     }
 
-    /// Draws `scene` from `view` on `area` of `size` pixels, farthest primitive first, labelled
-    /// and framed.
+    /// Draws `scene` from `view` on `area` of `size` pixels, farthest primitive first, then
+    /// every edge again faintly (hidden ones show through); labelled and framed.
     fn draw_view(
         &self,
         area: &Area,
@@ -143,19 +147,17 @@ impl Views {
             view.nearness(a.position)
                 .total_cmp(&view.nearness(b.position))
         });
-        for p in order {
-            let (fill, edge) = (rgba(p.color), rgba(darker(p.color)));
-            if let Shape::Sphere { diameter } = p.shape {
-                let r = (0.5 * diameter * self.scale).round().max(1.0) as i32;
-                area.draw(&Circle::new(to_px(p.position), r, fill.filled()))?;
-                area.draw(&Circle::new(to_px(p.position), r, edge.stroke_width(1)))?;
-            } else {
-                let hull = convex_hull(outline(p).into_iter().map(to_px).collect());
-                let mut closed = hull.clone();
-                closed.extend(hull.first().copied());
-                area.draw(&Polygon::new(hull, fill.filled()))?;
-                area.draw(&PathElement::new(closed, edge.stroke_width(1)))?;
-            }
+        let shapes: Vec<(Silhouette, [f32; 4])> = order
+            .iter()
+            .map(|p| (Silhouette::of(p, &to_px, self.scale), darker(p.color)))
+            .collect();
+        for ((shape, edge), p) in shapes.iter().zip(&order) {
+            shape.fill(area, rgba(p.color))?;
+            shape.edge(area, rgba(*edge))?;
+        }
+        // The edges again, faint, over everything: what is hidden shows through.
+        for (shape, [r, g, b, a]) in &shapes {
+            shape.edge(area, rgba([*r, *g, *b, HIDDEN_EDGE_ALPHA * a]))?;
         }
         let grey = RGBColor(110, 110, 110);
         area.draw_text(
@@ -164,6 +166,42 @@ impl Views {
             (3, 2),
         )?;
         draw_border(area, size)
+    }
+}
+
+/// A primitive's outline on a view: a convex polygon [px].
+struct Silhouette(Vec<(i32, i32)>);
+
+impl Silhouette {
+    /// The silhouette of `p`, projected by `to_px` at `scale` px/m: a sphere's circle (as
+    /// [`RIM_POINTS`] points), the convex hull of any other shape's projected outline points.
+    fn of(p: &Primitive, to_px: &impl Fn([f32; 3]) -> (i32, i32), scale: f32) -> Self {
+        let points = match p.shape {
+            Shape::Sphere { diameter } => {
+                let (r, (cx, cy)) = (0.5 * diameter * scale, to_px(p.position));
+                (0..RIM_POINTS)
+                    .map(|k| {
+                        let a = std::f32::consts::TAU * k as f32 / RIM_POINTS as f32;
+                        let at = |c: i32, d: f32| c + (r * d).round() as i32;
+                        (at(cx, a.cos()), at(cy, a.sin()))
+                    })
+                    .collect()
+            }
+            _ => outline(p).into_iter().map(to_px).collect(),
+        };
+        Silhouette(convex_hull(points))
+    }
+
+    fn fill(&self, area: &Area, colour: RGBAColor) -> Result<()> {
+        area.draw(&Polygon::new(self.0.clone(), colour.filled()))?;
+        Ok(())
+    }
+
+    /// The outline, one pixel wide (of a degenerate hull: its line or point).
+    fn edge(&self, area: &Area, colour: RGBAColor) -> Result<()> {
+        let closed: Vec<(i32, i32)> = self.0.iter().chain(self.0.first()).copied().collect();
+        area.draw(&PathElement::new(closed, colour.stroke_width(1)))?;
+        Ok(())
     }
 }
 
