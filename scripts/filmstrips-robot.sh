@@ -23,6 +23,13 @@ for task in $TASKS; do
   "$BIN" render --task "$task" --frames 8 --out "$OUT/$task.png"
 done
 
+# What each strip shows.
+declare -A WHAT=(
+  [ball_balance]="the plate (grey, the robot) and the ball (orange)."
+  [soccer_kick]="the paddle (grey), the ball (white), the keeper (red) and the goal (white posts and line) on the table."
+  [object_passing]="the gripper (grey palm and fingers), the block (orange) and the holder (blue hand and forearm)."
+  [dynamic_picking]="the gripper (grey), the block (orange) and the rotating plate (black) on the table."
+)
 section=$(mktemp)
 trap 'rm -f "$section"' EXIT
 {
@@ -36,7 +43,10 @@ trap 'rm -f "$section"' EXIT
   echo "    target/release/rtexpo render --task T --frames 8 --out docs/robot-tasks/T.png"
   echo
   for task in ball_balance soccer_kick object_passing dynamic_picking; do
-    if [ -f "$OUT/$task.png" ]; then echo "- $task: ![$task](robot-tasks/$task.png)"; fi
+    [ -f "$OUT/$task.png" ] || continue
+    echo "- $task: ${WHAT[$task]}"
+    echo
+    echo "  ![$task](robot-tasks/$task.png)"
   done
 } > "$section"
 # The section's place: right after the F11-TASKS tables.
