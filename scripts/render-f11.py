@@ -4,6 +4,7 @@ tasks (DIR/demonstrator, DIR/base), learn (DIR/learn) or wallclock (DIR/wallcloc
 chunk-delay seed 0 of DIR/learn)."""
 import json
 import os
+import re
 import sys
 
 d = sys.argv[1]
@@ -158,14 +159,33 @@ def learn_section():
           "12.5/30 = 42% (avg of 4) | 29/30 = 97% (avg of 4) |")
 
 
+def utd_of(run):
+    """The UTD a run's learner logged when it seeded its replay (None if not found)."""
+    try:
+        m = re.search(r"replay seeded .*? utd=(\d+)", open(f"{run}/learner.stderr").read())
+    except OSError:
+        return None
+    return int(m.group(1)) if m else None
+
+
+def chunk_delay_reference(t, utd):
+    """Seed 0 of the chunk-delay runs at the same UTD: the learn stage's, or the one kept
+    from before the config's UTD changed (`learn-utd<N>/`)."""
+    for run in (f"{d}/learn/{t}/seed0", f"{d}/learn-utd{utd}/{t}/seed0"):
+        if utd is not None and utd_of(run) == utd:
+            return summary(f"{run}.json")
+    return None
+
+
 def wallclock_section():
     rows = []
     for t in tasks:
         w = summary(f"{d}/wallclock/{t}.json")
         if not w:
             continue
-        c = summary(f"{d}/learn/{t}/seed0.json")
-        rows.append((t, w, c, commit(f"{d}/wallclock/{t}.commit")))
+        utd = utd_of(f"{d}/wallclock/{t}")
+        c = chunk_delay_reference(t, utd)
+        rows.append((t, w, c, commit(f"{d}/wallclock/{t}.commit"), utd))
     if not rows:
         return
     print("### Real-Time EXPO-FT on the wall clock, the learner beside the robot\n")
@@ -174,23 +194,24 @@ def wallclock_section():
           "on the 30 Hz monotonic clock (SCHED_FIFO), the inference server and the learner "
           "(SCHED_IDLE, its intake thread at normal priority) on the same cores, the learner "
           "keeping pace (`--keep-pace`: a call that starts behind runs 1/lag of its steps, "
-          "counted). The chunk-delay column is seed 0 of the table above: the same config, "
-          "budget and seed. The actor's counters are its own (`summary.json`); transitions "
+          "counted). The chunk-delay column is seed 0 of the chunk-delay runs at the same config, "
+          "budget and seed (the table above, or the run kept from before the config's UTD "
+          "changed: `runs/f11/learn-utd<N>/`). The actor's counters are its own (`summary.json`); transitions "
           "built are the actor's own count of the records it published (chunk transitions and "
           "critic-only reward windows; resends not counted), stored the learner's.\n")
-    print("| task | env steps | wall-clock success | chunk-delay success (seed 0) | ratio | "
+    print("| task | UTD | env steps | wall-clock success | chunk-delay success (seed 0) | ratio | "
           "missed deadlines | hold steps | transitions built / stored / resent | "
           "overwritten in stream | calls run / due | calls cut (critic steps cut) | "
           "learner stopped after the actor | commit |")
-    print("|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
-    for t, w, c, cm in rows:
+    print("|---|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for t, w, c, cm, utd in rows:
         a = w["actor_summaries"][0]
         lr = w.get("learner") or {}
         k, n = final(w)
         ck, cn = final(c) if c else (None, None)
         ratio = f"{(k / n) / (ck / cn):.2f}" if c and ck else "–"
         after = (lr.get("stopped_ns", 0) - a.get("train_end_ns", 0)) * 1e-9
-        print(f"| {t} | {w['env_steps']} | {frac(k, n)} | "
+        print(f"| {t} | {utd if utd is not None else '–'} | {w['env_steps']} | {frac(k, n)} | "
               f"{frac(ck, cn) if c else 'not run'} | {ratio} | {a['missed_deadlines']} | "
               f"{a['hold_steps']} of {a['ticks']} ({100 * a['hold_steps'] / max(a['ticks'], 1):.2f}%) | "
               f"{a['transitions_published']} / {lr.get('transitions_stored', '–')} / "

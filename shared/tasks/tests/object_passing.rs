@@ -292,9 +292,9 @@ fn demonstrator_succeeds_without_delay_and_degrades_with_delay() {
     // At the task's d, and at the oldest observation a chunk policy at d = 5, C = 8 acts on.
     let d0 = run_demonstrator(0, 0..50);
     let d5 = run_demonstrator(5, 0..50);
-    common::assert_delay_degrades(&d0, &d5, 5, 50, 45, 4);
+    common::assert_delay_degrades(&d0, &d5, 5, 50, 45, 3);
     let d8 = run_demonstrator(8, 0..50);
-    common::assert_delay_degrades(&d0, &d8, 8, 50, 45, 30);
+    common::assert_delay_degrades(&d0, &d8, 8, 50, 45, 15);
     // Episodes are short: track, close, hold.
     assert!(d0.mean_length < 60.0, "{d0:?}");
 }

@@ -63,8 +63,8 @@ enum Phase {
 /// d = 5 and only 21 % succeeded); a chunk policy at d = 5 acts on observations 5 to 12 steps
 /// old (C = 8), where it fails. With [`PassGains::lead_steps`] = d it rolls the stale
 /// observation forward (what a delay-aware policy has to learn), which recovers part of it.
-/// Measured (seeds 0..1000): 100 % success at delay 0, 94.4 % at 3, 79.5 % at 5, 16.0 % at 8,
-/// 2.6 % at 12; with `lead_steps` = d (seeds 0..200), 89 % at delay 5 and 63.5 % at delay 8.
+/// Measured (seeds 0..1000): 100 % success at delay 0, 99.0 % at 3, 89.1 % at 5, 39.0 % at 8,
+/// 12.6 % at 12; with `lead_steps` = 8, 42/50 at delay 8 (25/50 without; seeds 0..50).
 #[derive(Debug, Clone)]
 pub struct ObjectPassingDemonstrator {
     /// Gains and settings (`Default` is the tuned set).

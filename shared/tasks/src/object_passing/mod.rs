@@ -83,7 +83,7 @@
 //! [`HolderMotion`]: a path through [`HolderConfig::waypoints`]-many random points of the box
 //! [`HOLDER_REGION_CENTRE`] +- [`HOLDER_REGION_HALF`] (block centre), each leg a minimum-jerk
 //! move (at rest at both ends, peak speed 1.875 x its mean) whose mean speed is the episode's
-//! speed ([`HolderConfig::speed`], 0.15-0.3 m/s) times a per-leg factor
+//! speed ([`HolderConfig::speed`], 0.1-0.2 m/s) times a per-leg factor
 //! ([`HolderConfig::leg_speed_factor`]), each waypoint followed with probability
 //! [`HolderConfig::pause_probability`] (1) by a pause ([`HolderConfig::pause`], 0.6-0.9 s: a
 //! hand offering the block; see "Why the holder pauses" below). A function of time only; after its last waypoint the holder
@@ -106,19 +106,22 @@
 //! [`ObjectPassingDemonstrator`] tracks the block (velocity feed-forward plus P on the position
 //! error, 2/s) and closes once the block is centred between its fingers and standing still at
 //! a waypoint; acting on stale observations its tracking loop lags and it closes where the
-//! block was (see [`run_demonstrator`]): seeds 0..1000, 100 % success at delay 0, 94.4 % at
-//! delay 3, 79.5 % at delay 5 (90 misses, 115 timeouts), 16.0 % at delay 8 and 2.6 % at 12.
+//! block was (see [`run_demonstrator`]): seeds 0..1000, 100 % success at delay 0, 99.0 % at
+//! delay 3, 89.1 % at delay 5 (7 misses, 102 timeouts), 39.0 % at delay 8 and 12.6 % at 12.
 //! A chunk policy at d = 5 with C = 8 acts on observations 5 to 12 steps old, the edit policy
 //! on one 0 to 7 steps old. The same demonstrator rolling its stale observation forward by
 //! [`PassGains::lead_steps`] = d steps (its own last commands for the gripper, the block's
-//! velocity for the block: what a delay-aware policy has to learn) succeeds in 89 % at delay 5
-//! and 63.5 % at delay 8 (seeds 0..200).
+//! velocity for the block: what a delay-aware policy has to learn) succeeds in 42/50 at delay 8
+//! (25/50 without, seeds 0..50).
 //!
-//! The demonstrator's gain and the pause were chosen together (seeds 0..200, successes at
-//! delays 0 / 5 / 8 / 12): gain 6/s with pauses of 0.4-0.6 s gave 100 / 21 / 0 / 0 % (the
-//! loop overshoots at d = 5, and BC of it at d = 5 succeeded in 0-4 %); gain 2/s with 0.4-0.6 s,
-//! 100 / 52 / 11 / 0 %; with 0.6-0.9 s, 100 / 79 / 18 / 4.5 %; with 0.8-1.2 s, 100 / 91.5 / 33 /
-//! 4.5 % (delay no longer hurts at the task's d).
+//! The demonstrator's gain, the pause and the speed were chosen together. At 0.15-0.3 m/s
+//! (seeds 0..200, successes at delays 0 / 5 / 8 / 12): gain 6/s with pauses of 0.4-0.6 s gave
+//! 100 / 21 / 0 / 0 % (the loop overshoots at d = 5, and BC of it at d = 5 succeeded in 0-4 %);
+//! gain 2/s with 0.4-0.6 s, 100 / 52 / 11 / 0 %; with 0.6-0.9 s, 100 / 79 / 18 / 4.5 %; with
+//! 0.8-1.2 s, 100 / 91.5 / 33 / 4.5 %. With 2/s and 0.6-0.9 s, BC of it at 0.15-0.3 m/s reached
+//! 45 % at d = 0 with C = 8 but 94 % with C = 1 and 74 % with C = 4 (50 episodes each): the
+//! open-loop chunk, not the imitation, failed; the block's error over a chunk grows with its
+//! speed, so the holder now moves at 0.1-0.2 m/s (the speed variants go faster).
 //!
 //! # Why the holder pauses at every waypoint (BC with chunks of C = 8)
 //!
@@ -333,7 +336,7 @@ impl Default for HolderConfig {
     fn default() -> Self {
         Self {
             waypoints: 24,
-            speed: (0.15, 0.3),
+            speed: (0.1, 0.2),
             leg_speed_factor: (0.7, 1.3),
             min_leg_time: 0.25,
             pause_probability: 1.0,
