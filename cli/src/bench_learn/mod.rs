@@ -8,6 +8,8 @@
 //!   per method; bold = within 0.95x of the best RL method of the row);
 //! - `curves.png`: success vs env steps per task (vs learner compute seconds with
 //!   `curve_x = "learner-seconds"`, the noise-filter ablation's axis);
+//! - `final.png`: final success per table row (in grid order, e.g. the delays of
+//!   `varying-delay.toml` or the speeds of `passing-speed.toml`), a line per method;
 //! - `work/<id>/`: each run's logs (`train.log`, the three processes' MCAP logs).
 //!
 //! Grid file (`deploy/grids/*.toml`):
@@ -29,7 +31,8 @@
 //! ```
 //!
 //! Here: the arguments and [`run`]; the grid schema in [`grid`], the job pool in [`jobs`], the
-//! per-run JSON in [`results`], `table.md` in [`table`] and `curves.png` in [`plot`].
+//! per-run JSON in [`results`], `table.md` in [`table`] and `curves.png` and `final.png` in
+//! [`plot`].
 
 mod grid;
 mod jobs;
@@ -48,7 +51,7 @@ use rtexpo_config::Variant;
 
 use grid::{Grid, Spec};
 use jobs::{prepare, run_all};
-use plot::plot_curves;
+use plot::{plot_curves, plot_final};
 use results::{RunResult, read_result};
 use table::render_table;
 
@@ -154,6 +157,7 @@ pub fn run(args: LearnArgs) -> Result<()> {
     let table = render_table(&grid, &variants, &results, &commit);
     std::fs::write(out.join("table.md"), &table)?;
     plot_curves(&grid, &variants, &results, &out.join("curves.png"))?;
+    plot_final(&name, &grid, &variants, &results, &out.join("final.png"))?;
     if args.json {
         let runs: Vec<&RunResult> = results.iter().map(|(_, r)| r).collect();
         println!(
@@ -163,9 +167,10 @@ pub fn run(args: LearnArgs) -> Result<()> {
     } else {
         println!("{table}");
         println!(
-            "runs: {}/runs/*.json, curves: {}",
+            "runs: {}/runs/*.json, curves: {}, final: {}",
             out.display(),
-            out.join("curves.png").display()
+            out.join("curves.png").display(),
+            out.join("final.png").display()
         );
     }
     if !failures.is_empty() {
