@@ -99,7 +99,7 @@ bench-torch:
 	target/torchenv/bin/python scripts/bench-torch.py --out target/bench-torch.json
 
 ## bench-learn: the grid deploy/grids/$(GRID).toml (tasks x methods x seeds), $(JOBS) runs at a
-## time; results/$(GRID)/{table.md,curves.png,runs/*.json}. Finished runs are kept.
+## time; results/$(GRID)/{table.md,curves.png,final.png,runs/*.json}. Finished runs are kept.
 bench-learn: build
 	$(BIN) bench learn --grid deploy/grids/$(GRID).toml --jobs $(JOBS)
 

@@ -3,7 +3,7 @@
 #   scripts/results-f5.sh [GRID] [JOBS]     (default: quick 2)
 # runs `rtexpo bench learn --grid deploy/grids/GRID.toml --jobs JOBS` from a frozen copy of the
 # binaries (runs/f5/bin-<commit>/, so later edits of the tree do not change a long run), copies
-# its curves to docs/f5-GRID-curves.png and puts its table, command, commit and wall time into
+# its curves and final-success figure to docs/f5-GRID-{curves,final}.png and puts its table, command, commit and wall time into
 # the section F5-GRID. Finished runs under results/GRID/runs/ are kept (delete them to redo).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +31,7 @@ ran=$(grep -c '^bench learn: \[' "$log" || true)
 { echo "# $(date -u +%FT%TZ) scripts/results-f5.sh $grid $jobs at $commit$dirty"; cat "$log"; } \
   >> results/"$grid"/bench.log
 cp results/"$grid"/curves.png docs/f5-"$grid"-curves.png
+cp results/"$grid"/final.png docs/f5-"$grid"-final.png
 out=$(mktemp)
 {
   echo "## [F5] Benchmark grid \`$grid\`"
@@ -48,6 +49,8 @@ out=$(mktemp)
   cat results/"$grid"/table.md
   echo
   echo "![learning curves of the $grid grid](f5-$grid-curves.png)"
+  echo
+  echo "![final success per row of the $grid grid](f5-$grid-final.png)"
   if [ "$status" -ne 0 ]; then
     echo
     echo "Failed runs (their logs are under \`results/$grid/work/\`):"
