@@ -13,6 +13,7 @@ use tracing::info;
 use anyhow::{Result, ensure};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use rtexpo_config::ObsNoise;
 use rtexpo_nets::bc::{BcBatch, add_obs_noise};
 use rtexpo_nets::flow_train::FlowTrainer;
@@ -107,12 +108,14 @@ impl ChunkDataset {
     }
 
     /// A random minibatch; prefix lengths drawn from `U{0..max_prefix}`; `obs_noise` is added
-    /// to the (normalized) observations.
+    /// to the (normalized) observations and `prefix_noise` (a std, normalized action units;
+    /// 0: none, and no draws) to the prefix actions the example is conditioned on.
     pub fn batch(
         &self,
         size: usize,
         max_prefix: usize,
         obs_noise: &[ObsNoise],
+        prefix_noise: f32,
         rng: &mut impl Rng,
     ) -> BcBatch {
         let mut batch = BcBatch::default();
@@ -129,7 +132,15 @@ impl ChunkDataset {
                     .extend_from_slice(&acts[(t + j).min(acts.len() - 1)]);
                 batch.valid.push(valid as u8 as f32);
             }
-            batch.prefix_len.push(rng.random_range(0..=max_prefix));
+            let d = rng.random_range(0..=max_prefix);
+            batch.prefix_len.push(d);
+            if prefix_noise > 0.0 {
+                let a = acts[0].len();
+                let start = batch.actions.len() - self.horizon * a;
+                for v in &mut batch.actions[start..start + d.min(self.horizon) * a] {
+                    *v += prefix_noise * rng.sample::<f32, _>(StandardNormal);
+                }
+            }
         }
         batch
     }
@@ -273,6 +284,7 @@ pub fn run(args: Args) -> Result<()> {
             config.pretrain.batch_size,
             config.chunk.max_prefix,
             &config.pretrain.obs_noise,
+            config.pretrain.prefix_noise,
             &mut rng,
         );
         let loss = trainer.step(&batch, flow.horizon, flow.action_dim, &mut rng);

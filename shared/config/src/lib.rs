@@ -103,6 +103,11 @@ pub struct PretrainConfig {
     /// policy observation while training, e.g. proprioceptive velocities that would otherwise
     /// let the policy imitate by copying its previous command.
     pub obs_noise: Vec<ObsNoise>,
+    /// Input augmentation: Gaussian noise (std in normalized action units) on the prefix
+    /// actions a training example is conditioned on (0: none). In the demonstrations the
+    /// prefix is the demonstrator's own reaction to the observation; at deployment it is the
+    /// policy's earlier plan, made from an older one.
+    pub prefix_noise: f32,
     /// AdamW settings (`[pretrain.optimizer]`).
     pub optimizer: BcConfig,
 }
@@ -119,6 +124,7 @@ impl Default for PretrainConfig {
             success_only: true,
             seed: 0,
             obs_noise: Vec::new(),
+            prefix_noise: 0.0,
             optimizer: BcConfig::default(),
         }
     }
