@@ -143,6 +143,19 @@ pub(super) fn config_for(
     Ok(Some(path))
 }
 
+/// A grid from TOML text and its methods' variants (the tests of the table and the figures).
+#[cfg(test)]
+pub(super) fn test_grid(text: &str) -> (Grid, Vec<Variant>) {
+    use std::str::FromStr;
+    let grid: Grid = toml::from_str(text).unwrap();
+    let variants = grid
+        .methods
+        .iter()
+        .map(|m| Variant::from_str(m).unwrap())
+        .collect();
+    (grid, variants)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

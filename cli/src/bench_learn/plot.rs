@@ -371,15 +371,9 @@ mod tests {
 
     #[test]
     fn the_final_figure_is_a_png_with_a_gap_for_a_missing_run() {
-        let grid: Grid = toml::from_str(
+        let (grid, variants) = super::super::grid::test_grid(
             "tasks = [\"kinetix/h17_unicycle\"]\ndelays = [1, 2, 3]\nmethods = [\"bc\", \"expo-ft-rtc\", \"rt-expo-ft\"]\nseeds = [0, 1]\nenv_steps = 10",
-        )
-        .unwrap();
-        let variants: Vec<Variant> = grid
-            .methods
-            .iter()
-            .map(|m| Variant::from_str(m).unwrap())
-            .collect();
+        );
         let t = "kinetix/h17_unicycle";
         let mut results = vec![
             run(t, "bc", 0, 1, 0.9),

@@ -102,15 +102,9 @@ mod tests {
 
     #[test]
     fn the_table_averages_seeds_and_bolds_the_rl_methods_near_the_best() {
-        let grid: Grid = toml::from_str(
+        let (grid, variants) = super::super::grid::test_grid(
             "tasks = [\"t\"]\nmethods = [\"bc\", \"expo-ft\", \"rt-expo-ft\"]\nseeds = [0, 1]\nenv_steps = 10",
-        )
-        .unwrap();
-        let variants: Vec<Variant> = grid
-            .methods
-            .iter()
-            .map(|m| Variant::from_str(m).unwrap())
-            .collect();
+        );
         let mut results = Vec::new();
         for (m, seed, rate) in [
             ("bc", 0, 0.9),
