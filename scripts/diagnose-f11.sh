@@ -6,6 +6,11 @@
 #   scripts/diagnose-f11.sh oracle TASK RUN  rtexpo oracle: at chunks 1-3 of 20 evaluation seeds,
 #                                            what the N base candidates lead to against how the
 #                                            critics of RUN/final/actor.nets rank them
+#   scripts/diagnose-f11.sh select TASK RUN...  the base policy alone (rtc-prefix) against the
+#                                            actor's selection (Q argmax over the 2N edited and
+#                                            base windows, and over the N base windows) with the
+#                                            critics of a 200-step run that made no update call
+#                                            (untrained) and of each RUN/final (50 episodes, d)
 #   scripts/diagnose-f11.sh render           the section from runs/f11/diagnose/
 # F11_BIN as in results-f11.sh (default: target/release/rtexpo, built if missing).
 set -euo pipefail
@@ -71,6 +76,33 @@ case ${1:-render} in
     mv "$out/$t-oracle-$name.md.tmp" "$out/$t-oracle-$name.md"
     cat "$out/$t-oracle-$name.md"
     ;;
+  select)
+    t=$2
+    shift 2
+    ckpt=runs/f11/base/$t/pretrained.ckpt
+    untrained=$out/work/$t-untrained
+    if [ ! -f "$untrained/final/actor.nets" ]; then
+      rm -rf "$untrained"
+      mkdir -p "$out/work"
+      $BIN train --task "$t" --checkpoint "$ckpt" --demos runs/f11/base/"$t"/demos.mcap --env-steps 200 \
+        --baseline-episodes 0 --final-eval-episodes 1 --out "$untrained" > "$untrained.log" 2>&1
+    fi
+    {
+      echo "#### $t: what the actor's selection does with untrained and with fine-tuned critics"
+      echo
+      echo "\`$BIN eval --task $t --checkpoint $ckpt --actor-nets NETS --select edit,base --delay config --episodes 50\` (the same seeds 1000000..1000049 for every row; \`rtc-prefix\`: one sample, no selection); the untrained NETS are those of a 200-step \`rtexpo train\` that made no update call ($untrained); commit \`$commit\`."
+      echo
+      echo "| critics | mode | d | C | success |"
+      echo "|---|---|---:|---:|---|"
+      for run in "$untrained" "$@"; do
+        $BIN eval --task "$t" --checkpoint "$ckpt" --actor-nets "$run"/final/actor.nets --select edit,base \
+          --delay config --episodes 50 --json 2>/dev/null | cells | sed "s#^|#| \`$run\` |#"
+      done
+      echo
+    } > "$out/$t-select.md.tmp"
+    mv "$out/$t-select.md.tmp" "$out/$t-select.md"
+    cat "$out/$t-select.md"
+    ;;
   render)
     tmp=$(mktemp)
     {
@@ -83,5 +115,5 @@ case ${1:-render} in
     python3 scripts/replace-section.py docs/RESULTS.md F11-DIAGNOSE "$tmp"
     rm -f "$tmp"
     ;;
-  *) echo "usage: $0 chunks TASK | oracle TASK RUN | render" >&2; exit 2 ;;
+  *) echo "usage: $0 chunks TASK | oracle TASK RUN | select TASK RUN... | render" >&2; exit 2 ;;
 esac
