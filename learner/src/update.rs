@@ -244,6 +244,11 @@ impl Learner {
         } else {
             nets
         };
+        let nets = if cfg.zero_critic_head {
+            nets.with_zero_critic_heads(&train)
+        } else {
+            nets
+        };
         let critic = Ensemble::from_burn(&nets.critic);
         let target = Scorer::new(critic.clone());
         let mut fcfg = CriticConfig::new(dims.filter_input_dim());

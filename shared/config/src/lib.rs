@@ -217,6 +217,11 @@ pub struct RlConfig {
     /// open; the default one spreads the first edits over the whole [-beta, beta] range, where
     /// the argmax picks them by the untrained critic's errors (`docs/RESULTS.md`, F2).
     pub edit_init_at_target_entropy: bool,
+    /// Start every critic's output layer at zero: all candidates score alike until the critics
+    /// have learnt something, so the first selections are the base policy's own first sample
+    /// (an argmax over untrained critics picks atypical chunks; docs/RESULTS.md, F11-DIAGNOSE).
+    /// Not in the paper; off by default.
+    pub zero_critic_head: bool,
     /// Also train the critic on the terminal reward windows of terminated episodes (every
     /// window of up to C steps that runs to the terminal step; target = its reward). The
     /// paper does this for Kick and Balance (appendix, "Value function").
@@ -341,6 +346,7 @@ impl Default for RlConfig {
             base_polyak: 1e-3,
             edit_steps: 1,
             edit_init_at_target_entropy: true,
+            zero_critic_head: false,
             terminal_windows: false,
             step_windows: false,
             eval_every: 3000,

@@ -2,7 +2,7 @@
 //! Every Q evaluation samples 2 members and takes their minimum (paper appendix, "Value
 //! function").
 
-use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 use serde::{Deserialize, Serialize};
@@ -103,10 +103,64 @@ impl CriticEnsemble {
         )
     }
 
+    /// The ensemble with every member's output layer at zero (weights and bias): every input
+    /// scores 0 until training moves them.
+    pub fn with_zero_heads(self, device: &Device) -> Self {
+        let members = self
+            .members
+            .into_iter()
+            .map(|m| {
+                let width = m.head.weight.dims()[0];
+                let head = LinearConfig::new(width, 1)
+                    .with_initializer(Initializer::Zeros)
+                    .init(device);
+                Critic { head, ..m }
+            })
+            .collect();
+        Self { members }
+    }
+
     /// Minimum over the two members `pair`: `[B]`.
     pub fn min_pair(&self, x: Tensor<2>, pair: (usize, usize)) -> Tensor<1> {
         let q0 = self.members[pair.0].forward(x.clone());
         let q1 = self.members[pair.1].forward(x);
         q0.min_pair(q1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_heads_score_every_input_alike_and_keep_the_hidden_layers() {
+        let device = crate::device::inference();
+        let mut cfg = CriticConfig::new(6);
+        cfg.hidden = vec![8, 8];
+        cfg.ensemble = 3;
+        let fresh = cfg.init(&device);
+        let x = Tensor::<2>::random(
+            [5, 6],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let before: Vec<f32> = fresh.forward_all(x.clone()).into_data().to_vec().unwrap();
+        assert!(before.iter().any(|&q| q != 0.0));
+        let hidden: Vec<f32> = fresh.members[0].layers[0]
+            .weight
+            .val()
+            .into_data()
+            .to_vec()
+            .unwrap();
+        let zeroed = fresh.with_zero_heads(&device);
+        let after: Vec<f32> = zeroed.forward_all(x).into_data().to_vec().unwrap();
+        assert!(after.iter().all(|&q| q == 0.0), "{after:?}");
+        let kept: Vec<f32> = zeroed.members[0].layers[0]
+            .weight
+            .val()
+            .into_data()
+            .to_vec()
+            .unwrap();
+        assert_eq!(hidden, kept);
     }
 }

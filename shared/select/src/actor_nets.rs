@@ -142,6 +142,12 @@ impl ActorNets {
         self
     }
 
+    /// The same networks with every critic's output layer at zero ([`CriticEnsemble::with_zero_heads`]).
+    pub fn with_zero_critic_heads(mut self, device: &Device) -> Self {
+        self.critic = self.critic.with_zero_heads(device);
+        self
+    }
+
     /// Fresh DSRL networks: the noise policy (observation -> `M tanh(u)`, one noise vector of
     /// `A` values) in the edit slot and the critic Q(s, eps) over it.
     pub fn init_noise_space(
