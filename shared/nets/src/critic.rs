@@ -144,22 +144,30 @@ mod tests {
             burn::tensor::Distribution::Normal(0.0, 1.0),
             &device,
         );
-        let before: Vec<f32> = fresh.forward_all(x.clone()).into_data().to_vec().unwrap();
+        let before: Vec<f32> = fresh
+            .forward_all(x.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert!(before.iter().any(|&q| q != 0.0));
         let hidden: Vec<f32> = fresh.members[0].layers[0]
             .weight
             .val()
             .into_data()
-            .to_vec()
+            .try_to_vec::<f32>()
             .unwrap();
         let zeroed = fresh.with_zero_heads(&device);
-        let after: Vec<f32> = zeroed.forward_all(x).into_data().to_vec().unwrap();
+        let after: Vec<f32> = zeroed
+            .forward_all(x)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert!(after.iter().all(|&q| q == 0.0), "{after:?}");
         let kept: Vec<f32> = zeroed.members[0].layers[0]
             .weight
             .val()
             .into_data()
-            .to_vec()
+            .try_to_vec::<f32>()
             .unwrap();
         assert_eq!(hidden, kept);
     }
