@@ -156,6 +156,43 @@ pub(super) fn test_grid(text: &str) -> (Grid, Vec<Variant>) {
     (grid, variants)
 }
 
+/// A finished run of `method` on `task` (at `delay`, else the config's, 4) with final success
+/// `rate` over 10 episodes (the tests of the table and the figures).
+#[cfg(test)]
+pub(super) fn test_run(
+    task: &str,
+    method: &str,
+    seed: u64,
+    delay: Option<usize>,
+    rate: f64,
+) -> (Spec, super::results::RunResult) {
+    use std::str::FromStr;
+    let spec = Spec {
+        task: task.into(),
+        variant: Variant::from_str(method).unwrap(),
+        seed,
+        delay,
+    };
+    let r = super::results::RunResult {
+        id: spec.id(),
+        task: task.into(),
+        method: method.into(),
+        noise_filter: true,
+        seed,
+        delay: delay.unwrap_or(4),
+        exec_horizon: 4,
+        env_steps: 10,
+        update_calls: 1,
+        final_successes: (rate * 10.0) as usize,
+        final_episodes: 10,
+        final_success_rate: rate,
+        curve: vec![(0, 0.0, 0.1), (10, 1.0, rate)],
+        seconds: 1.0,
+        commit: "x".into(),
+    };
+    (spec, r)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -343,30 +343,7 @@ mod tests {
 
     /// A finished run of `method` on `task` at `delay` with final success `rate`.
     fn run(task: &str, method: &str, seed: u64, delay: usize, rate: f64) -> (Spec, RunResult) {
-        let spec = Spec {
-            task: task.into(),
-            variant: Variant::from_str(method).unwrap(),
-            seed,
-            delay: Some(delay),
-        };
-        let r = RunResult {
-            id: spec.id(),
-            task: task.into(),
-            method: method.into(),
-            noise_filter: true,
-            seed,
-            delay,
-            exec_horizon: 4,
-            env_steps: 10,
-            update_calls: 1,
-            final_successes: (rate * 10.0) as usize,
-            final_episodes: 10,
-            final_success_rate: rate,
-            curve: vec![(0, 0.0, 0.1), (10, 1.0, rate)],
-            seconds: 1.0,
-            commit: "x".into(),
-        };
-        (spec, r)
+        super::super::grid::test_run(task, method, seed, Some(delay), rate)
     }
 
     #[test]

@@ -98,7 +98,6 @@ pub(super) fn render_table(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::str::FromStr;
 
     #[test]
     fn the_table_averages_seeds_and_bolds_the_rl_methods_near_the_best() {
@@ -114,30 +113,7 @@ mod tests {
             ("rt-expo-ft", 0, 0.8),
             ("rt-expo-ft", 1, 0.6),
         ] {
-            let spec = Spec {
-                task: "t".into(),
-                variant: Variant::from_str(m).unwrap(),
-                seed,
-                delay: None,
-            };
-            let r = RunResult {
-                id: spec.id(),
-                task: "t".into(),
-                method: m.into(),
-                noise_filter: true,
-                seed,
-                delay: 4,
-                exec_horizon: 4,
-                env_steps: 10,
-                update_calls: 1,
-                final_successes: (rate * 10.0) as usize,
-                final_episodes: 10,
-                final_success_rate: rate,
-                curve: vec![],
-                seconds: 1.0,
-                commit: "x".into(),
-            };
-            results.push((spec, r));
+            results.push(super::super::grid::test_run("t", m, seed, None, rate));
         }
         let t = render_table(&grid, &variants, &results, "x");
         assert!(t.contains("| t | 90.0 | 40.0 | **70.0** |"), "{t}");

@@ -145,6 +145,10 @@ pub struct TaskFamily {
     pub make_demonstrator: fn(&str) -> Result<Box<dyn Demonstrator>>,
     /// The default configuration, `deploy/config/<name>.toml`, embedded in the binaries.
     pub config: &'static str,
+    /// Whether the family's names are variants of one task (`object_passing/speed-0.10` of
+    /// `object_passing`), which run its checkpoints; otherwise each name is a task of its own
+    /// (`kinetix/<level>`).
+    pub variants_of_one_task: bool,
 }
 
 /// Every task family, in the order `--help` lists them.
@@ -156,6 +160,7 @@ pub const FAMILIES: &[TaskFamily] = &[
         make_task: |_| Ok(Box::new(ball_balance::BallBalance::new())),
         make_demonstrator: |_| Ok(Box::new(ball_balance::BallBalanceDemonstrator::default())),
         config: include_str!("../../../deploy/config/ball_balance.toml"),
+        variants_of_one_task: false,
     },
     TaskFamily {
         name: soccer_kick::NAME,
@@ -164,6 +169,7 @@ pub const FAMILIES: &[TaskFamily] = &[
         make_task: |_| Ok(Box::new(soccer_kick::SoccerKick::new())),
         make_demonstrator: |_| Ok(Box::new(soccer_kick::SoccerKickDemonstrator::default())),
         config: include_str!("../../../deploy/config/soccer_kick.toml"),
+        variants_of_one_task: false,
     },
     TaskFamily {
         name: object_passing::NAME,
@@ -176,6 +182,7 @@ pub const FAMILIES: &[TaskFamily] = &[
             ))
         },
         config: include_str!("../../../deploy/config/object_passing.toml"),
+        variants_of_one_task: true,
     },
     TaskFamily {
         name: dynamic_picking::NAME,
@@ -188,6 +195,7 @@ pub const FAMILIES: &[TaskFamily] = &[
             ))
         },
         config: include_str!("../../../deploy/config/dynamic_picking.toml"),
+        variants_of_one_task: false,
     },
     TaskFamily {
         name: "kinetix",
@@ -201,6 +209,7 @@ pub const FAMILIES: &[TaskFamily] = &[
             )))
         },
         config: include_str!("../../../deploy/config/kinetix.toml"),
+        variants_of_one_task: false,
     },
 ];
 
@@ -218,10 +227,9 @@ pub fn task_names() -> Vec<String> {
 /// The task a variant is of (`object_passing/speed-0.10`: `object_passing`); any other name
 /// is its own. A checkpoint trained on one runs on all variants of it.
 pub fn base_task(name: &str) -> &str {
-    if object_passing::is_family(name) {
-        object_passing::NAME
-    } else {
-        name
+    match family(name) {
+        Ok(f) if f.variants_of_one_task => f.name,
+        _ => name,
     }
 }
 
@@ -246,6 +254,15 @@ pub fn make_demonstrator(name: &str) -> Result<Box<dyn Demonstrator>> {
 #[cfg(test)]
 mod registry_tests {
     use super::*;
+
+    #[test]
+    fn variants_run_their_tasks_checkpoints_and_levels_do_not() {
+        assert_eq!(base_task("object_passing/speed-0.10"), "object_passing");
+        assert_eq!(base_task("object_passing"), "object_passing");
+        assert_eq!(base_task("kinetix/car_launch"), "kinetix/car_launch");
+        assert_eq!(base_task("ball_balance"), "ball_balance");
+        assert_eq!(base_task("cartpole"), "cartpole");
+    }
 
     #[test]
     fn every_listed_name_builds_and_belongs_to_one_family() {
