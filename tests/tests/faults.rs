@@ -14,11 +14,17 @@ use serde_json::Value;
 /// `rtexpo fault` on the tiny config, chunk-delay timeline: its rows by scenario, and the
 /// folder of the runs.
 fn fault_rows(dir: &Scratch, scenarios: &str) -> (Vec<Value>, String) {
-    fault_rows_with(dir, scenarios, "")
+    fault_rows_with(dir, scenarios, "", 1500)
 }
 
-/// [`fault_rows`] with `rl_lines` added to the config's `[rl]` table (its last).
-fn fault_rows_with(dir: &Scratch, scenarios: &str, rl_lines: &str) -> (Vec<Value>, String) {
+/// [`fault_rows`] with `rl_lines` added to the config's `[rl]` table (its last), over
+/// `env_steps` environment steps.
+fn fault_rows_with(
+    dir: &Scratch,
+    scenarios: &str,
+    rl_lines: &str,
+    env_steps: u64,
+) -> (Vec<Value>, String) {
     let (cfg, demos, ckpt, _) = launcher_inputs(dir);
     if !rl_lines.is_empty() {
         let text = std::fs::read_to_string(&cfg).unwrap();
@@ -38,7 +44,7 @@ fn fault_rows_with(dir: &Scratch, scenarios: &str, rl_lines: &str) -> (Vec<Value
         "--scenario",
         scenarios,
         "--env-steps",
-        "1500",
+        &env_steps.to_string(),
         "--final-eval-episodes",
         "2",
         "--fault-after-episodes",
@@ -117,7 +123,10 @@ fn a_killed_server_of_two_leaves_its_actor_to_the_other_and_nothing_is_lost() {
     // The actor never waits for the learner at an episode end: its requests go on every chunk,
     // so one is sent while server 0 is gone (waiting on a slow learner, the actor could miss
     // the whole outage and meet the restarted server 0, and the failover would not be tested).
-    let (rows, _) = fault_rows_with(&dir, "kill-server-of-2", "sync_slack = 1000000");
+    // Not waiting, two actors go through 1500 steps of the tiny config in about 0.2 s, before
+    // the kill (3 episodes and 100 ms, read at the supervisor's ticks) strikes: the run is ten
+    // times longer so that the kill finds them acting.
+    let (rows, _) = fault_rows_with(&dir, "kill-server-of-2", "sync_slack = 1000000", 20000);
     let row = &rows[0];
     assert_whole(row);
     let exits = exits(row);
