@@ -122,4 +122,54 @@ def table(kind):
     print("| " + " | ".join(paper) + " |")
 
 
-{"F9-PROBE": probe, "F9-BASE": base, "F9-DAGGER": lambda: base("dagger")}[section]()
+def expert():
+    print("### Base policies cloned from PPO experts\n")
+    print("Per level (`scripts/results-f9.sh expert LEVEL`): a PPO expert (`rtexpo expert`, the "
+          "`[expert]` settings of `deploy/config/kinetix.toml`; a share of its training episodes "
+          "start part-way along the planner's successful demonstrations, moved back toward the "
+          "initial state as it learns to finish from them; it stops after two evaluations in a "
+          "row at 95% or more); its mean action as the demonstrator of 1000 episodes (seeds "
+          "0..999; the expert column is their success); BC on them as in the table above (not "
+          "delay-conditioned, tau ~ U(0, 1), the config's steps); 100 episodes a cell, d = 4 with "
+          "C = 4. The planner column is the 100 planner episodes of the table above. The expert "
+          "sees only the policy observation, and asked twice about one state it answers the "
+          "same (its mean action): nothing in its label is chance.\n")
+    head = ["level", "planner d=0", "PPO env steps", "expert d=0", "BC d=0", "naive d=4",
+            "rtc-guided d=4", "rtc-prefix d=4", "commit"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    sums = {}
+    for l in levels:
+        b = f"{d}/expert/{l}"
+        if not os.path.exists(f"{b}/expert.json"):
+            continue
+        row = [l]
+        m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{d}/base/{l}/demos.log") or "")
+        row.append(pct(int(m[1]), int(m[2])) if m else "–")
+        e = json.loads(read(f"{b}/expert.json"))
+        row.append(f"{e['env_steps'] / 1e6:.2f}M")
+        m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{b}/demos.log") or "")
+        row.append(pct(int(m[1]), int(m[2])) if m else "–")
+        if m:
+            sums.setdefault("expert d=0", []).append(int(m[1]) / int(m[2]))
+        final = [("BC d=0", cells(f"{b}/eval-final-d0.jsonl").get("naive"))]
+        d4 = cells(f"{b}/eval-final-d4.jsonl")
+        final += [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
+        for column, c in final:
+            row.append(pct(c["successes"], c["episodes"]) if c else "–")
+            if c:
+                sums.setdefault(column, []).append(c["success_rate"])
+        run = read(f"{b}/run.json")
+        row.append(json.loads(run)["commit"] if run else "not finished")
+        print("| " + " | ".join(row) + " |")
+    avg = ["average", "–", "–"]
+    for column in ["expert d=0", "BC d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
+        v = sums.get(column, [])
+        avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
+    print("| " + " | ".join(avg + [""]) + " |")
+    print("| paper (average of 10 levels) | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
+          "80.0% (RTC d=4) | – | |")
+
+
+{"F9-PROBE": probe, "F9-BASE": base, "F9-DAGGER": lambda: base("dagger"),
+ "F9-EXPERT": expert}[section]()

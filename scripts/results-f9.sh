@@ -14,6 +14,12 @@
 #   scripts/results-f9.sh dagger [LEVELS...] the same with F9_ROUNDS (default 2) DAgger rounds, in
 #                                          runs/f9/dagger/ (its demos and first policy those of
 #                                          runs/f9/base/ when they exist)
+#   scripts/results-f9.sh expert [LEVELS...] per level: a PPO expert (`rtexpo expert`, its
+#                                          curriculum starting on the planner's successful demos,
+#                                          F9_EXPERT_STEPS env steps at most, default the config's)
+#                                          -> F9_EXPERT_EPISODES (default 1000) expert demos -> BC
+#                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
+#                                          in runs/f9/expert/
 #   scripts/results-f9.sh render           the tables from runs/f9/
 # F9_PROPOSE=1 shows the planner the policy's chunk when relabelling (`--propose`).
 # F9_STEPS overrides the config's pretraining steps (each round trains that many).
@@ -46,10 +52,10 @@ case "$cmd" in
 esac
 steps=${F9_STEPS:+--steps $F9_STEPS}
 propose=${F9_PROPOSE:+--propose}
-mkdir -p runs/f9/probe runs/f9/base runs/f9/dagger
+mkdir -p runs/f9/probe runs/f9/base runs/f9/dagger runs/f9/expert
 
 render() {
-  for section in F9-PROBE F9-BASE F9-DAGGER; do
+  for section in F9-PROBE F9-BASE F9-DAGGER F9-EXPERT; do
     out=$(mktemp)
     python3 scripts/render-f9.py runs/f9 "$section" > "$out"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
@@ -110,6 +116,33 @@ case "$cmd" in
       evaluate final-d4 "$dir"/bc"$rounds".ckpt 4 naive,rtc-guided,rtc-prefix 100
       echo "{\"rounds\": $rounds, \"propose\": ${F9_PROPOSE:-0}, \"steps\": \"${F9_STEPS:-config}\", \"commit\": \"$commit\"}" \
         > "$dir"/run.json
+      cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
+    done
+    render
+    ;;
+  expert)
+    for l in $levels; do
+      dir=runs/f9/expert/$l
+      mkdir -p "$dir"
+      task=(--task kinetix/"$l")
+      planner=runs/f9/base/$l/demos.mcap
+      if [ ! -f "$planner" ]; then
+        planner=$dir/planner.mcap
+        [ -f "$planner" ] || $BIN demos "${task[@]}" --out "$planner" > "$dir"/planner.log 2>&1
+      fi
+      [ -f "$dir"/expert.json ] ||
+        $BIN expert "${task[@]}" --out "$dir" --starts "$planner" --resume --json \
+          ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2> "$dir"/expert.log &&
+        mv "$dir"/expert.json.tmp "$dir"/expert.json
+      [ -f "$dir"/demos.mcap ] ||
+        $BIN demos "${task[@]}" --expert "$dir"/expert.state --episodes "${F9_EXPERT_EPISODES:-1000}" \
+          --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
+      [ -f "$dir"/bc.ckpt ] ||
+        $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc.ckpt $steps --resume \
+          > "$dir"/bc.log 2>&1
+      evaluate final-d0 "$dir"/bc.ckpt 0 naive 100
+      evaluate final-d4 "$dir"/bc.ckpt 4 naive,rtc-guided,rtc-prefix 100
+      echo "{\"rounds\": 0, \"steps\": \"${F9_STEPS:-config}\", \"commit\": \"$commit\"}" > "$dir"/run.json
       cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
     done
     render

@@ -43,6 +43,10 @@ pub struct Args {
     /// a planner keeps as its label unless its own plan scores clearly better.
     #[arg(long)]
     propose: bool,
+    /// An RL expert (`rtexpo expert`'s `expert.state`) is the demonstrator instead of the
+    /// task's scripted one: its mean action at every step.
+    #[arg(long)]
+    expert: Option<PathBuf>,
 }
 
 /// One DAgger round's actor: the base policy's chunk from the latest observation, executed
@@ -135,7 +139,14 @@ pub fn run(args: Args) -> Result<()> {
     let episodes = args.episodes.unwrap_or(config.demos.episodes);
     let seed0 = args.seed.unwrap_or(config.demos.seed);
     let mut task = args.task.make_task()?;
-    let mut demo = rtexpo_tasks::make_demonstrator(&args.task.name)?;
+    let mut demo: Box<dyn Demonstrator> = match &args.expert {
+        Some(path) => {
+            let expert = rtexpo_expert::ExpertDemonstrator::load(path)?;
+            expert.ensure_task(&args.task.name)?;
+            Box::new(expert)
+        }
+        None => rtexpo_tasks::make_demonstrator(&args.task.name)?,
+    };
     let info = RunInfo {
         task: args.task.name.clone(),
         command: std::env::args().collect::<Vec<_>>().join(" "),

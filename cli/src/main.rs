@@ -7,6 +7,7 @@ mod bench_scale;
 mod bench_system;
 mod demos;
 mod eval;
+mod expert;
 mod fault;
 mod inspect;
 mod oracle;
@@ -48,6 +49,8 @@ enum Command {
     /// Run a per-step policy (zero, random, constant, demo) on a task, optionally on delayed
     /// observations.
     Rollout(rollout::Args),
+    /// Train an RL expert on a task by PPO (its mean action is a demonstrator).
+    Expert(expert::Args),
     /// Draw a filmstrip PNG of one Kinetix episode (demonstrator or base policy).
     Render(render::Args),
     /// How well critics rank a chunk's base candidates against the outcomes they lead to
@@ -87,6 +90,7 @@ fn main() -> ExitCode {
         Command::Fault(args) => fault::run(args),
         Command::Oracle(args) => oracle::run(args),
         Command::Render(args) => render::run(args),
+        Command::Expert(args) => expert::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Inspect(cmd) => inspect::run(cmd),
         Command::RemoveDomain { domain } => rtexpo_ipc::remove_domain(&domain)

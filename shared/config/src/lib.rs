@@ -377,6 +377,84 @@ pub struct TaskConfig {
     pub eval: EvalConfig,
     #[serde(default)]
     pub rl: RlConfig,
+    #[serde(default)]
+    pub expert: ExpertConfig,
+}
+
+/// An RL expert trained by PPO on the task (`rtexpo expert`), whose actions a base policy can
+/// imitate: it sees the policy observation only, and acts with the mean of its Gaussian. The
+/// defaults follow the RTC Kinetix benchmark's PPO experts (its `train_expert.py`) where this
+/// machine allows, and say where they do not.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExpertConfig {
+    /// Simulation budget (the benchmark: 1000 updates of 256 x 256 steps, 65.5M a level).
+    pub env_steps: u64,
+    /// Environments stepped side by side (the benchmark: 256).
+    pub envs: usize,
+    /// Steps per environment between updates (the benchmark: 256).
+    pub rollout_steps: usize,
+    /// Passes over each rollout (the benchmark: 4).
+    pub epochs: usize,
+    /// Minibatches per pass (the benchmark: 8).
+    pub minibatches: usize,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    /// PPO's ratio clip.
+    pub clip: f32,
+    pub value_coef: f32,
+    /// Robust Policy Optimization: the mean is moved by U(-alpha, alpha) in the loss.
+    pub rpo_alpha: f32,
+    /// Hidden widths of the actor and of the critic (tanh; the benchmark: 256, 256). 128 here:
+    /// an update of 4096 steps takes 0.55 s against 1.05 s at 256 on this machine.
+    pub hidden: Vec<usize>,
+    pub learning_rate: f64,
+    /// Gradient norm clip (per parameter tensor: burn's clipping).
+    pub grad_clip: f32,
+    /// With recorded successful episodes to start from (`rtexpo expert --starts`): the share of
+    /// training episodes that start part-way along one, up to `curriculum_step` control steps
+    /// (and as many more) before its end at first, that range moved `curriculum_step` further
+    /// back whenever at least `curriculum_threshold` of 32 such episodes reached the goal. Not
+    /// in the benchmark, whose GPU PPO runs 65.5M steps a level; here it is what makes a few
+    /// hundred thousand enough (docs/RESULTS.md, F9-EXPERT: plain PPO found the goal 2 times in
+    /// 1.3M steps on car_launch and never in 1.5M on h17_unicycle). The others start as the
+    /// task does; they are long, so they take about half of the steps.
+    pub curriculum_share: f64,
+    pub curriculum_step: usize,
+    pub curriculum_threshold: f64,
+    /// Deterministic evaluation episodes every `eval_every` updates (0: none).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Training stops once two evaluations in a row reach this success rate (above 1: never).
+    pub stop_success: f64,
+    pub seed: u64,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        Self {
+            env_steps: 5_000_000,
+            envs: 32,
+            rollout_steps: 128,
+            epochs: 4,
+            minibatches: 4,
+            gamma: 0.995,
+            gae_lambda: 0.9,
+            clip: 0.2,
+            value_coef: 0.5,
+            rpo_alpha: 0.3,
+            hidden: vec![128, 128],
+            learning_rate: 3e-4,
+            grad_clip: 1.0,
+            curriculum_share: 0.8,
+            curriculum_step: 16,
+            curriculum_threshold: 0.6,
+            eval_every: 20,
+            eval_episodes: 32,
+            stop_success: 0.95,
+            seed: 0,
+        }
+    }
 }
 
 impl TaskConfig {
@@ -417,6 +495,17 @@ impl TaskConfig {
         ensure!(
             self.pretrain.batch_size > 0,
             "pretrain: batch_size must be > 0"
+        );
+        let e = &self.expert;
+        ensure!(
+            e.envs > 0 && e.rollout_steps > 0 && e.epochs > 0 && e.minibatches > 0,
+            "expert: envs, rollout_steps, epochs and minibatches must be > 0"
+        );
+        ensure!(
+            (e.envs * e.rollout_steps).is_multiple_of(e.minibatches),
+            "expert: envs x rollout_steps ({}) must divide into {} minibatches",
+            e.envs * e.rollout_steps,
+            e.minibatches
         );
         let rl = &self.rl;
         ensure!(

@@ -115,6 +115,19 @@ pub trait Task: Send {
     fn scene(&self) -> Vec<scene::Primitive> {
         Vec::new()
     }
+    /// How far the task is from its goal now (Kinetix: the closest green-blue distance), which
+    /// an RL expert's shaped reward measures progress by; `None` where the task has no such
+    /// measure.
+    fn goal_distance(&self) -> Option<f32> {
+        None
+    }
+    /// Puts the task in the state a critic observation of it records (after a `reset`, whose
+    /// seed keeps driving the noise), and returns that state's observation; `None` where the
+    /// critic observation does not hold the whole state. A start part-way along a recorded
+    /// episode (an expert's curriculum) needs it.
+    fn restore(&mut self, _critic_obs: &[f32]) -> Option<Observation> {
+        None
+    }
 }
 
 /// A scripted controller that produces demonstrations. It acts on the critic observation

@@ -244,6 +244,21 @@ impl Task for KinetixTask {
         }
     }
 
+    fn goal_distance(&self) -> Option<f32> {
+        Some(self.world.green_blue_distance())
+    }
+
+    fn restore(&mut self, critic_obs: &[f32]) -> Option<Observation> {
+        if critic_obs.len() != CRITIC_OBS_DIM {
+            return None;
+        }
+        self.world
+            .set_state(&critic_obs[POLICY_OBS_DIM..POLICY_OBS_DIM + STATE_DIM]);
+        let elapsed = critic_obs[CRITIC_OBS_DIM - 1] * MAX_EPISODE_STEPS as f32;
+        self.steps = (elapsed.round().max(0.0) as usize).min(MAX_EPISODE_STEPS - 1);
+        Some(self.observe())
+    }
+
     fn scene(&self) -> Vec<Primitive> {
         let state = self.world.state();
         let level = &self.world.level;

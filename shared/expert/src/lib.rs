@@ -1,0 +1,95 @@
+//! An RL expert per task: PPO on the project's simulators, with the RTC Kinetix benchmark's
+//! dense reward ([`envs::shaped_reward`]), whose actions a base policy can imitate.
+//!
+//! The benchmark's base policies clone PPO experts; a sampling planner's action is partly
+//! chance (docs/RESULTS.md, "How much of the planner's action is chance"), which a policy
+//! cannot predict from the state. The expert sees exactly what the base policy sees (the policy
+//! observation) and, as a demonstrator ([`ExpertDemonstrator`]), acts with its Gaussian's mean:
+//! asked twice about one state it answers the same.
+//!
+//! `rtexpo expert` trains one ([`ppo::Ppo`]), resuming from its own state file;
+//! `rtexpo demos --expert FILE` records its demonstrations.
+
+pub mod agent;
+pub mod envs;
+pub mod eval;
+pub mod ppo;
+
+use std::path::Path;
+
+use anyhow::{Context, Result, ensure};
+use rtexpo_nets::device;
+use rtexpo_nets::state::StateReader;
+use rtexpo_tasks::{Demonstrator, Observation};
+
+use agent::{Agent, AgentConfig};
+
+/// A trained expert, acting with its mean action (on the inference device).
+pub struct ExpertDemonstrator {
+    pub config: AgentConfig,
+    agent: Agent,
+    device: burn::prelude::Device,
+    /// The task's policy observation size.
+    policy_obs_dim: usize,
+}
+
+impl ExpertDemonstrator {
+    /// The expert in the training state file `path` (`rtexpo expert`'s `expert.state`).
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading the expert {}", path.display()))?;
+        Self::from_state(&bytes).with_context(|| format!("the expert {}", path.display()))
+    }
+
+    pub fn from_state(bytes: &[u8]) -> Result<Self> {
+        let r = StateReader::parse(bytes, ppo::STATE_KIND)?;
+        let config: AgentConfig = serde_json::from_slice(r.bytes("agent_config")?)?;
+        let device = device::inference();
+        let agent = r.module("agent", config.init(&device))?;
+        let policy_obs_dim = rtexpo_tasks::make_task(&config.task)?.spec().policy_obs_dim;
+        Ok(Self {
+            config,
+            agent,
+            device,
+            policy_obs_dim,
+        })
+    }
+
+    /// Errors unless the expert was trained on `task`.
+    pub fn ensure_task(&self, task: &str) -> Result<()> {
+        ensure!(
+            self.config.task == task,
+            "the expert was trained on {}, not {task}",
+            self.config.task
+        );
+        Ok(())
+    }
+
+    /// The mean actions at observations `obs` (rows of the policy observation).
+    pub fn act_batch(&self, obs: Vec<f32>) -> Result<Vec<Vec<f32>>> {
+        ensure!(
+            obs.len().is_multiple_of(self.policy_obs_dim),
+            "observation rows of {} values expected",
+            self.policy_obs_dim
+        );
+        let x = self.config.select(&obs, self.policy_obs_dim);
+        let (mean, _, _) = ppo::forward(&self.agent, x, self.config.obs_dim, &self.device)?;
+        Ok(mean
+            .chunks(self.config.action_dim)
+            .map(|u| self.config.squash(u))
+            .collect())
+    }
+}
+
+impl Demonstrator for ExpertDemonstrator {
+    fn reset(&mut self) {}
+
+    fn act(&mut self, obs: &Observation) -> Vec<f32> {
+        self.act_batch(obs.policy.clone())
+            .map(|mut rows| rows.remove(0))
+            .unwrap_or_else(|e| {
+                tracing::warn!("expert forward failed ({e:#}); acting with zeros");
+                vec![0.0; self.config.action_dim]
+            })
+    }
+}
