@@ -128,12 +128,13 @@ def expert():
           "`[expert]` settings of `deploy/config/kinetix.toml`; a share of its training episodes "
           "start part-way along the planner's successful demonstrations, moved back toward the "
           "initial state as it learns to finish from them; it stops after two evaluations in a "
-          "row at 95% or more); its mean action as the demonstrator of 1000 episodes (seeds "
-          "0..999; the expert column is their success); BC on them as in the table above (not "
+          "row at 95% or more); samples of its Gaussian as the demonstrator of 1000 episodes, as "
+          "the benchmark records its experts (seeds 0..999; the expert column is their success); BC on them as in the table above (not "
           "delay-conditioned, tau ~ U(0, 1), the config's steps); 100 episodes a cell, d = 4 with "
           "C = 4. The planner column is the 100 planner episodes of the table above. The expert "
-          "sees only the policy observation, and asked twice about one state it answers the "
-          "same (its mean action): nothing in its label is chance.\n")
+          "sees only the policy observation; asked twice about one state, its two labels differ "
+          "only by its Gaussian's spread around one smooth mean, which a flow policy can learn, "
+          "where the planner's differ by which plan its search happened to find.\n")
     head = ["level", "planner d=0", "PPO env steps", "expert d=0", "BC d=0", "naive d=4",
             "rtc-guided d=4", "rtc-prefix d=4", "commit"]
     print("| " + " | ".join(head) + " |")

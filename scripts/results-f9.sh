@@ -17,7 +17,8 @@
 #   scripts/results-f9.sh expert [LEVELS...] per level: a PPO expert (`rtexpo expert`, its
 #                                          curriculum starting on the planner's successful demos,
 #                                          F9_EXPERT_STEPS env steps at most, default the config's)
-#                                          -> F9_EXPERT_EPISODES (default 1000) expert demos -> BC
+#                                          -> F9_EXPERT_EPISODES (default 1000) expert demos (its
+#                                          Gaussian sampled, as the benchmark records) -> BC
 #                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
 #                                          in runs/f9/expert/
 #   scripts/results-f9.sh render           the tables from runs/f9/
@@ -135,7 +136,7 @@ case "$cmd" in
           ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2> "$dir"/expert.log &&
         mv "$dir"/expert.json.tmp "$dir"/expert.json
       [ -f "$dir"/demos.mcap ] ||
-        $BIN demos "${task[@]}" --expert "$dir"/expert.state --episodes "${F9_EXPERT_EPISODES:-1000}" \
+        $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample --episodes "${F9_EXPERT_EPISODES:-1000}" \
           --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
       [ -f "$dir"/bc.ckpt ] ||
         $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc.ckpt $steps --resume \

@@ -47,6 +47,10 @@ pub struct Args {
     /// task's scripted one: its mean action at every step.
     #[arg(long)]
     expert: Option<PathBuf>,
+    /// With `--expert`: act with samples of the expert's Gaussian (its own spread) instead of
+    /// its mean, as the RTC Kinetix benchmark records its experts.
+    #[arg(long)]
+    expert_sample: bool,
 }
 
 /// One DAgger round's actor: the base policy's chunk from the latest observation, executed
@@ -143,7 +147,10 @@ pub fn run(args: Args) -> Result<()> {
         Some(path) => {
             let expert = rtexpo_expert::ExpertDemonstrator::load(path)?;
             expert.ensure_task(&args.task.name)?;
-            Box::new(expert)
+            match args.expert_sample {
+                true => Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00)),
+                false => Box::new(expert),
+            }
         }
         None => rtexpo_tasks::make_demonstrator(&args.task.name)?,
     };

@@ -106,8 +106,13 @@ pub fn run(args: Args) -> Result<()> {
         let s = ppo.update()?;
         let mut line = serde_json::to_value(&s)?;
         if cfg.eval_every > 0 && s.update.is_multiple_of(cfg.eval_every) {
-            let expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
-            let ok = eval::successes(&expert, &args.task.name, cfg.eval_episodes, eval::EVAL_SEED)?;
+            let mut expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
+            let ok = eval::successes(
+                &mut expert,
+                &args.task.name,
+                cfg.eval_episodes,
+                eval::EVAL_SEED,
+            )?;
             line["eval_successes"] = json!(ok);
             line["eval_episodes"] = json!(cfg.eval_episodes);
             last_eval = Some(ok);
@@ -154,9 +159,9 @@ pub fn run(args: Args) -> Result<()> {
     }
     bar.finish();
     save(&ppo)?;
-    let expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
+    let mut expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
     let episodes = cfg.eval_episodes.max(1);
-    let ok = eval::successes(&expert, &args.task.name, episodes, eval::EVAL_SEED)?;
+    let ok = eval::successes(&mut expert, &args.task.name, episodes, eval::EVAL_SEED)?;
     let (lo, hi) = wilson95(ok, episodes);
     let summary = json!({
         "task": args.task.name,

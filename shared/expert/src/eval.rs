@@ -10,7 +10,7 @@ pub const EVAL_SEED: u64 = 1_000_000;
 
 /// Successes of `episodes` episodes (seeds `seed`, `seed + 1`, ...) of `task` with the expert.
 pub fn successes(
-    expert: &ExpertDemonstrator,
+    expert: &mut ExpertDemonstrator,
     task: &str,
     episodes: usize,
     seed: u64,

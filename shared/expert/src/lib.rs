@@ -18,19 +18,25 @@ pub mod ppo;
 use std::path::Path;
 
 use anyhow::{Context, Result, ensure};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use rtexpo_nets::device;
 use rtexpo_nets::state::StateReader;
 use rtexpo_tasks::{Demonstrator, Observation};
 
 use agent::{Agent, AgentConfig};
 
-/// A trained expert, acting with its mean action (on the inference device).
+/// A trained expert, acting with its mean action (on the inference device), or with samples
+/// of its Gaussian ([`Self::sampling`]).
 pub struct ExpertDemonstrator {
     pub config: AgentConfig,
     agent: Agent,
     device: burn::prelude::Device,
     /// The task's policy observation size.
     policy_obs_dim: usize,
+    /// Draws of the Gaussian's noise when sampling.
+    sampler: Option<ChaCha8Rng>,
 }
 
 impl ExpertDemonstrator {
@@ -52,7 +58,16 @@ impl ExpertDemonstrator {
             agent,
             device,
             policy_obs_dim,
+            sampler: None,
         })
+    }
+
+    /// Acts with a sample of its Gaussian instead of the mean, as the RTC Kinetix benchmark
+    /// records its experts' data: the labels then vary around the mean by the expert's own
+    /// standard deviation.
+    pub fn sampling(mut self, seed: u64) -> Self {
+        self.sampler = Some(ChaCha8Rng::seed_from_u64(seed));
+        self
     }
 
     /// Errors unless the expert was trained on `task`.
@@ -65,18 +80,28 @@ impl ExpertDemonstrator {
         Ok(())
     }
 
-    /// The mean actions at observations `obs` (rows of the policy observation).
-    pub fn act_batch(&self, obs: Vec<f32>) -> Result<Vec<Vec<f32>>> {
+    /// The actions at observations `obs` (rows of the policy observation).
+    pub fn act_batch(&mut self, obs: Vec<f32>) -> Result<Vec<Vec<f32>>> {
         ensure!(
             obs.len().is_multiple_of(self.policy_obs_dim),
             "observation rows of {} values expected",
             self.policy_obs_dim
         );
         let x = self.config.select(&obs, self.policy_obs_dim);
-        let (mean, _, _) = ppo::forward(&self.agent, x, self.config.obs_dim, &self.device)?;
+        let (mean, log_std, _) = ppo::forward(&self.agent, x, self.config.obs_dim, &self.device)?;
         Ok(mean
             .chunks(self.config.action_dim)
-            .map(|u| self.config.squash(u))
+            .map(|m| match self.sampler.as_mut() {
+                None => self.config.squash(m),
+                Some(rng) => {
+                    let u: Vec<f32> = m
+                        .iter()
+                        .zip(&log_std)
+                        .map(|(m, s)| m + s.exp() * rng.sample::<f32, _>(StandardNormal))
+                        .collect();
+                    self.config.squash(&u)
+                }
+            })
             .collect())
     }
 }
