@@ -131,10 +131,11 @@ case "$cmd" in
         planner=$dir/planner.mcap
         [ -f "$planner" ] || $BIN demos "${task[@]}" --out "$planner" > "$dir"/planner.log 2>&1
       fi
-      [ -f "$dir"/expert.json ] ||
+      if [ ! -f "$dir"/expert.json ]; then
         $BIN expert "${task[@]}" --out "$dir" --starts "$planner" --resume --json \
-          ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2> "$dir"/expert.log &&
+          ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2>> "$dir"/expert.log
         mv "$dir"/expert.json.tmp "$dir"/expert.json
+      fi
       [ -f "$dir"/demos.mcap ] ||
         $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample --episodes "${F9_EXPERT_EPISODES:-1000}" \
           --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1

@@ -405,6 +405,8 @@ pub struct ExpertConfig {
     pub value_coef: f32,
     /// Robust Policy Optimization: the mean is moved by U(-alpha, alpha) in the loss.
     pub rpo_alpha: f32,
+    /// The Gaussian's standard deviation at the start (before the squash; the benchmark: 1).
+    pub initial_std: f32,
     /// Hidden widths of the actor and of the critic (tanh; the benchmark: 256, 256). 128 here:
     /// an update of 4096 steps takes 0.55 s against 1.05 s at 256 on this machine.
     pub hidden: Vec<usize>,
@@ -443,6 +445,7 @@ impl Default for ExpertConfig {
             clip: 0.2,
             value_coef: 0.5,
             rpo_alpha: 0.3,
+            initial_std: 1.0,
             hidden: vec![128, 128],
             learning_rate: 3e-4,
             grad_clip: 1.0,
@@ -500,6 +503,10 @@ impl TaskConfig {
         ensure!(
             e.envs > 0 && e.rollout_steps > 0 && e.epochs > 0 && e.minibatches > 0,
             "expert: envs, rollout_steps, epochs and minibatches must be > 0"
+        );
+        ensure!(
+            e.initial_std > 0.0 && e.initial_std.is_finite(),
+            "expert: initial_std must be > 0"
         );
         ensure!(
             (e.envs * e.rollout_steps).is_multiple_of(e.minibatches),

@@ -30,6 +30,13 @@ pub struct AgentConfig {
     pub action_high: Vec<f32>,
     /// 1 for the dimensions the task uses; the others are 0 and carry no log-probability.
     pub action_mask: Vec<f32>,
+    /// The Gaussian's standard deviation at initialization.
+    #[serde(default = "one")]
+    pub initial_std: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl AgentConfig {
@@ -55,7 +62,11 @@ impl AgentConfig {
         Agent {
             actor,
             mean,
-            log_std: Param::from_tensor(Tensor::zeros([self.action_dim], device)),
+            log_std: Param::from_tensor(Tensor::full(
+                [self.action_dim],
+                self.initial_std.ln(),
+                device,
+            )),
             critic,
             value: LinearConfig::new(width, 1).init(device),
         }
@@ -222,6 +233,7 @@ mod tests {
             action_low: vec![-1.0, 0.0, -1e9],
             action_high: vec![1.0, 1.0, 1e9],
             action_mask: vec![1.0, 1.0, 1.0],
+            initial_std: 1.0,
         };
         let a = cfg.squash(&[0.0, 0.0, 7.0]);
         assert_eq!(a, vec![0.0, 0.5, 7.0]);

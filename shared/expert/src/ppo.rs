@@ -145,6 +145,7 @@ impl Ppo {
             action_low: spec.action_low.clone(),
             action_high: spec.action_high.clone(),
             action_mask: spec.action_mask.clone(),
+            initial_std: cfg.initial_std,
         };
         let train = device::training();
         train.seed(cfg.seed);
