@@ -271,3 +271,39 @@ fn planner_keeps_a_proposal_within_its_margin_and_replaces_a_bad_one() {
     planner.propose(&chunk);
     assert_ne!(planner.act(&obs), masked(&chunk[..6]));
 }
+
+#[test]
+fn a_restored_critic_observation_is_the_state_it_recorded() {
+    for name in ["car_launch", "h17_unicycle", "grasp_easy"] {
+        let mut task = KinetixTask::new(name).unwrap();
+        task.reset(3);
+        let mut recorded = None;
+        for t in 0..40 {
+            let a = [0.5, -0.3, 0.2, 0.0, 0.4, 0.1];
+            let step = task.step(&a);
+            if step.done() {
+                break;
+            }
+            if t == 20 {
+                recorded = Some(step.obs);
+            }
+        }
+        let recorded = recorded.expect("20 steps without an end");
+        let mut other = KinetixTask::new(name).unwrap();
+        other.reset(9);
+        let restored = other.restore(&recorded.critic).expect("restorable");
+        for (i, (a, b)) in restored.critic.iter().zip(&recorded.critic).enumerate() {
+            assert!((a - b).abs() < 1e-4, "{name}: value {i}: {a} against {b}");
+        }
+        assert_eq!(other.goal_distance(), {
+            let mut t = KinetixTask::new(name).unwrap();
+            t.reset(0);
+            t.restore(&recorded.critic);
+            t.goal_distance()
+        });
+        assert!(
+            other.restore(&recorded.policy).is_none(),
+            "{name}: a short vector is refused"
+        );
+    }
+}
