@@ -122,6 +122,13 @@ def table(kind):
     print("| " + " | ".join(paper) + " |")
 
 
+# The paper's table of full simulation results: BC at d = 0, BC at d = 4, RTC at d = 4.
+PAPER = {"car_launch": (94, 51, 70), "cartpole_thrust": (100, 37, 92), "catapult": (62, 31, 42),
+         "catcher_v3": (97, 23, 90), "h17_unicycle": (97, 58, 74),
+         "hard_lunar_lander": (95, 57, 87), "mjc_half_cheetah": (88, 72, 75),
+         "trampoline": (84, 68, 85), "chain_lander": (95, 94, 94), "grasp_easy": (95, 61, 91)}
+
+
 def expert():
     print("### Base policies cloned from PPO experts\n")
     print("Per level (`scripts/results-f9.sh expert LEVEL`): a PPO expert (`rtexpo expert`, the "
@@ -134,9 +141,12 @@ def expert():
           "C = 4. The planner column is the 100 planner episodes of the table above. The expert "
           "sees only the policy observation; asked twice about one state, its two labels differ "
           "only by its Gaussian's spread around one smooth mean, which a flow policy can learn, "
-          "where the planner's differ by which plan its search happened to find.\n")
-    head = ["level", "planner d=0", "PPO env steps", "expert d=0", "BC d=0", "naive d=4",
-            "rtc-guided d=4", "rtc-prefix d=4", "commit"]
+          "where the planner's differ by which plan its search happened to find (two samples "
+          "differ: `expert_probe EXPERT 10`, the mean absolute difference of two samples at every "
+          "state of 10 episodes as a fraction of the range; the planner's in F9-PROBE).\n")
+    head = ["level", "planner d=0", "PPO env steps", "expert d=0", "two samples differ",
+            "BC steps", "BC d=0", "naive d=4",
+            "rtc-guided d=4", "rtc-prefix d=4", "paper BC d=0 / BC d=4 / RTC d=4", "commit"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     sums = {}
@@ -153,6 +163,11 @@ def expert():
         row.append(pct(int(m[1]), int(m[2])) if m else "–")
         if m:
             sums.setdefault("expert d=0", []).append(int(m[1]) / int(m[2]))
+        m = re.search(r"differ by ([\d.]+)", read(f"{b}/probe.txt") or "")
+        row.append(m[1] if m else "–")
+        run = read(f"{b}/run.json")
+        steps = json.loads(run)["steps"] if run else "–"
+        row.append("config (2000)" if steps == "config" else str(steps))
         final = [("BC d=0", cells(f"{b}/eval-final-d0.jsonl").get("naive"))]
         d4 = cells(f"{b}/eval-final-d4.jsonl")
         final += [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
@@ -160,17 +175,45 @@ def expert():
             row.append(pct(c["successes"], c["episodes"]) if c else "–")
             if c:
                 sums.setdefault(column, []).append(c["success_rate"])
+        row.append(" / ".join(f"{v}%" for v in PAPER[l]))
         run = read(f"{b}/run.json")
         row.append(json.loads(run)["commit"] if run else "not finished")
         print("| " + " | ".join(row) + " |")
     avg = ["average", "–", "–"]
-    for column in ["expert d=0", "BC d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
+    for column in ["expert d=0", "–", "–", "BC d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
         v = sums.get(column, [])
         avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
-    print("| " + " | ".join(avg + [""]) + " |")
-    print("| paper (average of 10 levels) | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
-          "80.0% (RTC d=4) | – | |")
+    print("| " + " | ".join(avg + ["", ""]) + " |")
+    print("| paper (average of 10 levels) | – | – | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
+          "80.0% (RTC d=4) | – | | |")
+
+
+def ppo_runs():
+    print("### PPO runs: with and without the curriculum\n")
+    print("Every `rtexpo expert` run under runs/f9/ (`progress.jsonl`, one line per update of 4096 "
+          "steps; its command in `command.txt`, or the F9-EXPERT stage's): training episodes "
+          "that start as the task does and reach the goal, summed over the run; the last "
+          "deterministic evaluation (32 episodes, seeds 1000000..); how far before a recorded "
+          "episode's end the curriculum's starts reached.\n")
+    print("| run | env steps | training successes from the initial state / episodes | last evaluation | curriculum back | command |")
+    print("|---|---|---|---|---|---|")
+    dirs = [(f"expert/{l}", f"{d}/expert/{l}") for l in levels] + \
+        [(f"expert-try/{n}", p) for n, p in sorted(
+            (os.path.basename(p), p) for p in glob.glob(f"{d}/expert-try/*") if os.path.isdir(p))]
+    for name, p in dirs:
+        text = read(f"{p}/progress.jsonl")
+        if not text:
+            continue
+        rows = [json.loads(x) for x in text.splitlines() if x.strip()]
+        ok = sum(r["successes"] for r in rows)
+        eps = sum(r["episodes"] for r in rows)
+        evals = [r for r in rows if "eval_successes" in r]
+        last = f"{evals[-1]['eval_successes']}/{evals[-1]['eval_episodes']}" if evals else "–"
+        back = rows[-1].get("curriculum_back")
+        cmd = (read(f"{p}/command.txt") or "scripts/results-f9.sh expert").strip()
+        print(f"| {name} | {rows[-1]['env_steps'] / 1e6:.2f}M | {ok}/{eps} | {last} | "
+              f"{back if back is not None else 'none'} | {cmd} |")
 
 
 {"F9-PROBE": probe, "F9-BASE": base, "F9-DAGGER": lambda: base("dagger"),
- "F9-EXPERT": expert}[section]()
+ "F9-EXPERT": expert, "F9-PPO": ppo_runs}[section]()

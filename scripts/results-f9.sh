@@ -21,6 +21,11 @@
 #                                          Gaussian sampled, as the benchmark records) -> BC
 #                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
 #                                          in runs/f9/expert/
+#                                          (F9_STEPS another pretraining budget: pretraining goes
+#                                          on from the saved state, the old policy kept in bc-N/)
+#   scripts/results-f9.sh grid-data [LEVELS...] links the experts' demos and base policies where
+#                                          `rtexpo bench learn` finds them (grids with
+#                                          data = "runs/f9/grid-data")
 #   scripts/results-f9.sh render           the tables from runs/f9/
 # F9_PROPOSE=1 shows the planner the policy's chunk when relabelling (`--propose`).
 # F9_STEPS overrides the config's pretraining steps (each round trains that many).
@@ -36,9 +41,11 @@ if [ -z "${F9_BIN:-}" ]; then
   if [ ! -x "$F9_BIN/rtexpo" ]; then
     flock /work/cpu.lock make build >/dev/null 2>&1 || make build >/dev/null
     cargo build --release -p rtexpo-tasks --example labeller_probe >/dev/null 2>&1
+    cargo build --release -p rtexpo-expert --example expert_probe >/dev/null 2>&1
     mkdir -p "$F9_BIN"
     cp target/release/rtexpo "$F9_BIN/rtexpo.tmp" && mv "$F9_BIN/rtexpo.tmp" "$F9_BIN/rtexpo"
     cp target/release/examples/labeller_probe "$F9_BIN/labeller_probe"
+    cp target/release/examples/expert_probe "$F9_BIN/expert_probe"
   fi
   export F9_BIN F9_COMMIT
 fi
@@ -56,7 +63,7 @@ propose=${F9_PROPOSE:+--propose}
 mkdir -p runs/f9/probe runs/f9/base runs/f9/dagger runs/f9/expert
 
 render() {
-  for section in F9-PROBE F9-BASE F9-DAGGER F9-EXPERT; do
+  for section in F9-PROBE F9-BASE F9-DAGGER F9-EXPERT F9-PPO; do
     out=$(mktemp)
     python3 scripts/render-f9.py runs/f9 "$section" > "$out"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
@@ -122,6 +129,7 @@ case "$cmd" in
     render
     ;;
   expert)
+    want=${F9_STEPS:-config}
     for l in $levels; do
       dir=runs/f9/expert/$l
       mkdir -p "$dir"
@@ -139,15 +147,33 @@ case "$cmd" in
       [ -f "$dir"/demos.mcap ] ||
         $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample --episodes "${F9_EXPERT_EPISODES:-1000}" \
           --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
+      [ -s "$dir"/probe.txt ] || "$F9_BIN"/expert_probe "$dir"/expert.state 10 > "$dir"/probe.txt
+      # Another pretraining budget than the one made: the finished one is kept in bc-STEPS/ and
+      # pretraining goes on from its saved state.
+      have=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$dir"/run.json 2>/dev/null || echo none)
+      if [ "$have" != none ] && [ "$have" != "$want" ]; then
+        mkdir -p "$dir"/bc-"$have"
+        mv "$dir"/bc.ckpt "$dir"/bc.log "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl "$dir"/run.json "$dir"/bc-"$have"/
+        cp "$dir"/bc.ckpt.state "$dir"/bc-"$have"/
+      fi
       [ -f "$dir"/bc.ckpt ] ||
         $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc.ckpt $steps --resume \
-          > "$dir"/bc.log 2>&1
+          >> "$dir"/bc.log 2>&1
       evaluate final-d0 "$dir"/bc.ckpt 0 naive 100
       evaluate final-d4 "$dir"/bc.ckpt 4 naive,rtc-guided,rtc-prefix 100
-      echo "{\"rounds\": 0, \"steps\": \"${F9_STEPS:-config}\", \"commit\": \"$commit\"}" > "$dir"/run.json
+      echo "{\"rounds\": 0, \"steps\": \"$want\", \"commit\": \"$commit\"}" > "$dir"/run.json
       cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
     done
     render
+    ;;
+  grid-data)
+    # `rtexpo bench learn` reads <data>/<task>/{demos.mcap,pretrained.ckpt}: the experts' ones.
+    for l in $levels; do
+      [ -f runs/f9/expert/"$l"/bc.ckpt ] || continue
+      mkdir -p runs/f9/grid-data/kinetix/"$l"
+      ln -sfn ../../../expert/"$l"/demos.mcap runs/f9/grid-data/kinetix/"$l"/demos.mcap
+      ln -sfn ../../../expert/"$l"/bc.ckpt runs/f9/grid-data/kinetix/"$l"/pretrained.ckpt
+    done
     ;;
   render) render ;;
   *) echo "unknown subcommand '$cmd'" >&2; exit 2 ;;
