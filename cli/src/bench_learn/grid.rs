@@ -218,6 +218,18 @@ mod tests {
                 "noise-filter",
                 include_str!("../../../deploy/grids/noise-filter.toml"),
             ),
+            (
+                "kinetix-reduced",
+                include_str!("../../../deploy/grids/kinetix-reduced.toml"),
+            ),
+            (
+                "paper-arm-small",
+                include_str!("../../../deploy/grids/paper-arm-small.toml"),
+            ),
+            (
+                "passing-speed",
+                include_str!("../../../deploy/grids/passing-speed.toml"),
+            ),
         ] {
             let grid: Grid = toml::from_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
             for m in &grid.methods {
