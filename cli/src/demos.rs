@@ -51,6 +51,10 @@ pub struct Args {
     /// its mean, as the RTC Kinetix benchmark records its experts.
     #[arg(long)]
     expert_sample: bool,
+    /// With `--expert-sample`: sample with this standard deviation (before the squash) instead
+    /// of the expert's own.
+    #[arg(long)]
+    expert_sample_std: Option<f32>,
 }
 
 /// One DAgger round's actor: the base policy's chunk from the latest observation, executed
@@ -147,9 +151,17 @@ pub fn run(args: Args) -> Result<()> {
         Some(path) => {
             let expert = rtexpo_expert::ExpertDemonstrator::load(path)?;
             expert.ensure_task(&args.task.name)?;
-            match args.expert_sample {
-                true => Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00)),
-                false => Box::new(expert),
+            ensure!(
+                args.expert_sample_std.is_none_or(|s| s > 0.0 && s.is_finite()),
+                "--expert-sample-std must be > 0"
+            );
+            match (args.expert_sample, args.expert_sample_std) {
+                (true, None) => Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00)),
+                (true, Some(std)) => {
+                    Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00).with_sample_std(std))
+                }
+                (false, None) => Box::new(expert),
+                (false, Some(_)) => anyhow::bail!("--expert-sample-std needs --expert-sample"),
             }
         }
         None => rtexpo_tasks::make_demonstrator(&args.task.name)?,

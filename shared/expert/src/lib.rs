@@ -37,6 +37,8 @@ pub struct ExpertDemonstrator {
     policy_obs_dim: usize,
     /// Draws of the Gaussian's noise when sampling.
     sampler: Option<ChaCha8Rng>,
+    /// The standard deviation sampled with instead of the expert's own (pre-squash).
+    sample_std: Option<f32>,
 }
 
 impl ExpertDemonstrator {
@@ -59,6 +61,7 @@ impl ExpertDemonstrator {
             device,
             policy_obs_dim,
             sampler: None,
+            sample_std: None,
         })
     }
 
@@ -67,6 +70,13 @@ impl ExpertDemonstrator {
     /// standard deviation.
     pub fn sampling(mut self, seed: u64) -> Self {
         self.sampler = Some(ChaCha8Rng::seed_from_u64(seed));
+        self
+    }
+
+    /// Samples with this standard deviation (before the squash) instead of the expert's own,
+    /// as the benchmark's `action_sample_std` does.
+    pub fn with_sample_std(mut self, std: f32) -> Self {
+        self.sample_std = Some(std);
         self
     }
 
@@ -97,7 +107,10 @@ impl ExpertDemonstrator {
                     let u: Vec<f32> = m
                         .iter()
                         .zip(&log_std)
-                        .map(|(m, s)| m + s.exp() * rng.sample::<f32, _>(StandardNormal))
+                        .map(|(m, s)| {
+                            let std = self.sample_std.unwrap_or(s.exp());
+                            m + std * rng.sample::<f32, _>(StandardNormal)
+                        })
                         .collect();
                     self.config.squash(&u)
                 }
