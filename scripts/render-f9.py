@@ -136,7 +136,9 @@ def expert():
           "start part-way along the planner's successful demonstrations, moved back toward the "
           "initial state as it learns to finish from them; it stops after two evaluations in a "
           "row at 95% or more); samples of its Gaussian as the demonstrator of 1000 episodes, as "
-          "the benchmark records its experts (seeds 0..999; the expert column is their success); BC on them as in the table above (not "
+          "the benchmark records its experts, with the standard deviation of the label std column "
+          "(before the squash; the benchmark's `action_sample_std`; own: the expert's, about 1 "
+          "after a few million steps) (seeds 0..999; the expert column is their success); BC on them as in the table above (not "
           "delay-conditioned, tau ~ U(0, 1), the config's steps); 100 episodes a cell, d = 4 with "
           "C = 4. The planner column is the 100 planner episodes of the table above. The expert "
           "sees only the policy observation; asked twice about one state, its two labels differ "
@@ -144,7 +146,7 @@ def expert():
           "where the planner's differ by which plan its search happened to find (two samples "
           "differ: `expert_probe EXPERT 10`, the mean absolute difference of two samples at every "
           "state of 10 episodes as a fraction of the range; the planner's in F9-PROBE).\n")
-    head = ["level", "planner d=0", "PPO env steps", "expert d=0", "two samples differ",
+    head = ["level", "planner d=0", "PPO env steps", "label std", "expert d=0", "two samples differ",
             "BC steps", "BC d=0", "naive d=4",
             "rtc-guided d=4", "rtc-prefix d=4", "paper BC d=0 / BC d=4 / RTC d=4", "commit"]
     print("| " + " | ".join(head) + " |")
@@ -159,6 +161,7 @@ def expert():
         row.append(pct(int(m[1]), int(m[2])) if m else "–")
         e = json.loads(read(f"{b}/expert.json"))
         row.append(f"{e['env_steps'] / 1e6:.2f}M")
+        row.append((read(f"{b}/demos.std") or "own").strip())
         m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{b}/demos.log") or "")
         row.append(pct(int(m[1]), int(m[2])) if m else "–")
         if m:
@@ -179,12 +182,12 @@ def expert():
         run = read(f"{b}/run.json")
         row.append(json.loads(run)["commit"] if run else "not finished")
         print("| " + " | ".join(row) + " |")
-    avg = ["average", "–", "–"]
+    avg = ["average", "–", "–", "–"]
     for column in ["expert d=0", "–", "–", "BC d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
         v = sums.get(column, [])
         avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
     print("| " + " | ".join(avg + ["", ""]) + " |")
-    print("| paper (average of 10 levels) | – | – | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
+    print("| paper (average of 10 levels) | – | – | – | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
           "80.0% (RTC d=4) | – | | |")
 
 

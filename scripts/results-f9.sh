@@ -18,7 +18,9 @@
 #                                          curriculum starting on the planner's successful demos,
 #                                          F9_EXPERT_STEPS env steps at most, default the config's)
 #                                          -> F9_EXPERT_EPISODES (default 1000) expert demos (its
-#                                          Gaussian sampled, as the benchmark records) -> BC
+#                                          Gaussian sampled, as the benchmark records, with std
+#                                          F9_EXPERT_SAMPLE_STD, default 0.3; `own`: the expert's)
+#                                          -> BC
 #                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
 #                                          in runs/f9/expert/
 #                                          (F9_STEPS another pretraining budget: pretraining goes
@@ -130,6 +132,7 @@ case "$cmd" in
     ;;
   expert)
     want=${F9_STEPS:-config}
+    sample_std=${F9_EXPERT_SAMPLE_STD:-0.3}
     for l in $levels; do
       dir=runs/f9/expert/$l
       mkdir -p "$dir"
@@ -144,10 +147,25 @@ case "$cmd" in
           ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2>> "$dir"/expert.log
         mv "$dir"/expert.json.tmp "$dir"/expert.json
       fi
-      [ -f "$dir"/demos.mcap ] ||
-        $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample --episodes "${F9_EXPERT_EPISODES:-1000}" \
-          --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
-      [ -s "$dir"/probe.txt ] || "$F9_BIN"/expert_probe "$dir"/expert.state 10 > "$dir"/probe.txt
+      # Demonstrations sampled with another standard deviation than the ones made: those and
+      # everything made from them are kept in sample-STD/.
+      made=$(cat "$dir"/demos.std 2>/dev/null || echo own)
+      if [ -f "$dir"/demos.mcap ] && [ "$made" != "$sample_std" ]; then
+        mkdir -p "$dir"/sample-"$made"
+        for f in demos.mcap demos.log demos.std probe.txt bc.ckpt bc.ckpt.state bc.log \
+          eval-final-d0.jsonl eval-final-d4.jsonl run.json bc-*; do
+          [ -e "$dir/$f" ] && mv "$dir/$f" "$dir"/sample-"$made"/
+        done
+      fi
+      std_arg=()
+      [ "$sample_std" != own ] && std_arg=(--expert-sample-std "$sample_std")
+      if [ ! -f "$dir"/demos.mcap ]; then
+        $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample "${std_arg[@]}" \
+          --episodes "${F9_EXPERT_EPISODES:-1000}" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
+        echo "$sample_std" > "$dir"/demos.std
+      fi
+      probe_std=$sample_std; [ "$sample_std" = own ] && probe_std=
+      [ -s "$dir"/probe.txt ] || "$F9_BIN"/expert_probe "$dir"/expert.state 10 $probe_std > "$dir"/probe.txt
       # Another pretraining budget than the one made: the finished one is kept in bc-STEPS/ and
       # pretraining goes on from its saved state.
       have=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$dir"/run.json 2>/dev/null || echo none)

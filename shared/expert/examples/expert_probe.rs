@@ -13,8 +13,15 @@ use rtexpo_expert::ExpertDemonstrator;
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
     let episodes: usize = a[2].parse()?;
-    let mut actor = ExpertDemonstrator::load(a[1].as_ref())?.sampling(1);
-    let mut asked = ExpertDemonstrator::load(a[1].as_ref())?.sampling(2);
+    let std: Option<f32> = a.get(3).map(|s| s.parse()).transpose()?;
+    let load = |seed| -> anyhow::Result<ExpertDemonstrator> {
+        let e = ExpertDemonstrator::load(a[1].as_ref())?.sampling(seed);
+        Ok(match std {
+            Some(s) => e.with_sample_std(s),
+            None => e,
+        })
+    };
+    let (mut actor, mut asked) = (load(1)?, load(2)?);
     let cfg = actor.config.clone();
     let mut task = rtexpo_tasks::make_task(&cfg.task)?;
     let (mut sum, mut count, mut states, mut successes) = (0.0f64, 0usize, 0usize, 0usize);
