@@ -30,6 +30,21 @@ def pct(k, n):
     return f"{100 * k / n:.0f}% ({k}/{n})"
 
 
+def policy_cells(b, d0_column):
+    """(column, eval cell) of a base policy's folder: d = 0 naive, then d = 4 in every mode."""
+    d4 = cells(f"{b}/eval-final-d4.jsonl")
+    return [(d0_column, cells(f"{b}/eval-final-d0.jsonl").get("naive"))] + \
+        [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
+
+
+def add_cells(row, sums, pairs):
+    """Appends each cell's success to `row` and its rate to `sums[column]`."""
+    for column, c in pairs:
+        row.append(pct(c["successes"], c["episodes"]) if c else "–")
+        if c:
+            sums.setdefault(column, []).append(c["success_rate"])
+
+
 def probe():
     print("### How much of the planner's action is chance\n")
     print("How much the planner's action depends on chance rather than on the state "
@@ -100,13 +115,7 @@ def table(kind):
         for r in range(rounds):
             c = cells(f"{b}/eval-bc{r}.jsonl").get("naive")
             row.append(pct(c["successes"], c["episodes"]) if c else "–")
-        final = [("final d=0", cells(f"{b}/eval-final-d0.jsonl").get("naive"))]
-        d4 = cells(f"{b}/eval-final-d4.jsonl")
-        final += [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
-        for column, c in final:
-            row.append(pct(c["successes"], c["episodes"]) if c else "–")
-            if c:
-                sums.setdefault(column, []).append(c["success_rate"])
+        add_cells(row, sums, policy_cells(b, "final d=0"))
         run = read(f"{b}/run.json")
         row.append(json.loads(run)["commit"] if run else "not finished")
         print("| " + " | ".join(row) + " |")
@@ -171,13 +180,7 @@ def expert():
         run = read(f"{b}/run.json")
         steps = json.loads(run)["steps"] if run else "–"
         row.append("config (2000)" if steps == "config" else str(steps))
-        final = [("BC d=0", cells(f"{b}/eval-final-d0.jsonl").get("naive"))]
-        d4 = cells(f"{b}/eval-final-d4.jsonl")
-        final += [(f"{mode} d=4", d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]]
-        for column, c in final:
-            row.append(pct(c["successes"], c["episodes"]) if c else "–")
-            if c:
-                sums.setdefault(column, []).append(c["success_rate"])
+        add_cells(row, sums, policy_cells(b, "BC d=0"))
         row.append(" / ".join(f"{v}%" for v in PAPER[l]))
         run = read(f"{b}/run.json")
         row.append(json.loads(run)["commit"] if run else "not finished")
@@ -189,6 +192,42 @@ def expert():
     print("| " + " | ".join(avg + ["", ""]) + " |")
     print("| paper (average of 10 levels) | – | – | – | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
           "80.0% (RTC d=4) | – | | |")
+    variants()
+
+
+def variants():
+    """Every made base policy of a level (the current one and those kept in sample-STD/ and
+    bc-STEPS/ folders, nested), by label std and pretraining steps."""
+    print("\n#### Label std and pretraining budget\n")
+    print("Every base policy the stage made per level: the current one and those it kept when "
+          "`F9_EXPERT_SAMPLE_STD` or `F9_STEPS` changed (`sample-STD/`, `bc-STEPS/` under "
+          "runs/f9/expert/LEVEL/); 100 episodes a cell.\n")
+    print("| level | label std | BC steps | expert d=0 (its demos) | BC d=0 | naive d=4 | rtc-guided d=4 | rtc-prefix d=4 |")
+    print("|---|---|---|---|---|---|---|---|")
+    for l in levels:
+        base = f"{d}/expert/{l}"
+        found = []
+        for root, dirs, files in os.walk(base):
+            if "eval-final-d0.jsonl" in files:
+                found.append(root)
+        for p in sorted(found):
+            # The label std: the nearest demos.std at or above p, else the folder's name.
+            std, q = None, p
+            while std is None and q.startswith(base):
+                std = read(f"{q}/demos.std")
+                if std is None and os.path.basename(q).startswith("sample-"):
+                    std = os.path.basename(q)[len("sample-"):]
+                q = os.path.dirname(q)
+            run = read(f"{p}/run.json")
+            steps = json.loads(run)["steps"] if run else "?"
+            steps = "config (2000)" if steps == "config" else steps
+            m, q = None, p
+            while m is None and q.startswith(base):
+                m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{q}/demos.log") or "")
+                q = os.path.dirname(q)
+            row = [l, (std or "own").strip(), str(steps), pct(int(m[1]), int(m[2])) if m else "–"]
+            add_cells(row, {}, policy_cells(p, "BC d=0"))
+            print("| " + " | ".join(row) + " |")
 
 
 def ppo_runs():
