@@ -152,7 +152,8 @@ pub fn run(args: Args) -> Result<()> {
             let expert = rtexpo_expert::ExpertDemonstrator::load(path)?;
             expert.ensure_task(&args.task.name)?;
             ensure!(
-                args.expert_sample_std.is_none_or(|s| s > 0.0 && s.is_finite()),
+                args.expert_sample_std
+                    .is_none_or(|s| s > 0.0 && s.is_finite()),
                 "--expert-sample-std must be > 0"
             );
             match (args.expert_sample, args.expert_sample_std) {
