@@ -19,7 +19,8 @@
 #                                          F9_EXPERT_STEPS env steps at most, default the config's)
 #                                          -> F9_EXPERT_EPISODES (default 1000) expert demos (its
 #                                          Gaussian sampled, as the benchmark records, with std
-#                                          F9_EXPERT_SAMPLE_STD, default 0.3; `own`: the expert's)
+#                                          F9_EXPERT_SAMPLE_STD, default 0.3; `own`: the expert's;
+#                                          `mean`: its mean action, unsampled)
 #                                          -> BC
 #                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
 #                                          in runs/f9/expert/
@@ -149,6 +150,7 @@ case "$cmd" in
       fi
       # Demonstrations sampled with another standard deviation than the ones made: those and
       # everything made from them are kept in sample-STD/.
+      # (mean: the expert's mean action, no sampling); ones kept from an earlier switch come back.
       made=$(cat "$dir"/demos.std 2>/dev/null || echo own)
       if [ -f "$dir"/demos.mcap ] && [ "$made" != "$sample_std" ]; then
         mkdir -p "$dir"/sample-"$made"
@@ -156,15 +158,23 @@ case "$cmd" in
           eval-final-d0.jsonl eval-final-d4.jsonl run.json bc-*; do
           [ -e "$dir/$f" ] && mv "$dir/$f" "$dir"/sample-"$made"/
         done
+        if [ -d "$dir"/sample-"$sample_std" ]; then
+          mv "$dir"/sample-"$sample_std"/* "$dir"/
+          rmdir "$dir"/sample-"$sample_std"
+        fi
       fi
-      std_arg=()
-      [ "$sample_std" != own ] && std_arg=(--expert-sample-std "$sample_std")
+      std_arg=(--expert-sample)
+      case "$sample_std" in
+        own) ;;
+        mean) std_arg=() ;;
+        *) std_arg+=(--expert-sample-std "$sample_std") ;;
+      esac
       if [ ! -f "$dir"/demos.mcap ]; then
-        $BIN demos "${task[@]}" --expert "$dir"/expert.state --expert-sample "${std_arg[@]}" \
+        $BIN demos "${task[@]}" --expert "$dir"/expert.state "${std_arg[@]}" \
           --episodes "${F9_EXPERT_EPISODES:-1000}" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
         echo "$sample_std" > "$dir"/demos.std
       fi
-      probe_std=$sample_std; [ "$sample_std" = own ] && probe_std=
+      probe_std=$sample_std; [ "$sample_std" = own ] || [ "$sample_std" = mean ] && probe_std=
       [ -s "$dir"/probe.txt ] || "$F9_BIN"/expert_probe "$dir"/expert.state 10 $probe_std > "$dir"/probe.txt
       # Another pretraining budget than the one made: the finished one is kept in bc-STEPS/ and
       # pretraining goes on from its saved state.
