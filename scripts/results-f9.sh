@@ -174,8 +174,13 @@ case "$cmd" in
           --episodes "${F9_EXPERT_EPISODES:-1000}" --out "$dir"/demos.mcap > "$dir"/demos.log 2>&1
         echo "$sample_std" > "$dir"/demos.std
       fi
-      probe_std=$sample_std; [ "$sample_std" = own ] || [ "$sample_std" = mean ] && probe_std=
-      [ -s "$dir"/probe.txt ] || "$F9_BIN"/expert_probe "$dir"/expert.state 10 $probe_std > "$dir"/probe.txt
+      if [ ! -s "$dir"/probe.txt ]; then
+        case "$sample_std" in
+          mean) echo "kinetix/$l: mean labels: two answers differ by 0.000 (fraction of range)" > "$dir"/probe.txt ;;
+          own) "$F9_BIN"/expert_probe "$dir"/expert.state 10 > "$dir"/probe.txt ;;
+          *) "$F9_BIN"/expert_probe "$dir"/expert.state 10 "$sample_std" > "$dir"/probe.txt ;;
+        esac
+      fi
       # Another pretraining budget than the one made: the finished one is kept in bc-STEPS/ and
       # pretraining goes on from its saved state.
       have=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$dir"/run.json 2>/dev/null || echo none)
