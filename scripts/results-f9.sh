@@ -154,9 +154,9 @@ case "$cmd" in
       made=$(cat "$dir"/demos.std 2>/dev/null || echo own)
       if [ -f "$dir"/demos.mcap ] && [ "$made" != "$sample_std" ]; then
         mkdir -p "$dir"/sample-"$made"
-        for f in demos.mcap demos.log demos.std probe.txt bc.ckpt bc.ckpt.state bc.log \
-          eval-final-d0.jsonl eval-final-d4.jsonl run.json bc-*; do
-          [ -e "$dir/$f" ] && mv "$dir/$f" "$dir"/sample-"$made"/
+        for f in "$dir"/{demos.mcap,demos.log,demos.std,probe.txt,bc.ckpt,bc.ckpt.state,bc.log} \
+          "$dir"/{eval-final-d0.jsonl,eval-final-d4.jsonl,run.json} "$dir"/bc-*; do
+          [ -e "$f" ] && mv "$f" "$dir"/sample-"$made"/
         done
         if [ -d "$dir"/sample-"$sample_std" ]; then
           mv "$dir"/sample-"$sample_std"/* "$dir"/
