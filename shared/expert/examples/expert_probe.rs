@@ -29,10 +29,10 @@ fn main() -> anyhow::Result<()> {
         let mut obs = task.reset(e as u64).policy;
         loop {
             let pair = asked.act_batch([obs.clone(), obs.clone()].concat())?;
-            for i in 0..cfg.action_dim {
+            for (i, (a, b)) in pair[0].iter().zip(&pair[1]).enumerate() {
                 if cfg.action_mask[i] > 0.0 {
-                    let range = (cfg.action_high[i] - cfg.action_low[i]) as f64;
-                    sum += f64::from((pair[0][i] - pair[1][i]).abs()) / range;
+                    let range = f64::from(cfg.action_high[i] - cfg.action_low[i]);
+                    sum += f64::from((a - b).abs()) / range;
                     count += 1;
                 }
             }
