@@ -26,8 +26,31 @@ def cells(path):
     return {c["mode"]: c for c in map(json.loads, filter(None, text.splitlines()))}
 
 
+def wilson(k, n, z=1.96):
+    """Wilson 95% interval of k successes in n episodes, in percent."""
+    if n == 0:
+        return 0.0, 100.0
+    p = k / n
+    mid = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
+    return 100 * max(0.0, mid - half), 100 * min(1.0, mid + half)
+
+
 def pct(k, n):
-    return f"{100 * k / n:.0f}% ({k}/{n})"
+    lo, hi = wilson(k, n)
+    digits = 1 if n >= 500 else 0
+    return f"{100 * k / n:.{digits}f}% ({k}/{n}) [{lo:.{digits}f}-{hi:.{digits}f}]"
+
+
+def average(cells_of_levels):
+    """The mean over levels of (successes, episodes) cells, and the Wilson interval of all
+    their episodes pooled."""
+    v = cells_of_levels
+    if not v:
+        return "–"
+    mean = 100 * sum(k / n for k, n in v) / len(v)
+    lo, hi = wilson(sum(k for k, _ in v), sum(n for _, n in v))
+    return f"**{mean:.1f}%** ({len(v)} levels) [{lo:.1f}-{hi:.1f}]"
 
 
 def policy_cells(b, d0_column):
@@ -38,11 +61,11 @@ def policy_cells(b, d0_column):
 
 
 def add_cells(row, sums, pairs):
-    """Appends each cell's success to `row` and its rate to `sums[column]`."""
+    """Appends each cell's success to `row` and (successes, episodes) to `sums[column]`."""
     for column, c in pairs:
         row.append(pct(c["successes"], c["episodes"]) if c else "–")
         if c:
-            sums.setdefault(column, []).append(c["success_rate"])
+            sums.setdefault(column, []).append((c["successes"], c["episodes"]))
 
 
 def probe():
@@ -103,7 +126,7 @@ def table(kind):
         ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4", "commit"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
-    sums = {}  # column -> success rates of the levels that have it
+    sums = {}  # column -> (successes, episodes) of the levels that have it
     for l in levels:
         b = f"{d}/{kind}/{l}"
         if not os.path.isdir(b):
@@ -123,8 +146,7 @@ def table(kind):
         n = len(sums.get("rtc-prefix d=4", []))
         avg = ["average (the levels with every cell)" if n else "average", "–"] + ["–"] * rounds
         for column in ["final d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
-            v = sums.get(column, [])
-            avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
+            avg.append(average(sums.get(column, [])))
         print("| " + " | ".join(avg + [""]) + " |")
     paper = ["paper (average of 10 levels)", "–"] + ["–"] * rounds + \
         ["90.7% (BC d=0)", "55.2% (BC d=4)", "80.0% (RTC d=4)", "–", ""]
@@ -149,7 +171,9 @@ def expert():
           "(before the squash; the benchmark's `action_sample_std`; own: the expert's, about 1 "
           "after a few million steps) (seeds 0..999; the expert column is their success); BC on them as in the table above (not "
           "delay-conditioned, tau ~ U(0, 1), the config's steps); 100 episodes a cell, d = 4 with "
-          "C = 4. The planner column is the 100 planner episodes of the table above. The expert "
+          "C = 4, evaluation seeds 1000000..1000099, one PPO seed (0) a level; [lo-hi]: Wilson 95% "
+          "intervals (averages: the mean over levels, the interval of all their episodes "
+          "pooled). The planner column is the 100 planner episodes of the table above. The expert "
           "sees only the policy observation; asked twice about one state, its two labels differ "
           "only by its Gaussian's spread around one smooth mean, which a flow policy can learn, "
           "where the planner's differ by which plan its search happened to find (two samples "
@@ -174,7 +198,7 @@ def expert():
         m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{b}/demos.log") or "")
         row.append(pct(int(m[1]), int(m[2])) if m else "–")
         if m:
-            sums.setdefault("expert d=0", []).append(int(m[1]) / int(m[2]))
+            sums.setdefault("expert d=0", []).append((int(m[1]), int(m[2])))
         m = re.search(r"differ by ([\d.]+)", read(f"{b}/probe.txt") or "")
         row.append(m[1] if m else "–")
         run = read(f"{b}/run.json")
@@ -187,8 +211,7 @@ def expert():
         print("| " + " | ".join(row) + " |")
     avg = ["average", "–", "–", "–"]
     for column in ["expert d=0", "–", "–", "BC d=0", "naive d=4", "rtc-guided d=4", "rtc-prefix d=4"]:
-        v = sums.get(column, [])
-        avg.append(f"**{100 * sum(v) / len(v):.1f}%** ({len(v)} levels)" if v else "–")
+        avg.append(average(sums.get(column, [])))
     print("| " + " | ".join(avg + ["", ""]) + " |")
     print("| paper (average of 10 levels) | – | – | – | – | – | – | 90.7% (BC d=0) | 55.2% (BC d=4) | "
           "80.0% (RTC d=4) | – | | |")

@@ -156,11 +156,10 @@ pub fn run(args: Args) -> Result<()> {
                     .is_none_or(|s| s > 0.0 && s.is_finite()),
                 "--expert-sample-std must be > 0"
             );
+            let seed = seed0 ^ 0x5a3b_1e00;
             match (args.expert_sample, args.expert_sample_std) {
-                (true, None) => Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00)),
-                (true, Some(std)) => {
-                    Box::new(expert.sampling(seed0 ^ 0x5a3b_1e00).with_sample_std(std))
-                }
+                (true, None) => Box::new(expert.sampling(seed)),
+                (true, Some(std)) => Box::new(expert.sampling(seed).with_sample_std(std)),
                 (false, None) => Box::new(expert),
                 (false, Some(_)) => anyhow::bail!("--expert-sample-std needs --expert-sample"),
             }

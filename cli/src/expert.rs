@@ -106,7 +106,7 @@ pub fn run(args: Args) -> Result<()> {
         let s = ppo.update()?;
         let mut line = serde_json::to_value(&s)?;
         if cfg.eval_every > 0 && s.update.is_multiple_of(cfg.eval_every) {
-            let mut expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
+            let mut expert = ExpertDemonstrator::new(ppo.agent_cfg.clone(), ppo.agent())?;
             let ok = eval::successes(
                 &mut expert,
                 &args.task.name,
@@ -159,7 +159,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     bar.finish();
     save(&ppo)?;
-    let mut expert = ExpertDemonstrator::from_state(&ppo.save()?)?;
+    let mut expert = ExpertDemonstrator::new(ppo.agent_cfg.clone(), ppo.agent())?;
     let episodes = cfg.eval_episodes.max(1);
     let ok = eval::successes(&mut expert, &args.task.name, episodes, eval::EVAL_SEED)?;
     let (lo, hi) = wilson95(ok, episodes);

@@ -408,7 +408,8 @@ pub struct ExpertConfig {
     /// The Gaussian's standard deviation at the start (before the squash; the benchmark: 1).
     pub initial_std: f32,
     /// Hidden widths of the actor and of the critic (tanh; the benchmark: 256, 256). 128 here:
-    /// an update of 4096 steps takes 0.55 s against 1.05 s at 256 on this machine.
+    /// an update of 4096 steps took 0.55 s against 1.05 s at 256 on this machine (two short
+    /// runs one after the other, nothing else running).
     pub hidden: Vec<usize>,
     pub learning_rate: f64,
     /// Gradient norm clip (per parameter tensor: burn's clipping).

@@ -12,6 +12,9 @@ use serde::{Deserialize, Serialize};
 /// `log sigma` is clamped to this range, the mean to `[-MEAN_LIMIT, MEAN_LIMIT]`.
 const LOG_STD_RANGE: (f32, f32) = (-5.0, 1.0);
 const MEAN_LIMIT: f32 = 5.0;
+/// Bounds wider than this are taken as no bounds (`TaskSpec::scalar`'s are +-1e9): the
+/// action is the Gaussian sample itself.
+const UNBOUNDED_RANGE: f32 = 1e6;
 /// Scale of the mean head's initial weights: the first actions are near the centre of the range.
 const MEAN_HEAD_GAIN: f32 = 1e-2;
 
@@ -85,7 +88,7 @@ impl AgentConfig {
             .enumerate()
             .map(|(i, &x)| {
                 let (lo, hi) = (self.action_low[i], self.action_high[i]);
-                let a = if lo.is_finite() && hi.is_finite() && hi - lo < 1e6 {
+                let a = if lo.is_finite() && hi.is_finite() && hi - lo < UNBOUNDED_RANGE {
                     lo + (hi - lo) / (1.0 + (-x).exp())
                 } else {
                     x
@@ -116,8 +119,12 @@ impl Agent {
             .mean
             .forward(trunk(&self.actor, obs))
             .clamp(-MEAN_LIMIT, MEAN_LIMIT);
-        let log_std = self.log_std.val().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1);
-        (mean, log_std)
+        (mean, self.log_std())
+    }
+
+    /// The Gaussian's (clamped) log standard deviation `[A]`; it does not depend on the state.
+    pub fn log_std(&self) -> Tensor<1> {
+        self.log_std.val().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1)
     }
 
     /// The value of observations `[B, O]`: `[B]`.

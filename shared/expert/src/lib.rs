@@ -52,13 +52,17 @@ impl ExpertDemonstrator {
     pub fn from_state(bytes: &[u8]) -> Result<Self> {
         let r = StateReader::parse(bytes, ppo::STATE_KIND)?;
         let config: AgentConfig = serde_json::from_slice(r.bytes("agent_config")?)?;
-        let device = device::inference();
-        let agent = r.module("agent", config.init(&device))?;
+        let agent = r.module("agent", config.init(&device::inference()))?;
+        Self::new(config, agent)
+    }
+
+    /// The expert of these networks (on the inference device, as `Ppo::agent` gives them).
+    pub fn new(config: AgentConfig, agent: Agent) -> Result<Self> {
         let policy_obs_dim = rtexpo_tasks::make_task(&config.task)?.spec().policy_obs_dim;
         Ok(Self {
             config,
             agent,
-            device,
+            device: device::inference(),
             policy_obs_dim,
             sampler: None,
             sample_std: None,

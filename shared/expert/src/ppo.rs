@@ -347,9 +347,10 @@ impl Ppo {
                 self.agent = self
                     .opt
                     .step(self.cfg.learning_rate, self.agent.clone(), grads);
-                stats.mean_log_std = read1(log_std.detach())?.iter().sum::<f32>() / a as f32;
             }
         }
+        let log_std = read1(self.agent.log_std().detach())?;
+        stats.mean_log_std = log_std.iter().sum::<f32>() / a as f32;
         stats.policy_loss = pl / k;
         stats.value_loss = vl / k;
         stats.approx_kl = kl / k;
