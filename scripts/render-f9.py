@@ -223,10 +223,11 @@ def variants():
     bc-STEPS/ folders, nested), by label std and pretraining steps."""
     print("\n#### Label std and pretraining budget\n")
     print("Every base policy the stage made per level: the current one and those it kept when "
-          "`F9_EXPERT_SAMPLE_STD` or `F9_STEPS` changed (`sample-STD/`, `bc-STEPS/` under "
-          "runs/f9/expert/LEVEL/); 100 episodes a cell.\n")
-    print("| level | label std | BC steps | expert d=0 (its demos) | BC d=0 | naive d=4 | rtc-guided d=4 | rtc-prefix d=4 |")
-    print("|---|---|---|---|---|---|---|---|")
+          "its PPO budget, label std or pretraining steps changed (`ppo-STEPS/`, `sample-STD/`, "
+          "`bc-STEPS/` under runs/f9/expert/LEVEL/; deploy/config/kinetix-experts.toml); 100 "
+          "episodes a cell.\n")
+    print("| level | PPO env steps | label std | BC steps | expert d=0 (its demos) | BC d=0 | naive d=4 | rtc-guided d=4 | rtc-prefix d=4 |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for l in levels:
         base = f"{d}/expert/{l}"
         found = []
@@ -248,7 +249,12 @@ def variants():
             while m is None and q.startswith(base):
                 m = re.search(r"demonstrator success (\d+)/(\d+)", read(f"{q}/demos.log") or "")
                 q = os.path.dirname(q)
-            row = [l, (std or "own").strip(), str(steps), pct(int(m[1]), int(m[2])) if m else "–"]
+            e, q = None, p
+            while e is None and q.startswith(base):
+                e = read(f"{q}/expert.json")
+                q = os.path.dirname(q)
+            ppo = f"{json.loads(e)['env_steps'] / 1e6:.2f}M" if e else "–"
+            row = [l, ppo, (std or "own").strip(), str(steps), pct(int(m[1]), int(m[2])) if m else "–"]
             add_cells(row, {}, policy_cells(p, "BC d=0"))
             print("| " + " | ".join(row) + " |")
 

@@ -16,16 +16,19 @@
 #                                          runs/f9/base/ when they exist)
 #   scripts/results-f9.sh expert [LEVELS...] per level: a PPO expert (`rtexpo expert`, its
 #                                          curriculum starting on the planner's successful demos,
-#                                          F9_EXPERT_STEPS env steps at most, default the config's)
+#                                          F9_EXPERT_STEPS env steps at most)
 #                                          -> F9_EXPERT_EPISODES (default 1000) expert demos (its
 #                                          Gaussian sampled, as the benchmark records, with std
-#                                          F9_EXPERT_SAMPLE_STD, default 0.3; `own`: the expert's;
-#                                          `mean`: its mean action, unsampled)
-#                                          -> BC
+#                                          F9_EXPERT_SAMPLE_STD; `own`: the expert's; `mean`: its
+#                                          mean action, unsampled)
+#                                          -> BC (F9_STEPS steps)
 #                                          -> d = 0 and d = 4 in every mode (100 episodes a cell),
-#                                          in runs/f9/expert/
-#                                          (F9_STEPS another pretraining budget: pretraining goes
-#                                          on from the saved state, the old policy kept in bc-N/)
+#                                          in runs/f9/expert/. Each level's PPO budget, label std
+#                                          and BC steps: deploy/config/kinetix-experts.toml (the
+#                                          variables override it). A larger PPO budget goes on
+#                                          from the saved state (what the old expert made kept in
+#                                          ppo-N/); another pretraining budget goes on from the
+#                                          saved state too (the old policy kept in bc-N/)
 #   scripts/results-f9.sh grid-data [LEVELS...] links the experts' demos and base policies where
 #                                          `rtexpo bench learn` finds them (grids with
 #                                          data = "runs/f9/grid-data")
@@ -71,6 +74,13 @@ render() {
     python3 scripts/render-f9.py runs/f9 "$section" > "$out"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
   done
+}
+
+# level_setting LEVEL KEY: the level's value in deploy/config/kinetix-experts.toml, else [default]'s.
+level_setting() {
+  python3 -c 'import sys, tomllib
+t = tomllib.load(open("deploy/config/kinetix-experts.toml", "rb"))
+print(t.get(sys.argv[1], {}).get(sys.argv[2], t["default"][sys.argv[2]]))' "$1" "$2"
 }
 
 # eval NAME CKPT DELAY MODES EPISODES: one JSON line per cell into runs/f9/base/L/eval-NAME.jsonl
@@ -132,20 +142,40 @@ case "$cmd" in
     render
     ;;
   expert)
-    want=${F9_STEPS:-config}
-    sample_std=${F9_EXPERT_SAMPLE_STD:-0.3}
     for l in $levels; do
       dir=runs/f9/expert/$l
       mkdir -p "$dir"
       task=(--task kinetix/"$l")
+      ppo_steps=${F9_EXPERT_STEPS:-$(level_setting "$l" ppo_env_steps)}
+      sample_std=${F9_EXPERT_SAMPLE_STD:-$(level_setting "$l" label_std)}
+      want=${F9_STEPS:-$(level_setting "$l" bc_steps)}
+      steps=()
+      [ "$want" = config ] || steps=(--steps "$want")
       planner=runs/f9/base/$l/demos.mcap
       if [ ! -f "$planner" ]; then
         planner=$dir/planner.mcap
         [ -f "$planner" ] || $BIN demos "${task[@]}" --out "$planner" > "$dir"/planner.log 2>&1
       fi
+      # A larger PPO budget than the expert was trained to: what that expert made is kept in
+      # ppo-STEPS/ (with a copy of its state) and training goes on from the state.
+      if [ -f "$dir"/expert.json ] && [ "$ppo_steps" != config ]; then
+        had=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['env_steps'])" "$dir"/expert.json)
+        done_at_goal=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stopped') == 'goal')" "$dir"/expert.json)
+        if [ "$had" -lt "$ppo_steps" ] && [ "$done_at_goal" = False ]; then
+          keep=$dir/ppo-$had
+          mkdir -p "$keep"
+          for f in "$dir"/{expert.json,demos.mcap,demos.log,demos.std,probe.txt,bc.ckpt,bc.ckpt.state,bc.log} \
+            "$dir"/{eval-final-d0.jsonl,eval-final-d4.jsonl,run.json} "$dir"/bc-* "$dir"/sample-*; do
+            [ -e "$f" ] && mv "$f" "$keep"/
+          done
+          cp "$dir"/expert.state "$dir"/progress.jsonl "$keep"/
+        fi
+      fi
       if [ ! -f "$dir"/expert.json ]; then
+        budget=()
+        [ "$ppo_steps" = config ] || budget=(--env-steps "$ppo_steps")
         $BIN expert "${task[@]}" --out "$dir" --starts "$planner" --resume --json \
-          ${F9_EXPERT_STEPS:+--env-steps $F9_EXPERT_STEPS} > "$dir"/expert.json.tmp 2>> "$dir"/expert.log
+          "${budget[@]}" > "$dir"/expert.json.tmp 2>> "$dir"/expert.log
         mv "$dir"/expert.json.tmp "$dir"/expert.json
       fi
       # Demonstrations sampled with another standard deviation than the ones made: those and
@@ -190,11 +220,13 @@ case "$cmd" in
         cp "$dir"/bc.ckpt.state "$dir"/bc-"$have"/
       fi
       [ -f "$dir"/bc.ckpt ] ||
-        $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc.ckpt $steps --resume \
+        $BIN pretrain "${task[@]}" --demos "$dir"/demos.mcap --out "$dir"/bc.ckpt "${steps[@]}" --resume \
           >> "$dir"/bc.log 2>&1
       evaluate final-d0 "$dir"/bc.ckpt 0 naive 100
       evaluate final-d4 "$dir"/bc.ckpt 4 naive,rtc-guided,rtc-prefix 100
-      echo "{\"rounds\": 0, \"steps\": \"$want\", \"commit\": \"$commit\"}" > "$dir"/run.json
+      # The commit that made this policy and its evaluations (kept when they were made earlier).
+      [ "$have" = "$want" ] ||
+        echo "{\"rounds\": 0, \"steps\": \"$want\", \"commit\": \"$commit\"}" > "$dir"/run.json
       cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
     done
     render

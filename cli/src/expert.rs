@@ -159,6 +159,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     bar.finish();
     save(&ppo)?;
+    // Why training ended: the evaluations reached `stop_success`, the budget ran out, or a signal.
+    let stopped = if good_evals >= 2 {
+        "goal"
+    } else if ppo.env_steps >= budget {
+        "budget"
+    } else {
+        "signal"
+    };
     let mut expert = ExpertDemonstrator::new(ppo.agent_cfg.clone(), ppo.agent())?;
     let episodes = cfg.eval_episodes.max(1);
     let ok = eval::successes(&mut expert, &args.task.name, episodes, eval::EVAL_SEED)?;
@@ -172,6 +180,7 @@ pub fn run(args: Args) -> Result<()> {
         "successes": ok,
         "episodes": episodes,
         "success_ci95": [lo, hi],
+        "stopped": stopped,
     });
     if args.json {
         println!("{summary}");

@@ -58,6 +58,7 @@ fn an_expert_trains_resumes_and_demonstrates() {
     let first: Value = serde_json::from_str(ok(run("512", false)).trim()).unwrap();
     assert_eq!(first["updates"], 2, "{first}");
     assert_eq!(first["env_steps"], 512, "{first}");
+    assert_eq!(first["stopped"], "budget", "{first}");
     let rows = progress(out);
     assert_eq!(rows.len(), 2);
     for r in &rows {
