@@ -259,6 +259,48 @@ def variants():
             print("| " + " | ".join(row) + " |")
 
 
+def delay():
+    print("### What delay costs a perfect clone of the expert\n")
+    print("`scripts/results-f9.sh delay-probe LEVEL` (`delay_probe EXPERT 100 0 4`, commit beside each "
+          "row): the expert's mean acting on states 4 control steps old, 100 episodes (seeds "
+          "1000000..) in three ways. *Feedback*: every step, the action it takes at the state "
+          "4 steps old. *Chunks*: every 4 steps, its own noise-free continuation from the state "
+          "4 steps old (the level restored to it, the expert rolled 8 steps ahead), actions 4..8 "
+          "executed: what naive execution of a perfect clone reaches at d = 4, C = 4. *Inpainted "
+          "chunks*: the same, the continuation first replaying the 4 in-flight actions: what a "
+          "perfect real-time-chunking clone reaches. Beside them the base policies at d = 4 "
+          "(F9-EXPERT) and the paper's BC and RTC at d = 4.\n")
+    head = ["level", "expert d=0 (chunks, C = 4)", "feedback d=4", "chunks d=4", "inpainted chunks d=4",
+            "BC naive d=4", "BC rtc-guided d=4", "BC rtc-prefix d=4", "paper BC d=4 / RTC d=4", "commit"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    sums = {}
+    pattern = r"observations (\d+) steps old: feedback (\d+)/(\d+), chunks \(C = 4\) (\d+)/\d+, inpainted chunks (\d+)/\d+"
+    for l in levels:
+        b = f"{d}/expert/{l}"
+        text = read(f"{b}/delay-probe.txt")
+        if not text:
+            continue
+        by_k = {int(m[1]): m for m in re.finditer(pattern, text)}
+        if 0 not in by_k or 4 not in by_k:
+            continue
+        n = int(by_k[0][3])
+        row = [l]
+        cols = [("expert d=0", int(by_k[0][4])), ("feedback", int(by_k[4][2])),
+                ("chunks", int(by_k[4][4])), ("inpainted", int(by_k[4][5]))]
+        for name, k in cols:
+            row.append(pct(k, n))
+            sums.setdefault(name, []).append((k, n))
+        d4 = cells(f"{b}/eval-final-d4.jsonl")
+        add_cells(row, sums, [(mode, d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]])
+        row.append(f"{PAPER[l][1]}% / {PAPER[l][2]}%")
+        row.append((read(f"{b}/delay-probe.commit") or "–").strip())
+        print("| " + " | ".join(row) + " |")
+    avg = ["average"] + [average(sums.get(c, [])) for c in
+                         ["expert d=0", "feedback", "chunks", "inpainted", "naive", "rtc-guided", "rtc-prefix"]]
+    print("| " + " | ".join(avg + ["", ""]) + " |")
+
+
 def ppo_runs():
     print("### PPO runs: with and without the curriculum\n")
     print("Every `rtexpo expert` run under runs/f9/ (`progress.jsonl`, one line per update of 4096 "
@@ -287,4 +329,4 @@ def ppo_runs():
 
 
 {"F9-PROBE": probe, "F9-BASE": base, "F9-DAGGER": lambda: base("dagger"),
- "F9-EXPERT": expert, "F9-PPO": ppo_runs}[section]()
+ "F9-EXPERT": expert, "F9-DELAY": delay, "F9-PPO": ppo_runs}[section]()

@@ -29,6 +29,8 @@
 #                                          from the saved state (what the old expert made kept in
 #                                          ppo-N/); another pretraining budget goes on from the
 #                                          saved state too (the old policy kept in bc-N/)
+#   scripts/results-f9.sh delay-probe [LEVELS...] what delay costs a perfect clone of each
+#                                          level's expert (examples/delay_probe, 100 episodes)
 #   scripts/results-f9.sh grid-data [LEVELS...] links the experts' demos and base policies where
 #                                          `rtexpo bench learn` finds them (grids with
 #                                          data = "runs/f9/grid-data")
@@ -52,6 +54,8 @@ if [ -z "${F9_BIN:-}" ]; then
     cp target/release/rtexpo "$F9_BIN/rtexpo.tmp" && mv "$F9_BIN/rtexpo.tmp" "$F9_BIN/rtexpo"
     cp target/release/examples/labeller_probe "$F9_BIN/labeller_probe"
     cp target/release/examples/expert_probe "$F9_BIN/expert_probe"
+    cargo build --release -p rtexpo-expert --example delay_probe >/dev/null 2>&1
+    cp target/release/examples/delay_probe "$F9_BIN/delay_probe"
   fi
   export F9_BIN F9_COMMIT
 fi
@@ -69,7 +73,7 @@ propose=${F9_PROPOSE:+--propose}
 mkdir -p runs/f9/probe runs/f9/base runs/f9/dagger runs/f9/expert
 
 render() {
-  for section in F9-PROBE F9-BASE F9-DAGGER F9-EXPERT F9-PPO; do
+  for section in F9-PROBE F9-BASE F9-DAGGER F9-EXPERT F9-DELAY F9-PPO; do
     out=$(mktemp)
     python3 scripts/render-f9.py runs/f9 "$section" > "$out"
     python3 scripts/replace-section.py "$RESULTS" "$section" "$out"
@@ -228,6 +232,21 @@ case "$cmd" in
       [ "$have" = "$want" ] ||
         echo "{\"rounds\": 0, \"steps\": \"$want\", \"commit\": \"$commit\"}" > "$dir"/run.json
       cat "$dir"/eval-final-d0.jsonl "$dir"/eval-final-d4.jsonl
+    done
+    render
+    ;;
+  delay-probe)
+    # What delay costs a perfect clone of each level's expert (F9-DELAY); again when the expert
+    # has changed since.
+    for l in $levels; do
+      dir=runs/f9/expert/$l
+      [ -f "$dir"/expert.json ] || continue
+      out=$dir/delay-probe.txt
+      [ -s "$out" ] && [ "$out" -nt "$dir"/expert.state ] && continue
+      "$F9_BIN"/delay_probe "$dir"/expert.state "${F9_DELAY_EPISODES:-100}" 0 4 > "$out.tmp"
+      mv "$out.tmp" "$out"
+      echo "$commit" > "$dir"/delay-probe.commit
+      cat "$out"
     done
     render
     ;;
