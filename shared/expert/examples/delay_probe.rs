@@ -29,7 +29,10 @@ const EXEC: usize = 4;
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(a.len() >= 4, "usage: delay_probe EXPERT.state EPISODES K...");
+    anyhow::ensure!(
+        a.len() >= 4,
+        "usage: delay_probe EXPERT.state EPISODES K..."
+    );
     let episodes: u64 = a[2].parse()?;
     let mut expert = ExpertDemonstrator::load(a[1].as_ref())?;
     let name = expert.config.task.clone();
@@ -41,7 +44,10 @@ fn main() -> anyhow::Result<()> {
     scratch.set_action_noise(0.0);
     for k in a[3..].iter().map(|s| s.parse::<usize>()) {
         let k = k?;
-        anyhow::ensure!(k + EXEC <= HORIZON, "k = {k}: the chunk has {HORIZON} actions");
+        anyhow::ensure!(
+            k + EXEC <= HORIZON,
+            "k = {k}: the chunk has {HORIZON} actions"
+        );
         let (mut feedback, mut chunks, mut inpainted) = (0, 0, 0);
         for e in 0..episodes {
             let seed = EVAL_SEED + e;
