@@ -299,6 +299,29 @@ def delay():
     avg = ["average"] + [average(sums.get(c, [])) for c in
                          ["expert d=0", "feedback", "chunks", "inpainted", "naive", "rtc-guided", "rtc-prefix"]]
     print("| " + " | ".join(avg + ["", ""]) + " |")
+    inpaint()
+
+
+def inpaint():
+    print("\n#### How closely the chunks follow the actions in flight\n")
+    print("`scripts/results-f9.sh inpaint-probe LEVEL` (`inpaint_probe kinetix/LEVEL bc.ckpt 50 4 4`): "
+          "the level's base policy at d = 4, C = 4, 50 episodes per mode (seeds 1000000..); per chunk "
+          "boundary, the mean absolute difference (raw action units, over the action's "
+          "dimensions) between the new chunk's first 4 positions and the 4 actions in flight, "
+          "the jump from the last in-flight action to the first executed one, and the mean step "
+          "between consecutive actions inside chunks.\n")
+    print("| level | mode | success | chunk vs in-flight | jump at the switch | step inside chunks | commit |")
+    print("|---|---|---|---|---|---|---|")
+    pattern = (r"d=4 C=4 (\S+): (\d+)/(\d+) at the goal; chunk vs in-flight ([\d.]+), "
+               r"jump at the switch ([\d.]+), step inside chunks ([\d.]+)")
+    for l in levels:
+        b = f"{d}/expert/{l}"
+        text = read(f"{b}/inpaint-probe.txt")
+        if not text:
+            continue
+        commit = (read(f"{b}/inpaint-probe.commit") or "–").strip()
+        for m in re.finditer(pattern, text):
+            print(f"| {l} | {m[1]} | {pct(int(m[2]), int(m[3]))} | {m[4]} | {m[5]} | {m[6]} | {commit} |")
 
 
 def ppo_runs():

@@ -31,6 +31,8 @@
 #                                          saved state too (the old policy kept in bc-N/)
 #   scripts/results-f9.sh delay-probe [LEVELS...] what delay costs a perfect clone of each
 #                                          level's expert (examples/delay_probe, 100 episodes)
+#   scripts/results-f9.sh inpaint-probe [LEVELS...] how closely each mode's chunks follow the
+#                                          actions in flight (examples/inpaint_probe, 50 episodes)
 #   scripts/results-f9.sh grid-data [LEVELS...] links the experts' demos and base policies where
 #                                          `rtexpo bench learn` finds them (grids with
 #                                          data = "runs/f9/grid-data")
@@ -56,6 +58,8 @@ if [ -z "${F9_BIN:-}" ]; then
     cp target/release/examples/expert_probe "$F9_BIN/expert_probe"
     cargo build --release -p rtexpo-expert --example delay_probe >/dev/null 2>&1
     cp target/release/examples/delay_probe "$F9_BIN/delay_probe"
+    cargo build --release -p rtexpo-rollout --example inpaint_probe >/dev/null 2>&1
+    cp target/release/examples/inpaint_probe "$F9_BIN/inpaint_probe"
   fi
   export F9_BIN F9_COMMIT
 fi
@@ -246,6 +250,21 @@ case "$cmd" in
       "$F9_BIN"/delay_probe "$dir"/expert.state "${F9_DELAY_EPISODES:-100}" 0 4 > "$out.tmp"
       mv "$out.tmp" "$out"
       echo "$commit" > "$dir"/delay-probe.commit
+      cat "$out"
+    done
+    render
+    ;;
+  inpaint-probe)
+    # How closely each mode's chunks follow the in-flight actions (F9-DELAY's second table),
+    # for the level's current base policy; again when the policy has changed since.
+    for l in $levels; do
+      dir=runs/f9/expert/$l
+      [ -f "$dir"/bc.ckpt ] || continue
+      out=$dir/inpaint-probe.txt
+      [ -s "$out" ] && [ "$out" -nt "$dir"/bc.ckpt ] && continue
+      "$F9_BIN"/inpaint_probe kinetix/"$l" "$dir"/bc.ckpt "${F9_INPAINT_EPISODES:-50}" 4 4 > "$out.tmp"
+      mv "$out.tmp" "$out"
+      echo "$commit" > "$dir"/inpaint-probe.commit
       cat "$out"
     done
     render
