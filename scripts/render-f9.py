@@ -276,8 +276,18 @@ def delay():
     print("|" + "---|" * len(head))
     sums = {}
     pattern = r"observations (\d+) steps old: feedback (\d+)/(\d+), chunks \(C = 4\) (\d+)/\d+, inpainted chunks (\d+)/\d+"
-    for l in levels:
-        b = f"{d}/expert/{l}"
+    # The levels' experts, then any other expert probed (runs/f9/expert-try/LEVEL-NAME/), not
+    # in the averages.
+    tried = sorted(glob.glob(f"{d}/expert-try/*/delay-probe.txt"))
+    rows = [(l, f"{d}/expert/{l}", sums) for l in levels] + [("average", None, None)] + \
+        [(f"{p.split('/')[-2]} (expert-try)", os.path.dirname(p), {}) for p in tried]
+    for l, b, into in rows:
+        if b is None:
+            avg = ["average"] + [average(sums.get(c, [])) for c in
+                                 ["expert d=0", "feedback", "chunks", "inpainted", "naive", "rtc-guided",
+                                  "rtc-prefix"]]
+            print("| " + " | ".join(avg + ["", ""]) + " |")
+            continue
         text = read(f"{b}/delay-probe.txt")
         if not text:
             continue
@@ -290,15 +300,13 @@ def delay():
                 ("chunks", int(by_k[4][4])), ("inpainted", int(by_k[4][5]))]
         for name, k in cols:
             row.append(pct(k, n))
-            sums.setdefault(name, []).append((k, n))
+            into.setdefault(name, []).append((k, n))
         d4 = cells(f"{b}/eval-final-d4.jsonl")
-        add_cells(row, sums, [(mode, d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]])
-        row.append(f"{PAPER[l][1]}% / {PAPER[l][2]}%")
+        add_cells(row, into, [(mode, d4.get(mode)) for mode in ["naive", "rtc-guided", "rtc-prefix"]])
+        level = l.split(" ")[0].split("-")[0]
+        row.append(f"{PAPER[level][1]}% / {PAPER[level][2]}%")
         row.append((read(f"{b}/delay-probe.commit") or "–").strip())
         print("| " + " | ".join(row) + " |")
-    avg = ["average"] + [average(sums.get(c, [])) for c in
-                         ["expert d=0", "feedback", "chunks", "inpainted", "naive", "rtc-guided", "rtc-prefix"]]
-    print("| " + " | ".join(avg + ["", ""]) + " |")
     inpaint()
 
 
