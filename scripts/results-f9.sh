@@ -91,6 +91,18 @@ t = tomllib.load(open("deploy/config/kinetix-experts.toml", "rb"))
 print(t.get(sys.argv[1], {}).get(sys.argv[2], t["default"][sys.argv[2]]))' "$1" "$2"
 }
 
+# probe_into OUT INPUT CMD...: OUT (a .txt) made by CMD, again when INPUT has changed since;
+# the commit beside it in OUT's .commit.
+probe_into() {
+  local out=$1 input=$2
+  shift 2
+  [ -s "$out" ] && [ "$out" -nt "$input" ] && return 0
+  "$@" > "$out.tmp"
+  mv "$out.tmp" "$out"
+  echo "$commit" > "${out%.txt}.commit"
+  cat "$out"
+}
+
 # eval NAME CKPT DELAY MODES EPISODES: one JSON line per cell into runs/f9/base/L/eval-NAME.jsonl
 evaluate() {
   local out=$dir/eval-$1.jsonl
@@ -240,32 +252,22 @@ case "$cmd" in
     render
     ;;
   delay-probe)
-    # What delay costs a perfect clone of each level's expert (F9-DELAY); again when the expert
-    # has changed since.
+    # What delay costs a perfect clone of each level's expert (F9-DELAY).
     for l in $levels; do
       dir=runs/f9/expert/$l
       [ -f "$dir"/expert.json ] || continue
-      out=$dir/delay-probe.txt
-      [ -s "$out" ] && [ "$out" -nt "$dir"/expert.state ] && continue
-      "$F9_BIN"/delay_probe "$dir"/expert.state "${F9_DELAY_EPISODES:-100}" 0 4 > "$out.tmp"
-      mv "$out.tmp" "$out"
-      echo "$commit" > "$dir"/delay-probe.commit
-      cat "$out"
+      probe_into "$dir"/delay-probe.txt "$dir"/expert.state \
+        "$F9_BIN"/delay_probe "$dir"/expert.state "${F9_DELAY_EPISODES:-100}" 0 4
     done
     render
     ;;
   inpaint-probe)
-    # How closely each mode's chunks follow the in-flight actions (F9-DELAY's second table),
-    # for the level's current base policy; again when the policy has changed since.
+    # How closely each mode's chunks follow the in-flight actions (F9-DELAY's second table).
     for l in $levels; do
       dir=runs/f9/expert/$l
       [ -f "$dir"/bc.ckpt ] || continue
-      out=$dir/inpaint-probe.txt
-      [ -s "$out" ] && [ "$out" -nt "$dir"/bc.ckpt ] && continue
-      "$F9_BIN"/inpaint_probe kinetix/"$l" "$dir"/bc.ckpt "${F9_INPAINT_EPISODES:-50}" 4 4 > "$out.tmp"
-      mv "$out.tmp" "$out"
-      echo "$commit" > "$dir"/inpaint-probe.commit
-      cat "$out"
+      probe_into "$dir"/inpaint-probe.txt "$dir"/bc.ckpt \
+        "$F9_BIN"/inpaint_probe kinetix/"$l" "$dir"/bc.ckpt "${F9_INPAINT_EPISODES:-50}" 4 4
     done
     render
     ;;
