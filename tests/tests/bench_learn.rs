@@ -96,6 +96,38 @@ data = "data"
     ok(again);
     assert!(err.contains("(6 done before, 0 to run)"), "{err}");
 
+    // A second seed, stopped by Ctrl-C (SIGINT to the process group, as a terminal sends it)
+    // while its runs go: the call fails saying so, and still writes the table of what finished.
+    let text = std::fs::read_to_string(&grid).unwrap();
+    std::fs::write(&grid, text.replace("seeds = [0]", "seeds = [0, 1]")).unwrap();
+    std::fs::remove_file(out.join("table.md")).unwrap();
+    let mut child = {
+        use std::os::unix::process::CommandExt;
+        std::process::Command::new(rtexpo_tests::bin("rtexpo"))
+            .args(["bench", "learn", "--grid", g, "--jobs", "2", "--out", o])
+            .current_dir(&dir.0)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .unwrap()
+    };
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the grid ended before the interrupt could strike"
+    );
+    // The child leads its own process group (`process_group(0)`): its id is the group's.
+    let group = child.id() as libc::pid_t;
+    assert_eq!(unsafe { libc::killpg(group, libc::SIGINT) }, 0, "killpg");
+    let stopped = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&stopped.stderr).to_string();
+    assert!(!stopped.status.success(), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(table.contains("| ball_balance |"), "{table}");
+    std::fs::write(&grid, text).unwrap();
+
     // A grid with an unknown method is refused with one line naming the file.
     std::fs::write(
         &grid,

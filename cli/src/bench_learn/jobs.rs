@@ -7,7 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use rtexpo_process::sibling_binary;
 
 use super::LearnArgs;
@@ -72,7 +72,7 @@ pub(super) fn run_all(
     data: &BTreeMap<String, (PathBuf, PathBuf)>,
     config: Option<&Path>,
     commit: &str,
-) -> Result<Vec<String>> {
+) -> Result<Finished> {
     let started = Instant::now();
     // Ctrl-C: the runs in progress stop themselves (same terminal) and are not recorded; no
     // new run starts; a later call runs what is missing.
@@ -141,10 +141,21 @@ pub(super) fn run_all(
             }
         }
     }
-    if stop.load(std::sync::atomic::Ordering::SeqCst) {
-        bail!("interrupted: {done} run(s) ended; run the grid again to do the rest");
-    }
-    Ok(failures)
+    Ok(Finished {
+        failures,
+        interrupted: stop.load(std::sync::atomic::Ordering::SeqCst),
+        ended: done,
+    })
+}
+
+/// How a call's runs ended.
+pub(super) struct Finished {
+    /// Ids of the runs that failed.
+    pub failures: Vec<String>,
+    /// Ctrl-C stopped the call; the runs it did not finish are not recorded.
+    pub interrupted: bool,
+    /// Runs that ended (finished, failed or stopped).
+    pub ended: usize,
 }
 
 fn clock(secs: f64) -> String {

@@ -148,7 +148,9 @@ pub fn run(args: LearnArgs) -> Result<()> {
             data.insert(task.clone(), prepare(base, &grid.data, config.as_deref())?);
         }
     }
-    let failures = run_all(&args, &grid, &out, &todo, &data, config.as_deref(), &commit)?;
+    let finished = run_all(&args, &grid, &out, &todo, &data, config.as_deref(), &commit)?;
+    let failures = finished.failures;
+    // A stopped call still writes the table and figures of every run finished so far.
 
     let results: Vec<(Spec, RunResult)> = specs
         .iter()
@@ -171,6 +173,12 @@ pub fn run(args: LearnArgs) -> Result<()> {
             out.display(),
             out.join("curves.png").display(),
             out.join("final.png").display()
+        );
+    }
+    if finished.interrupted {
+        bail!(
+            "interrupted: {} run(s) ended; the table has the finished ones; run the grid again to do the rest",
+            finished.ended
         );
     }
     if !failures.is_empty() {
