@@ -26,7 +26,8 @@ log=$(mktemp)
 "$bin"/rtexpo bench learn --grid deploy/grids/"$grid".toml --jobs "$jobs" --json \
   > results/"$grid"/bench.json 2> "$log" || status=$?
 secs=$(( $(date +%s) - start ))
-ran=$(grep -c '^bench learn: \[' "$log" || true)
+# Runs this call finished (its progress lines `[k/n] id: successes/episodes = ...`).
+ran=$(grep -cE 'bench_learn::jobs: \[[0-9]+/[0-9]+\] [^ ]+: [0-9]+/[0-9]+ = ' "$log" || true)
 # Every call's progress lines are kept (runs done by an earlier call keep their own commit).
 { echo "# $(date -u +%FT%TZ) scripts/results-f5.sh $grid $jobs at $commit$dirty"; cat "$log"; } \
   >> results/"$grid"/bench.log
@@ -42,7 +43,8 @@ out=$(mktemp)
   echo "rtexpo bench learn --grid deploy/grids/$grid.toml --jobs $jobs"
   echo '```'
   echo
-  echo "This call ran $ran run(s) in $((secs / 60)) min $((secs % 60)) s of wall time (exit status $status; load average at the end: $(cut -d' ' -f1-3 /proc/loadavg)); runs finished by earlier calls were kept, each with the commit it ran at (\`results/$grid/runs/*.json\`, progress of every call in \`results/$grid/bench.log\`)."
+  stopped=$(grep -q '^error: interrupted' "$log" && echo "stopped by Ctrl-C: " || true)
+  echo "This call ran $ran run(s) in $((secs / 60)) min $((secs % 60)) s of wall time (${stopped}exit status $status; load average at the end: $(cut -d' ' -f1-3 /proc/loadavg)); runs finished by earlier calls were kept, each with the commit it ran at (\`results/$grid/runs/*.json\`, progress of every call in \`results/$grid/bench.log\`)."
   echo "The grid file states the tasks, methods, seeds, env-step budget and evaluation episodes;"
   echo "evaluation episodes use the seeds 1000000.. of each task's config, the same for every method."
   echo
