@@ -112,7 +112,29 @@ data = "data"
             .spawn()
             .unwrap()
     };
-    std::thread::sleep(std::time::Duration::from_secs(3));
+    // Strike as soon as the first run of the new seed has started (its work folder exists):
+    // with six runs to go two at a time, some are still to come.
+    let started = std::time::Instant::now();
+    let work = out.join("work");
+    let new_run_started = || {
+        std::fs::read_dir(&work)
+            .map(|d| {
+                d.flatten()
+                    .any(|e| e.file_name().to_string_lossy().ends_with("__s1"))
+            })
+            .unwrap_or(false)
+    };
+    while !new_run_started() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the grid ended before a run of the new seed started"
+        );
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "no run of the new seed started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
     assert!(
         child.try_wait().unwrap().is_none(),
         "the grid ended before the interrupt could strike"
@@ -126,6 +148,12 @@ data = "data"
     assert!(err.contains("interrupted"), "{err}");
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(table.contains("| ball_balance |"), "{table}");
+    // The interrupt struck: not every run of the new seed was recorded.
+    let recorded = std::fs::read_dir(out.join("runs")).unwrap().count();
+    assert!(
+        recorded < 12,
+        "all {recorded} runs recorded: the interrupt did not strike"
+    );
     std::fs::write(&grid, text).unwrap();
 
     // A grid with an unknown method is refused with one line naming the file.
